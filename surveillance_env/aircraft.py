@@ -1,0 +1,134 @@
+"""The swarm's agent prototype: a fixed-wing drone with a down-looking camera.
+
+All drones of a swarm are identical, so one :class:`Aircraft` describes every
+one of them; the state of the swarm lives in arrays owned by
+:class:`~surveillance_env.world.World`. The hot loops are compiled with numba
+(see :mod:`surveillance_env._kernels`); this module holds the parameters and
+the reference formulas that the tests check against.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from surveillance_env._validation import require_positive
+
+
+@dataclass(frozen=True)
+class AircraftParams:
+    """Kinematics and camera of one fixed-wing drone.
+
+    Defaults follow the thesis (SPEC section 2-3) and Julian & Kochenderfer (2019).
+
+    Attributes
+    ----------
+    speed_mps : float
+        Constant airspeed v, in m/s.
+    dt_s : float
+        Decision period, in s (10 Hz).
+    bank_step_deg : float
+        Change of the bank angle per action, in degrees. Action 0 raises the
+        bank by this much, action 1 lowers it.
+    max_bank_deg : float
+        Bank angle limit (absolute value), in degrees.
+    gravity_mps2 : float
+        Gravitational acceleration g, in m/s^2.
+    start_low_m, start_high_m : float
+        Start positions are drawn uniformly in [start_low_m, start_high_m]^2.
+    camera_n_azimuths : int
+        Image columns: azimuths evenly spread over 360 degrees. Column 0 looks
+        straight ahead; column j looks 360*j/n degrees counter-clockwise from
+        the heading (the same sense in which a positive bank turns the drone).
+    camera_n_ranges : int
+        Image rows: range rings. Row k-1 samples range
+        ``R * tan(k*D) / tan(n*D)`` for k = 1..n, denser right below the drone.
+    camera_max_range_m : float
+        R, the range of the outermost ring, in m.
+    camera_ring_step_deg : float
+        D, the angular step between rings seen from the drone, in degrees.
+    camera_clamp_to_edge : bool
+        Samples that fall off the map read the nearest edge cell (reference
+        behaviour). If False they read "nothing of interest" (0).
+    feature_range_m : float
+        The range to another drone is divided by this in the features (500 m).
+    """
+
+    speed_mps: float = 20.0
+    dt_s: float = 0.1
+    bank_step_deg: float = 5.0
+    max_bank_deg: float = 50.0
+    gravity_mps2: float = 9.8
+    start_low_m: float = 200.0
+    start_high_m: float = 800.0
+    camera_n_azimuths: int = 40
+    camera_n_ranges: int = 30
+    camera_max_range_m: float = 500.0
+    camera_ring_step_deg: float = 2.635
+    camera_clamp_to_edge: bool = True
+    feature_range_m: float = 500.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if f.name not in ("camera_clamp_to_edge",):
+                require_positive(getattr(self, f.name), f.name)
+        if self.start_low_m >= self.start_high_m:
+            raise ValueError("start_low_m must be below start_high_m")
+        if self.camera_n_ranges * self.camera_ring_step_deg >= 90.0:
+            raise ValueError(
+                "camera_n_ranges * camera_ring_step_deg must stay below 90 degrees "
+                "(the outermost ring would be at the horizon)"
+            )
+
+
+class Aircraft:
+    """Fixed-wing drone prototype: kinematics and camera geometry.
+
+    Kinematics per decision step, in this order (all drones at once)::
+
+        bank    <- clip(bank + a * step, -max_bank, max_bank),  a = +1 for action 0, -1 for action 1
+        heading <- (heading + g * tan(bank) / v * dt) mod 2 pi
+        position <- clip(position + v * dt * (cos heading, sin heading), 0, world size)
+
+    The camera samples, for every drone, a polar grid of ``n_ranges x n_azimuths``
+    points on the ground (see :class:`AircraftParams`).
+
+    Parameters
+    ----------
+    params : AircraftParams
+        Physical constants; the defaults are the thesis's.
+
+    Examples
+    --------
+    >>> ac = Aircraft()
+    >>> round(ac.turn_radius_m(50.0), 1)
+    34.2
+    """
+
+    def __init__(self, params: AircraftParams | None = None) -> None:
+        self.params = params or AircraftParams()
+        p = self.params
+        k = np.arange(1, p.camera_n_ranges + 1, dtype=np.float64)
+        d = math.radians(p.camera_ring_step_deg)
+        self.ranges_m = p.camera_max_range_m * np.tan(k * d) / math.tan(p.camera_n_ranges * d)
+        self.azimuths_rad = 2.0 * np.pi * np.arange(p.camera_n_azimuths) / p.camera_n_azimuths
+        self.max_bank_rad = math.radians(p.max_bank_deg)
+        self.bank_step_rad = math.radians(p.bank_step_deg)
+        self.image_shape = (1, p.camera_n_ranges, p.camera_n_azimuths)
+
+    def turn_radius_m(self, bank_deg: float) -> float:
+        """Radius of a steady coordinated turn at ``bank_deg``: v^2 / (g tan(bank))."""
+        p = self.params
+        return p.speed_mps**2 / (p.gravity_mps2 * math.tan(math.radians(bank_deg)))
+
+    def sample_points(self, position: np.ndarray, heading: float) -> np.ndarray:
+        """Ground points (x, y) in m sampled by the camera of one drone, shape (rings, azimuths, 2).
+
+        Reference (slow, readable) version of what the compiled step computes.
+        """
+        ang = heading + self.azimuths_rad
+        x = position[0] + self.ranges_m[:, None] * np.cos(ang)[None, :]
+        y = position[1] + self.ranges_m[:, None] * np.sin(ang)[None, :]
+        return np.stack([x, y], axis=-1)

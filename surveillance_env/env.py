@@ -1,0 +1,259 @@
+"""`SurveillanceEnv`: a PettingZoo parallel environment of a drone swarm over a disaster."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from surveillance_env._validation import split_params
+from surveillance_env.aircraft import AircraftParams
+from surveillance_env.rewards import REWARD_SCHEMES, RewardParams, combine
+from surveillance_env.wildfire import WildfireParams, WildfireWorld
+from surveillance_env.world import ActiveCellWorld, SwarmObservation
+
+TASKS = ("wildfire", "flood")
+
+
+def _task_classes(task: str) -> tuple[type, type]:
+    if task == "wildfire":
+        return WildfireParams, WildfireWorld
+    if task == "flood":
+        from surveillance_env.flood import FloodParams, FloodWorld
+
+        return FloodParams, FloodWorld
+    raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+
+
+class SurveillanceEnv(ParallelEnv):
+    """A swarm of N fixed-wing drones learning to keep a disaster in view.
+
+    The drones (agents ``"drone_0"`` .. ``"drone_{N-1}"``, all identical, see
+    :class:`~surveillance_env.aircraft.Aircraft`) fly at 20 m/s over a
+    1 km x 1 km map of 10 m cells. The map's *active* cells are the points of
+    interest: burning cells for ``task="wildfire"``
+    (:class:`~surveillance_env.wildfire.WildfireWorld`), cells with more than
+    5 cm of water for ``task="flood"`` (:class:`~surveillance_env.flood.FloodWorld`,
+    a dam break on eroded Landlab terrain).
+
+    **Actions** (per drone, ``Discrete(2)``, 10 Hz)
+
+    ======  ===================================
+    action  effect
+    ======  ===================================
+    0       bank angle +5 deg (clipped at 50 deg)
+    1       bank angle -5 deg (clipped at -50 deg)
+    ======  ===================================
+
+    **Observations** (per drone, a ``Dict``)
+
+    ============  =====================  ================================================
+    key           shape, dtype           content
+    ============  =====================  ================================================
+    ``image``     (1, 30, 40) uint8      down-looking camera: rows = 30 range rings out to
+                                         500 m (denser below the drone), columns = 40
+                                         azimuths from straight ahead, counter-clockwise;
+                                         1 where the nearest cell is active
+    ``features``  (1 + 4(N-1),) float32  own bank / 50 deg; then for every other drone j
+                                         in index order: range / 500 m, bearing of j from
+                                         own heading / 2 pi, bearing of self from j's
+                                         heading / 2 pi (both in (-0.5, 0.5]), bank_j / 50 deg
+    ============  =====================  ================================================
+
+    **Rewards** (per drone i, see :mod:`surveillance_env.rewards`):
+    r1 = -d_min / 1000 m (distance of the drone's cell to the nearest active cell),
+    r2 = -0.2 * inactive cells within 5 cells / (25 pi), r3 = -0.05 (bank / 50 deg)^2,
+    r4 = -0.01 sum_j exp(-rho_ij / 20 m). ``reward_scheme="independent"`` gives each
+    drone r1 + r2 + r3 + r4; ``"team"`` gives every drone the swarm's mean; ``"team_sum"``
+    the swarm's sum. ``infos[agent]["reward_terms"]`` holds that drone's (r1, r2, r3, r4).
+
+    **Episode end**: no terminal states; every drone is truncated after
+    ``episode_steps`` steps (5000 = 500 s for wildfire, 10000 = 1000 s for floods).
+
+    Parameters
+    ----------
+    task : {"wildfire", "flood"}
+    n_drones : int
+        N >= 1.
+    reward_scheme : {"independent", "team", "team_sum"}
+    render_mode : {None, "human", "rgb_array"}
+    track_steps : int
+        How many recent positions per drone :meth:`render` draws.
+    **params
+        Any field of :class:`AircraftParams`, :class:`RewardParams` and the task's
+        params (:class:`WildfireParams` or :class:`FloodParams`), e.g.
+        ``episode_steps=500`` or ``speed_mps=25``. Unknown names raise ``ValueError``.
+
+    Examples
+    --------
+    >>> env = SurveillanceEnv("wildfire", n_drones=2)
+    >>> obs, infos = env.reset(seed=0)
+    >>> obs["drone_0"]["image"].shape, obs["drone_0"]["features"].shape
+    ((1, 30, 40), (5,))
+    >>> obs, rewards, terms, truncs, infos = env.step({"drone_0": 0, "drone_1": 1})
+    >>> sorted(infos["drone_0"])
+    ['reward_terms']
+    """
+
+    metadata = {
+        "name": "surveillance_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        task: str = "wildfire",
+        n_drones: int = 2,
+        reward_scheme: str = "independent",
+        render_mode: str | None = None,
+        track_steps: int = 600,
+        **params: Any,
+    ) -> None:
+        task_params_cls, world_cls = _task_classes(task)
+        if reward_scheme not in REWARD_SCHEMES:
+            raise ValueError(
+                f"unknown reward_scheme {reward_scheme!r}; choose one of {', '.join(REWARD_SCHEMES)}"
+            )
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}")
+        task_kw, aircraft_kw, reward_kw = split_params(
+            params, (task_params_cls, AircraftParams, RewardParams)
+        )
+        self.task = task
+        self.reward_scheme = reward_scheme
+        self.render_mode = render_mode
+        self.params = params
+        self.world: ActiveCellWorld = world_cls(
+            n_drones,
+            params=task_params_cls(**task_kw),
+            aircraft=AircraftParams(**aircraft_kw),
+            rewards=RewardParams(**reward_kw),
+        )
+        n = self.world.n_drones
+        self.n_drones = n
+        self.possible_agents = [f"drone_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        obs_space = spaces.Dict(
+            {
+                "image": spaces.Box(0, 1, self.world.aircraft.image_shape, dtype=np.uint8),
+                "features": spaces.Box(-np.inf, np.inf, (self.world.feature_size,), dtype=np.float32),
+            }
+        )
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Discrete(2) for a in self.possible_agents}
+        self._seed_rng = np.random.default_rng()
+        self.track_steps = int(track_steps)
+        self._track = np.full((self.track_steps, n, 2), np.nan)
+        self._last: SwarmObservation | None = None
+        self._fig = None
+
+    def observation_space(self, agent: str) -> spaces.Dict:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self.action_spaces[agent]
+
+    # -- core loop -----------------------------------------------------------------------
+    def reset_swarm(self, seed: int | None = None) -> SwarmObservation:
+        """Array form of :meth:`reset` (no dicts): the world's first observation.
+
+        With a seed, the episode is a function of that seed alone; without one,
+        it draws from the generator of the last seed given (or from entropy).
+        """
+        if seed is not None:
+            self._seed_rng = np.random.default_rng(seed)
+        (episode_rng,) = self._seed_rng.spawn(1)
+        obs = self.world.reset(episode_rng)
+        self._track[:] = np.nan
+        self._track[0] = self.world.positions
+        self.agents = self.possible_agents[:]
+        self._last = obs
+        return obs
+
+    def step_swarm(self, actions: np.ndarray) -> tuple[SwarmObservation, np.ndarray, bool]:
+        """Array form of :meth:`step`: (observation, rewards (N,), truncated)."""
+        if not self.agents:
+            raise RuntimeError("the episode has ended: call reset() before step()")
+        obs = self.world.step(actions)
+        world = self.world
+        self._track[world.steps % self.track_steps] = world.positions
+        self._last = obs
+        truncated = world.steps >= world.episode_steps
+        if truncated:
+            self.agents = []
+        return obs, combine(obs.reward_terms, self.reward_scheme), truncated
+
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict]]:
+        obs = self.reset_swarm(seed)
+        if self.render_mode == "human":
+            self.render()
+        return self._obs_dict(obs), {a: {} for a in self.agents}
+
+    def step(self, actions: dict[str, int]):
+        agents = self.agents
+        if not agents:
+            raise RuntimeError("the episode has ended: call reset() before step()")
+        try:
+            act = np.array([actions[a] for a in agents])
+        except KeyError:
+            missing = [a for a in agents if a not in actions]
+            raise ValueError(f"missing action(s) for {', '.join(missing)}") from None
+        except TypeError:
+            raise ValueError(f"actions must be a dict agent -> 0 or 1, got {actions!r}") from None
+        if len(actions) != len(agents):
+            extra = sorted(set(actions) - set(agents))
+            raise ValueError(f"actions given for unknown or finished agent(s): {', '.join(map(str, extra))}")
+        obs, rewards, truncated = self.step_swarm(act)
+        terms = obs.reward_terms
+        observations = self._obs_dict(obs, agents)
+        reward_d = dict(zip(agents, rewards.tolist()))
+        terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, truncated)
+        infos = {a: {"reward_terms": terms[i]} for i, a in enumerate(agents)}
+        if self.render_mode == "human":
+            self.render()
+        return observations, reward_d, terminations, truncations, infos
+
+    def _obs_dict(self, obs: SwarmObservation, agents: list[str] | None = None):
+        images, features = obs.images, obs.features
+        return {
+            a: {"image": images[i], "features": features[i]}
+            for i, a in enumerate(agents if agents is not None else self.possible_agents)
+        }
+
+    # -- rendering -----------------------------------------------------------------------
+    def tracks(self) -> np.ndarray:
+        """Recent positions, shape (T, N, 2), oldest first (at most ``track_steps``)."""
+        steps = self.world.steps
+        n_kept = min(steps + 1, self.track_steps)
+        idx = (np.arange(steps - n_kept + 1, steps + 1)) % self.track_steps
+        return self._track[idx]
+
+    def render(self):
+        """Draw the map, the drones and their recent tracks.
+
+        ``rgb_array`` returns an (H, W, 3) uint8 frame; ``human`` shows a window
+        (matplotlib). With no render_mode nothing is drawn.
+        """
+        if self.render_mode is None:
+            return None
+        from surveillance_env import render as _render
+
+        if self.render_mode == "rgb_array":
+            return _render.frame(self)
+        self._fig = _render.show(self, self._fig)
+        return None
+
+    def close(self) -> None:
+        if self._fig is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._fig)
+            self._fig = None

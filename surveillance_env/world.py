@@ -1,0 +1,196 @@
+"""Worlds: the swarm's state and dynamics, and the grid of cells it watches.
+
+:class:`World` owns the drones' state arrays and advances them;
+:class:`ActiveCellWorld` adds a square grid with a boolean map of active
+cells (points of interest) updated every ``update_every`` steps. Tasks
+(:class:`~surveillance_env.wildfire.WildfireWorld`,
+:class:`~surveillance_env.flood.FloodWorld`) subclass it and implement
+:meth:`ActiveCellWorld.reset_cells` and :meth:`ActiveCellWorld.update_cells`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from surveillance_env import _kernels
+from surveillance_env._validation import require_positive
+from surveillance_env.aircraft import Aircraft, AircraftParams
+from surveillance_env.rewards import RewardMaps, RewardParams
+
+
+class SwarmObservation(NamedTuple):
+    """What every drone sees and earns after a step (arrays indexed by drone)."""
+
+    images: np.ndarray  # (N, 1, rings, azimuths) uint8, 1 = point of interest
+    features: np.ndarray  # (N, 1 + 4(N-1)) float32
+    reward_terms: np.ndarray  # (N, 4) float64, r1..r4 of each drone
+
+
+class World:
+    """The drones' state arrays and their kinematics (see :class:`Aircraft`).
+
+    Attributes
+    ----------
+    positions : ndarray (N, 2)
+        x, y in m, inside [0, size_m]^2.
+    headings : ndarray (N,)
+        Heading in rad, in [0, 2 pi), counter-clockwise from the x axis.
+    banks : ndarray (N,)
+        Bank angle in rad; positive banks turn counter-clockwise.
+    """
+
+    def __init__(self, n_drones: int, size_m: float, aircraft: AircraftParams | None = None) -> None:
+        if not isinstance(n_drones, (int, np.integer)) or isinstance(n_drones, bool) or n_drones < 1:
+            raise ValueError(f"n_drones must be an integer >= 1, got {n_drones!r}")
+        require_positive(size_m, "size_m")
+        self.n_drones = int(n_drones)
+        self.size_m = float(size_m)
+        self.aircraft = Aircraft(aircraft)
+        p = self.aircraft.params
+        self._turn_coef = p.gravity_mps2 / p.speed_mps * p.dt_s
+        self._step_len = p.speed_mps * p.dt_s
+        self.positions = np.zeros((self.n_drones, 2))
+        self.headings = np.zeros(self.n_drones)
+        self.banks = np.zeros(self.n_drones)
+
+    def reset_drones(self, rng: np.random.Generator) -> None:
+        """Uniform start positions in the start square, uniform headings, wings level."""
+        p = self.aircraft.params
+        self.positions = rng.uniform(p.start_low_m, p.start_high_m, size=(self.n_drones, 2))
+        self.headings = rng.uniform(0.0, 2.0 * math.pi, size=self.n_drones)
+        self.banks = np.zeros(self.n_drones)
+
+    def advance(self, actions: np.ndarray) -> None:
+        """Move every drone one decision step; ``actions`` is an int array of 0/1 per drone."""
+        actions = np.asarray(actions)
+        if actions.shape != (self.n_drones,):
+            raise ValueError(f"expected {self.n_drones} actions, got shape {actions.shape}")
+        if actions.dtype.kind not in "iub":
+            if not np.all(np.isin(actions, (0, 1))):
+                raise ValueError(f"actions must be 0 or 1, got {actions.tolist()}")
+            actions = actions.astype(np.int64)
+        bad = _kernels.advance(
+            self.positions, self.headings, self.banks, actions,
+            self.aircraft.bank_step_rad, self.aircraft.max_bank_rad,
+            self._turn_coef, self._step_len, self.size_m,
+        )
+        if bad >= 0:
+            raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
+
+
+class ActiveCellWorld(World):
+    """A :class:`World` over a square grid of cells with a boolean map of active cells.
+
+    The map is indexed ``active[row, col]`` with row = floor(y / cell) and
+    col = floor(x / cell) (origin at the lower-left corner, y up, as Landlab's
+    ``RasterModelGrid`` orders its nodes). Every ``update_every`` steps (an
+    integer step counter that restarts with the episode) :meth:`update_cells`
+    advances the cell model and the reward maps are recomputed.
+
+    Parameters
+    ----------
+    n_drones : int
+    n_cells : int
+        The grid has n_cells x n_cells cells.
+    cell_size_m : float
+    update_every : int
+        Steps between cell updates.
+    episode_steps : int
+        Steps per episode (the time limit).
+    aircraft, rewards : parameter dataclasses
+    """
+
+    def __init__(
+        self,
+        n_drones: int,
+        n_cells: int = 100,
+        cell_size_m: float = 10.0,
+        update_every: int = 25,
+        episode_steps: int = 5000,
+        aircraft: AircraftParams | None = None,
+        rewards: RewardParams | None = None,
+    ) -> None:
+        for name, v in (("n_cells", n_cells), ("update_every", update_every), ("episode_steps", episode_steps)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        require_positive(cell_size_m, "cell_size_m")
+        super().__init__(n_drones, n_cells * cell_size_m, aircraft)
+        self.n_cells = int(n_cells)
+        self.cell_size_m = float(cell_size_m)
+        self.update_every = int(update_every)
+        self.episode_steps = int(episode_steps)
+        self.reward_params = rewards or RewardParams()
+        self.active = np.zeros((self.n_cells, self.n_cells), dtype=bool)
+        self.maps = RewardMaps(self.active.shape, self.cell_size_m, self.reward_params)
+        self.steps = 0
+        self.n_updates = 0  # cell updates since reset, spin-up excluded
+        ac = self.aircraft
+        self._az_cos = np.cos(ac.azimuths_rad)
+        self._az_sin = np.sin(ac.azimuths_rad)
+        self._lambdas = self.reward_params.lambdas
+        self._cells_rng = np.random.default_rng()
+        n_feat = 1 + 4 * (self.n_drones - 1)
+        self.feature_size = n_feat
+
+    # -- to be provided by tasks -------------------------------------------------------------
+    def reset_cells(self, rng: np.random.Generator) -> None:
+        """Draw the initial cell state from ``rng`` and set :attr:`active`."""
+        raise NotImplementedError
+
+    def update_cells(self) -> None:
+        """Advance the cell model by one update (randomness from ``self._cells_rng``)."""
+        raise NotImplementedError
+
+    # -- episode -----------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator) -> SwarmObservation:
+        """Start an episode; every random draw comes from ``rng``."""
+        cells_rng, drones_rng = rng.spawn(2)
+        self._cells_rng = cells_rng
+        self.steps = 0
+        self.n_updates = 0
+        self.reset_cells(cells_rng)
+        self.maps.update(self.active)
+        self.reset_drones(drones_rng)
+        return self.observe()
+
+    def step(self, actions: np.ndarray) -> SwarmObservation:
+        """Advance the drones, update the cells when due, then observe."""
+        self.advance(actions)
+        self.steps += 1
+        if self.steps % self.update_every == 0:
+            self.update_cells()
+            self.n_updates += 1
+            self.maps.update(self.active)
+        return self.observe()
+
+    @property
+    def truncated(self) -> bool:
+        """True once the episode's time limit is reached."""
+        return self.steps >= self.episode_steps
+
+    def observe(self) -> SwarmObservation:
+        """Images, features and reward terms of every drone in the current state."""
+        n = self.n_drones
+        ac = self.aircraft
+        images = np.empty((n, *ac.image_shape), dtype=np.uint8)
+        features = np.empty((n, self.feature_size), dtype=np.float32)
+        terms = np.empty((n, 4))
+        rp = self.reward_params
+        _kernels.observe(
+            self.positions, self.headings, self.banks, self.active.view(np.uint8),
+            ac.ranges_m, self._az_cos, self._az_sin, self.cell_size_m,
+            ac.params.camera_clamp_to_edge, ac.max_bank_rad, ac.params.feature_range_m,
+            self.maps.distance_m, self.maps.inactive_count, self._lambdas,
+            rp.distance_scale_m, rp.disk_area_cells, rp.proximity_scale_m,
+            images, features, terms,
+        )
+        return SwarmObservation(images, features, terms)
+
+    def cell_of(self, positions: np.ndarray) -> np.ndarray:
+        """(row, col) of the cell under each position, shape (N, 2), clipped to the map."""
+        idx = np.floor(np.asarray(positions) / self.cell_size_m).astype(int)
+        idx = np.clip(idx, 0, self.n_cells - 1)
+        return idx[:, ::-1]
