@@ -1,0 +1,135 @@
+import math
+
+import numpy as np
+import pytest
+
+from surveillance_env import Aircraft, AircraftParams, WildfireWorld
+
+
+def test_turn_radius_at_50_degrees_matches_coordinated_turn():
+    world = WildfireWorld(1)
+    world.reset(np.random.default_rng(0))
+    world.positions[:] = [[500.0, 500.0]]
+    world.headings[:] = [0.0]
+    # ten "raise bank" actions reach the 50 deg limit; then fly a full circle
+    for _ in range(10):
+        world.advance(np.array([0]))
+    assert math.degrees(world.banks[0]) == pytest.approx(50.0)
+    pts = []
+    for _ in range(400):
+        world.advance(np.array([0]))
+        pts.append(world.positions[0].copy())
+    pts = np.array(pts)
+    # least-squares circle through the track: x^2 + y^2 + D x + E y + F = 0
+    a = np.column_stack([pts, np.ones(len(pts))])
+    d, e, _ = np.linalg.lstsq(a, -(pts**2).sum(axis=1), rcond=None)[0]
+    centre = np.array([-d / 2, -e / 2])
+    radii = np.linalg.norm(pts - centre, axis=1)
+    expected = 20.0**2 / (9.8 * math.tan(math.radians(50)))
+    assert expected == pytest.approx(34.25, abs=0.01)  # "about 34 m"
+    # a polygon of chords of a circle: mean radius within 0.5 %
+    assert radii.mean() == pytest.approx(expected, rel=5e-3)
+    assert radii.std() < 0.01 * expected
+    assert Aircraft().turn_radius_m(50.0) == pytest.approx(expected)
+
+
+def test_kinematics_order_bank_then_heading_then_position():
+    world = WildfireWorld(2)
+    world.reset(np.random.default_rng(1))
+    p0, h0 = world.positions.copy(), world.headings.copy()
+    world.advance(np.array([0, 1]))
+    bank = np.radians([5.0, -5.0])
+    np.testing.assert_allclose(world.banks, bank)
+    h1 = (h0 + 9.8 * np.tan(bank) / 20.0 * 0.1) % (2 * np.pi)
+    np.testing.assert_allclose(world.headings, h1)
+    np.testing.assert_allclose(world.positions, p0 + 2.0 * np.stack([np.cos(h1), np.sin(h1)], 1))
+
+
+def test_bank_is_clipped_and_positions_stay_on_the_map():
+    world = WildfireWorld(3)
+    world.reset(np.random.default_rng(2))
+    for _ in range(30):
+        world.advance(np.array([1, 1, 0]))
+    np.testing.assert_allclose(np.degrees(world.banks), [-50, -50, 50])
+    world.banks[:] = 0
+    world.headings[:] = 0.0
+    for _ in range(600):  # straight east for 1.2 km
+        world.advance(np.array([0, 1, 0]) if _ % 2 == 0 else np.array([1, 0, 1]))
+    assert np.all(world.positions >= 0) and np.all(world.positions <= 1000.0)
+    assert np.any(world.positions[:, 0] == 1000.0)
+
+
+def test_camera_ranges_follow_the_tangent_law():
+    ac = Aircraft()
+    d = math.radians(2.635)
+    k = np.arange(1, 31)
+    np.testing.assert_allclose(ac.ranges_m, 500 * np.tan(k * d) / math.tan(30 * d))
+    assert ac.ranges_m[-1] == pytest.approx(500.0)
+    assert np.all(np.diff(np.diff(ac.ranges_m)) > 0)  # denser right below the drone
+
+
+@pytest.mark.parametrize("heading", [0.0, 1.0, 3.5])
+@pytest.mark.parametrize("ring", [0, 9, 29])
+def test_active_cell_straight_ahead_shows_in_column_zero(heading, ring):
+    world = WildfireWorld(1)
+    world.reset(np.random.default_rng(0))
+    ac = world.aircraft
+    r = ac.ranges_m[ring]
+    world.positions[:] = [[503.0 - 0.5 * r * math.cos(heading), 497.0 - 0.5 * r * math.sin(heading)]]
+    world.headings[:] = [heading]
+    x, y = world.positions[0] + r * np.array([math.cos(heading), math.sin(heading)])
+    world.active[:] = False
+    world.active[int(y // 10), int(x // 10)] = True
+    img = world.observe().images[0, 0]
+    assert img[ring, 0] == 1
+    # a quarter turn to the left of the heading lands in column n/4
+    world.active[:] = False
+    x, y = world.positions[0] + r * np.array([math.cos(heading + math.pi / 2), math.sin(heading + math.pi / 2)])
+    if 0 <= x < 1000 and 0 <= y < 1000:
+        world.active[int(y // 10), int(x // 10)] = True
+        assert world.observe().images[0, 0][ring, 10] == 1
+
+
+def test_samples_off_the_map_read_the_edge_or_nothing():
+    for clamp, expected in ((True, 1), (False, 0)):
+        world = WildfireWorld(1, aircraft=AircraftParams(camera_clamp_to_edge=clamp))
+        world.reset(np.random.default_rng(0))
+        world.positions[:] = [[995.0, 500.0]]
+        world.headings[:] = [0.0]  # looking east, off the map
+        world.active[:] = False
+        world.active[50, 99] = True
+        img = world.observe().images[0, 0]
+        assert img[-1, 0] == expected
+
+
+def test_features_hand_computed():
+    world = WildfireWorld(2)
+    world.reset(np.random.default_rng(0))
+    world.positions[:] = [[100.0, 100.0], [400.0, 500.0]]
+    world.headings[:] = [0.0, math.pi]
+    world.banks[:] = np.radians([10.0, -25.0])
+    f = world.observe().features
+    assert f.dtype == np.float32 and f.shape == (2, 5)
+    b01 = math.atan2(400, 300) / (2 * math.pi)
+    b10 = (math.atan2(-400, -300) - math.pi) / (2 * math.pi)
+    b10 = b10 - math.ceil(b10 - 0.5)
+    np.testing.assert_allclose(f[0], [0.2, 1.0, b01, b10, -0.5], atol=1e-6)
+    np.testing.assert_allclose(f[1, [0, 1, 2, 4]], [-0.5, 1.0, b10, 0.2], atol=1e-6)
+    assert np.all(f[:, [2, 3]] > -0.5) and np.all(f[:, [2, 3]] <= 0.5)
+
+
+def test_params_are_validated():
+    with pytest.raises(ValueError, match="speed_mps"):
+        AircraftParams(speed_mps=-1)
+    with pytest.raises(ValueError, match="start_low_m"):
+        AircraftParams(start_low_m=900)
+    with pytest.raises(ValueError, match="n_drones"):
+        WildfireWorld(0)
+    world = WildfireWorld(2)
+    world.reset(np.random.default_rng(0))
+    with pytest.raises(ValueError, match="0 or 1"):
+        world.advance(np.array([0, 2]))
+    with pytest.raises(ValueError, match="0 or 1"):
+        world.advance(np.array([0.5, 0.0]))
+    with pytest.raises(ValueError, match="expected 2 actions"):
+        world.advance(np.array([0]))

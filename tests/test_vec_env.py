@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+from stable_baselines3.common.env_checker import check_env  # noqa: F401  (API users know)
+from stable_baselines3.common.vec_env import VecEnv
+
+from surveillance_env import SurveillanceEnv, SwarmVecEnv
+
+
+def test_layout_and_spaces():
+    venv = SwarmVecEnv("wildfire", n_envs=3, n_drones=2, seed=0)
+    assert isinstance(venv, VecEnv) and venv.num_envs == 6
+    obs = venv.reset()
+    assert obs["image"].shape == (6, 1, 30, 40) and obs["image"].dtype == np.uint8
+    assert obs["features"].shape == (6, 5) and obs["features"].dtype == np.float32
+    assert venv.observation_space["image"].shape == (1, 30, 40)
+
+
+def test_matches_the_parallel_env_drone_by_drone():
+    venv = SwarmVecEnv("wildfire", n_envs=2, n_drones=2, reward_scheme="team", episode_steps=50)
+    venv.seed(40)
+    obs = venv.reset()
+    envs = [SurveillanceEnv("wildfire", 2, reward_scheme="team", episode_steps=50) for _ in range(2)]
+    ref = [e.reset(seed=40 + 2 * i)[0] for i, e in enumerate(envs)]
+    rng = np.random.default_rng(0)
+    for t in range(20):
+        for e in range(2):
+            for i in range(2):
+                k = 2 * e + i
+                np.testing.assert_array_equal(obs["image"][k], ref[e][f"drone_{i}"]["image"])
+                np.testing.assert_array_equal(obs["features"][k], ref[e][f"drone_{i}"]["features"])
+        acts = rng.integers(0, 2, 4)
+        obs, rew, dones, infos = venv.step(acts)
+        for e in range(2):
+            ref[e], r, *_ = envs[e].step({f"drone_{i}": int(acts[2 * e + i]) for i in range(2)})
+            np.testing.assert_allclose(rew[2 * e : 2 * e + 2], [r["drone_0"], r["drone_1"]], rtol=1e-6)
+
+
+def test_time_limit_truncation_and_terminal_observation():
+    venv = SwarmVecEnv("wildfire", n_envs=2, n_drones=2, episode_steps=30, seed=1)
+    venv.reset()
+    terms_sum = np.zeros(4)
+    for t in range(30):
+        obs, rew, dones, infos = venv.step(np.ones(4, dtype=int))
+        if t < 29:
+            assert not dones.any()
+            terms_sum_last = None  # noqa: F841
+    assert dones.all()
+    for k, info in enumerate(infos):
+        assert info["TimeLimit.truncated"] is True
+        term = info["terminal_observation"]
+        assert term["image"].shape == (1, 30, 40) and term["features"].shape == (5,)
+        ep = info["episode"]
+        assert ep["l"] == 30
+        assert ep["metric"] == pytest.approx(sum(infos[2 * (k // 2) + i]["episode"]["terms"].sum() for i in range(2)))
+    # the returned observation is the first of the next episode, not the terminal one
+    world = venv.envs[0].world
+    assert world.steps == 0
+    assert terms_sum.shape == (4,)
+
+
+def test_seeding_is_reproducible_and_auto_reset_continues_the_stream():
+    def run(seed):
+        venv = SwarmVecEnv("wildfire", n_envs=2, n_drones=2, episode_steps=20)
+        venv.seed(seed)
+        o = venv.reset()
+        trace = [o["features"].copy()]
+        for t in range(45):  # two auto-resets
+            o, r, d, _ = venv.step(np.arange(4) % 2)
+            trace.append(o["features"].copy())
+            trace.append(r.copy())
+        return trace
+
+    a, b, c = run(7), run(7), run(8)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="n_envs"):
+        SwarmVecEnv("wildfire", n_envs=0)
+    with pytest.raises(ValueError, match="n_drones"):
+        SwarmVecEnv("wildfire", n_drones=0)
+    venv = SwarmVecEnv("wildfire", n_envs=1, n_drones=2, seed=0)
+    venv.reset()
+    with pytest.raises(ValueError, match="0 or 1"):
+        venv.step(np.array([0, 5]))
+
+
+def test_attribute_access():
+    venv = SwarmVecEnv("wildfire", n_envs=2, n_drones=3, seed=0)
+    assert venv.get_attr("task") == ["wildfire"] * 6
+    assert venv.env_method("reset_swarm", 3, indices=[0, 1, 2])[0].images.shape == (3, 1, 30, 40)
