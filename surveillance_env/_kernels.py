@@ -4,6 +4,10 @@ Everything that runs once per drone per step lives here, compiled with numba:
 the kinematics, the camera, the relative features and the per-drone reward
 lookups. The map-dependent reward terms are precomputed at cell updates (see
 :mod:`surveillance_env.rewards`), so a step costs O(N * pixels + N^2).
+
+To keep the cost of a call low, the swarm's state is one (N, 4) array
+(x, y, heading, bank) and the constants are one float vector laid out as the
+``C_*`` indices below.
 """
 
 from __future__ import annotations
@@ -15,32 +19,52 @@ from numba import njit
 
 TWO_PI = 2.0 * math.pi
 
+# layout of the constants vector
+C_BANK_STEP = 0
+C_MAX_BANK = 1
+C_TURN_COEF = 2  # g dt / v
+C_STEP_LEN = 3  # v dt
+C_WORLD_SIZE = 4
+C_CELL_SIZE = 5
+C_CLAMP = 6
+C_FEATURE_RANGE = 7
+C_LAMBDA = 8  # 8..11: lambda1..lambda4
+C_DIST_SCALE = 12
+C_DISK_AREA = 13
+C_PROX_SCALE = 14
+N_CONSTS = 15
+
 
 @njit(cache=True)
-def advance(positions, headings, banks, actions, bank_step, max_bank, turn_coef, step_len, world_size):
-    """Apply one decision step to every drone in place.
+def advance(state, actions, consts):
+    """Apply one decision step to every drone of ``state`` (N, 4) in place.
 
     Returns -1 when every action was valid, else the index of the first drone
     whose action is not 0 or 1 (and then nothing is changed).
     """
-    n = positions.shape[0]
+    n = state.shape[0]
     for i in range(n):
         a = actions[i]
         if a != 0 and a != 1:
             return i
+    bank_step = consts[C_BANK_STEP]
+    max_bank = consts[C_MAX_BANK]
+    turn_coef = consts[C_TURN_COEF]
+    step_len = consts[C_STEP_LEN]
+    size = consts[C_WORLD_SIZE]
     for i in range(n):
-        b = banks[i] + (bank_step if actions[i] == 0 else -bank_step)
+        b = state[i, 3] + (bank_step if actions[i] == 0 else -bank_step)
         if b > max_bank:
             b = max_bank
         elif b < -max_bank:
             b = -max_bank
-        banks[i] = b
-        h = (headings[i] + turn_coef * math.tan(b)) % TWO_PI
-        headings[i] = h
-        x = positions[i, 0] + step_len * math.cos(h)
-        y = positions[i, 1] + step_len * math.sin(h)
-        positions[i, 0] = min(max(x, 0.0), world_size)
-        positions[i, 1] = min(max(y, 0.0), world_size)
+        state[i, 3] = b
+        h = (state[i, 2] + turn_coef * math.tan(b)) % TWO_PI
+        state[i, 2] = h
+        x = state[i, 0] + step_len * math.cos(h)
+        y = state[i, 1] + step_len * math.sin(h)
+        state[i, 0] = min(max(x, 0.0), size)
+        state[i, 1] = min(max(y, 0.0), size)
     return -1
 
 
@@ -51,91 +75,111 @@ def _wrap_unit(x):
 
 
 @njit(cache=True)
-def observe(
-    positions, headings, banks, active, ranges, az_cos, az_sin, cell_size, clamp,
-    max_bank, feature_range, dist_map, inactive_map, lambdas, dist_scale, disk_area,
-    prox_scale, image_out, feat_out, terms_out,
-):
-    """Camera images, relative features and the four reward terms of every drone."""
-    n = positions.shape[0]
+def observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out):
+    """Camera images, relative features and the four reward terms of every drone.
+
+    ``azimuths`` is (2, A): cos and sin of the image columns' angles from the
+    heading; ``maps`` is (2, H, W): distance to the nearest active cell (m) and
+    inactive-cell count within r0.
+    """
+    n = state.shape[0]
     n_rows, n_cols = active.shape
     n_rings = ranges.shape[0]
-    n_az = az_cos.shape[0]
+    n_az = azimuths.shape[1]
+    inv_cell = 1.0 / consts[C_CELL_SIZE]
+    clamp = consts[C_CLAMP] != 0.0
+    max_bank = consts[C_MAX_BANK]
+    feature_range = consts[C_FEATURE_RANGE]
+    prox_scale = consts[C_PROX_SCALE]
     for i in range(n):
-        px = positions[i, 0]
-        py = positions[i, 1]
-        ch = math.cos(headings[i])
-        sh = math.sin(headings[i])
+        px = state[i, 0]
+        py = state[i, 1]
+        hi = state[i, 2]
+        ch = math.cos(hi)
+        sh = math.sin(hi)
+        gx = px * inv_cell
+        gy = py * inv_cell
         for j in range(n_az):
-            c = ch * az_cos[j] - sh * az_sin[j]
-            s = sh * az_cos[j] + ch * az_sin[j]
+            ca = azimuths[0, j]
+            sa = azimuths[1, j]
+            c = (ch * ca - sh * sa) * inv_cell
+            s = (sh * ca + ch * sa) * inv_cell
             for k in range(n_rings):
-                ix = int(math.floor((px + ranges[k] * c) / cell_size))
-                iy = int(math.floor((py + ranges[k] * s) / cell_size))
-                if clamp:
-                    ix = min(max(ix, 0), n_cols - 1)
-                    iy = min(max(iy, 0), n_rows - 1)
-                    image_out[i, 0, k, j] = active[iy, ix]
-                elif 0 <= ix < n_cols and 0 <= iy < n_rows:
+                fx = gx + ranges[k] * c
+                fy = gy + ranges[k] * s
+                if fx >= 0.0 and fx < n_cols and fy >= 0.0 and fy < n_rows:
+                    image_out[i, 0, k, j] = active[int(fy), int(fx)]
+                elif clamp:
+                    ix = min(max(int(math.floor(fx)), 0), n_cols - 1)
+                    iy = min(max(int(math.floor(fy)), 0), n_rows - 1)
                     image_out[i, 0, k, j] = active[iy, ix]
                 else:
                     image_out[i, 0, k, j] = 0
         # features: own bank, then (range, bearing, reverse bearing, bank) of every other drone
-        feat_out[i, 0] = banks[i] / max_bank
+        feat_out[i, 0] = state[i, 3] / max_bank
         col = 1
         prox = 0.0
         for m in range(n):
             if m == i:
                 continue
-            dx = positions[m, 0] - px
-            dy = positions[m, 1] - py
+            dx = state[m, 0] - px
+            dy = state[m, 1] - py
             rho = math.sqrt(dx * dx + dy * dy)
             feat_out[i, col] = rho / feature_range
-            feat_out[i, col + 1] = _wrap_unit((math.atan2(dy, dx) - headings[i]) / TWO_PI)
-            feat_out[i, col + 2] = _wrap_unit((math.atan2(-dy, -dx) - headings[m]) / TWO_PI)
-            feat_out[i, col + 3] = banks[m] / max_bank
+            feat_out[i, col + 1] = _wrap_unit((math.atan2(dy, dx) - hi) / TWO_PI)
+            feat_out[i, col + 2] = _wrap_unit((math.atan2(-dy, -dx) - state[m, 2]) / TWO_PI)
+            feat_out[i, col + 3] = state[m, 3] / max_bank
             col += 4
             prox += math.exp(-rho / prox_scale)
-        cx = min(max(int(math.floor(px / cell_size)), 0), n_cols - 1)
-        cy = min(max(int(math.floor(py / cell_size)), 0), n_rows - 1)
-        nb = banks[i] / max_bank
-        terms_out[i, 0] = -lambdas[0] * dist_map[cy, cx] / dist_scale
-        terms_out[i, 1] = -lambdas[1] * inactive_map[cy, cx] / disk_area
-        terms_out[i, 2] = -lambdas[2] * nb * nb
-        terms_out[i, 3] = -lambdas[3] * prox
-
-
-_FAR = 1e20  # stands for "no active cell on this line" in the distance transform
+        cx = min(max(int(math.floor(gx)), 0), n_cols - 1)
+        cy = min(max(int(math.floor(gy)), 0), n_rows - 1)
+        nb = state[i, 3] / max_bank
+        terms_out[i, 0] = -consts[C_LAMBDA] * maps[0, cy, cx] / consts[C_DIST_SCALE]
+        terms_out[i, 1] = -consts[C_LAMBDA + 1] * maps[1, cy, cx] / consts[C_DISK_AREA]
+        terms_out[i, 2] = -consts[C_LAMBDA + 2] * nb * nb
+        terms_out[i, 3] = -consts[C_LAMBDA + 3] * prox
 
 
 @njit(cache=True)
-def _envelope_pass(f, n, out, v, z):
-    # exact 1-D squared distance transform (Felzenszwalb & Huttenlocher 2012)
+def step(state, actions, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out):
+    """:func:`advance` then :func:`observe` in one call (for steps without a cell update)."""
+    bad = advance(state, actions, consts)
+    if bad < 0:
+        observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out)
+    return bad
+
+
+_FAR = 1 << 40  # squared distance standing for "no active cell on this column"
+
+
+@njit(cache=True)
+def _envelope_pass(f, n, out, v, zn, zd):
+    """Exact 1-D squared distance transform (Felzenszwalb & Huttenlocher 2012) in integers.
+
+    The breakpoints between parabolas are kept as fractions zn / zd (zd > 0), so
+    every comparison is exact and no division is needed.
+    """
     k = 0
     v[0] = 0
-    z[0] = -_FAR
-    z[1] = _FAR
     for q in range(1, n):
+        fq = f[q] + q * q
         while True:
             p = v[k]
-            s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
-            if s <= z[k] and k > 0:
+            num = fq - (f[p] + p * p)
+            den = 2 * (q - p)
+            # drop parabola k while the new breakpoint num / den <= z[k] (z[0] = -infinity)
+            if k > 0 and num * zd[k] <= zn[k] * den:
                 k -= 1
             else:
                 break
-        if s <= z[k]:
-            # k == 0 and the new parabola dominates the first one everywhere
-            v[0] = q
-            z[0] = -_FAR
-            z[1] = _FAR
-            continue
         k += 1
         v[k] = q
-        z[k] = s
-        z[k + 1] = _FAR
+        zn[k] = num
+        zd[k] = den
+    last = k
     k = 0
     for q in range(n):
-        while z[k + 1] < q:
+        while k < last and zn[k + 1] < q * zd[k + 1]:
             k += 1
         p = v[k]
         out[q] = (q - p) * (q - p) + f[p]
@@ -146,27 +190,60 @@ def distance_to_active(active, scale, out):
     """Euclidean distance from every cell to the nearest active cell, times ``scale``.
 
     Same values as ``scipy.ndimage.distance_transform_edt(~active) * scale``;
-    the caller handles a map with no active cell.
+    the caller handles a map with no active cell. Exact, in integers: the
+    distance along each column by two sweeps, then the lower envelope of
+    parabolas along each row.
     """
     h, w = active.shape
-    n = max(h, w)
-    f = np.empty(n)
-    g = np.empty(n)
-    v = np.empty(n, dtype=np.int64)
-    z = np.empty(n + 1)
-    tmp = np.empty((h, w))
+    col = np.empty((h, w), dtype=np.int64)
     for c in range(w):
-        for r in range(h):
-            f[r] = 0.0 if active[r, c] else _FAR
-        _envelope_pass(f, h, g, v, z)
-        for r in range(h):
-            tmp[r, c] = g[r]
+        col[0, c] = 0 if active[0, c] else _FAR
+    for r in range(1, h):
+        for c in range(w):
+            col[r, c] = 0 if active[r, c] else min(col[r - 1, c] + 1, _FAR)
+    for r in range(h - 2, -1, -1):
+        for c in range(w):
+            up = col[r + 1, c] + 1
+            if up < col[r, c]:
+                col[r, c] = up
     for r in range(h):
         for c in range(w):
-            f[c] = tmp[r, c]
-        _envelope_pass(f, w, g, v, z)
+            d = col[r, c]
+            col[r, c] = d * d if d < _FAR else _FAR
+    g = np.empty(w, dtype=np.int64)
+    v = np.empty(w, dtype=np.int64)
+    zn = np.empty(w, dtype=np.int64)
+    zd = np.empty(w, dtype=np.int64)
+    for r in range(h):
+        _envelope_pass(col[r], w, g, v, zn, zd)
         for c in range(w):
             out[r, c] = math.sqrt(g[c]) * scale
+
+
+@njit(cache=True)
+def disk_update_inactive(old, new, half_widths, count):
+    """Bring an inactive-cell count map from map ``old`` to map ``new`` (0/1 arrays).
+
+    ``count[y, x]`` holds the number of inactive cells within the disk around
+    (y, x); only the cells where ``old`` and ``new`` differ are visited, so an
+    update costs O(changed cells x disk area).
+    """
+    h, w = new.shape
+    r = (half_widths.shape[0] - 1) // 2
+    for y in range(h):
+        for x in range(w):
+            d = np.int32(new[y, x]) - np.int32(old[y, x])
+            if d == 0:
+                continue
+            for i in range(2 * r + 1):
+                yy = y + i - r
+                if yy < 0 or yy >= h:
+                    continue
+                half = half_widths[i]
+                lo = max(x - half, 0)
+                hi = min(x + half + 1, w)
+                for xx in range(lo, hi):
+                    count[yy, xx] -= d
 
 
 @njit(cache=True)
@@ -177,24 +254,24 @@ def disk_sum(values, half_widths, out):
     """
     h, w = values.shape
     r = (half_widths.shape[0] - 1) // 2
-    prefix = np.zeros((h, w + 1), dtype=np.int32)
+    # row prefix sums of a zero-padded copy: no bounds checks in the inner loop
+    prefix = np.zeros((h + 2 * r, w + 2 * r + 1), dtype=np.int32)
     for y in range(h):
         acc = 0
+        row = prefix[y + r]
         for x in range(w):
             acc += values[y, x]
-            prefix[y, x + 1] = acc
-    for y in range(h):
-        for x in range(w):
-            total = 0
-            for i in range(2 * r + 1):
-                yy = y + i - r
-                if yy < 0 or yy >= h:
-                    continue
-                half = half_widths[i]
-                lo = max(x - half, 0)
-                hi = min(x + half + 1, w)
-                total += prefix[yy, hi] - prefix[yy, lo]
-            out[y, x] = total
+            row[x + r + 1] = acc
+        for x in range(w + r + 1, w + 2 * r + 1):
+            row[x] = acc
+    out[:, :] = 0
+    for i in range(2 * r + 1):
+        half = half_widths[i]
+        for y in range(h):
+            row = prefix[y + i]
+            o = out[y]
+            for x in range(w):
+                o[x] += row[x + r + half + 1] - row[x + r - half]
 
 
 @njit(cache=True)

@@ -109,7 +109,7 @@ def record_episode(
     if progress:
         from tqdm.auto import tqdm
 
-        it = tqdm(it, desc=f"recording {path.name}", unit="step", leave=False)
+        it = tqdm(it, desc=f"recording {path.name}", unit="step", leave=False, mininterval=2.0)
     for t in it:
         actions, state = act({"image": obs.images, "features": obs.features}, state, episode_start)
         episode_start[:] = False

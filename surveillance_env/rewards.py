@@ -78,6 +78,11 @@ class RewardMaps:
     cell (0 on active cells; the map diagonal when no cell is active).
     ``inactive_count[row, col]``: inactive cells of the map within r0 of it
     (cells off the map do not count).
+
+    Both live in one (2, H, W) array, :attr:`stacked`, which the compiled step
+    reads. :meth:`reset` computes them from scratch; :meth:`update` recomputes
+    the distance map (an exact two-pass transform) and changes the counts only
+    around the cells that changed since the last call.
     """
 
     def __init__(self, shape: tuple[int, int], cell_size_m: float, params: RewardParams) -> None:
@@ -85,16 +90,23 @@ class RewardMaps:
         self.cell_size_m = cell_size_m
         self.params = params
         r = int(math.floor(params.inactive_radius_cells))
-        self._r = r
         offs = disk_offsets(params.inactive_radius_cells)
-        # half-width of the disk on each row offset dy, for row-prefix-sum counting
         self._half_widths = np.array(
             [offs[offs[:, 0] == dy, 1].max() for dy in range(-r, r + 1)], dtype=np.int64
         )
         self.diagonal_m = math.hypot(shape[0], shape[1]) * cell_size_m
         self._on_map = self._disk_sum(np.ones(shape, dtype=np.uint8))
-        self.distance_m = np.full(shape, self.diagonal_m)
-        self.inactive_count = self._on_map.astype(np.float64)
+        self.stacked = np.empty((2, *shape))
+        self._previous = np.zeros(shape, dtype=np.uint8)
+        self.reset(np.zeros(shape, dtype=bool))
+
+    @property
+    def distance_m(self) -> np.ndarray:
+        return self.stacked[0]
+
+    @property
+    def inactive_count(self) -> np.ndarray:
+        return self.stacked[1]
 
     def _disk_sum(self, values: np.ndarray) -> np.ndarray:
         """Sum of ``values`` over the disk around every cell, zero outside the map."""
@@ -102,16 +114,26 @@ class RewardMaps:
         _kernels.disk_sum(values, self._half_widths, out)
         return out
 
-    def update(self, active: np.ndarray) -> None:
-        """Recompute both maps for a new boolean ``active`` map."""
-        act = active.view(np.uint8)
-        if active.any():
-            dist = np.empty(self.shape)
-            _kernels.distance_to_active(act, self.cell_size_m, dist)
-            self.distance_m = dist
+    def _update_distance(self, act: np.ndarray) -> None:
+        if act.any():
+            _kernels.distance_to_active(act, self.cell_size_m, self.stacked[0])
         else:
-            self.distance_m = np.full(self.shape, self.diagonal_m)
-        self.inactive_count = (self._on_map - self._disk_sum(act)).astype(np.float64)
+            self.stacked[0].fill(self.diagonal_m)
+
+    def reset(self, active: np.ndarray) -> None:
+        """Compute both maps from scratch for the boolean map ``active``."""
+        act = np.ascontiguousarray(active).view(np.uint8)
+        self._update_distance(act)
+        self.stacked[1] = self._on_map - self._disk_sum(act)
+        self._previous = act.copy()
+
+    def update(self, active: np.ndarray) -> None:
+        """Bring both maps up to date with a new boolean map ``active``."""
+        act = np.ascontiguousarray(active).view(np.uint8)
+        self._update_distance(act)
+        # inactive count = on-map count - active count: subtract the change of active cells
+        _kernels.disk_update_inactive(self._previous, act, self._half_widths, self.stacked[1])
+        self._previous = act.copy()
 
 
 def reward_terms_reference(

@@ -52,19 +52,50 @@ class World:
         p = self.aircraft.params
         self._turn_coef = p.gravity_mps2 / p.speed_mps * p.dt_s
         self._step_len = p.speed_mps * p.dt_s
-        self.positions = np.zeros((self.n_drones, 2))
-        self.headings = np.zeros(self.n_drones)
-        self.banks = np.zeros(self.n_drones)
+        # one (N, 4) array (x, y, heading, bank): what the compiled step reads and writes
+        self.state = np.zeros((self.n_drones, 4))
+        self.consts = np.zeros(_kernels.N_CONSTS)
+        c = self.consts
+        c[_kernels.C_BANK_STEP] = self.aircraft.bank_step_rad
+        c[_kernels.C_MAX_BANK] = self.aircraft.max_bank_rad
+        c[_kernels.C_TURN_COEF] = self._turn_coef
+        c[_kernels.C_STEP_LEN] = self._step_len
+        c[_kernels.C_WORLD_SIZE] = self.size_m
+        c[_kernels.C_CLAMP] = float(p.camera_clamp_to_edge)
+        c[_kernels.C_FEATURE_RANGE] = p.feature_range_m
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.state[:, :2]
+
+    @positions.setter
+    def positions(self, value: np.ndarray) -> None:
+        self.state[:, :2] = value
+
+    @property
+    def headings(self) -> np.ndarray:
+        return self.state[:, 2]
+
+    @headings.setter
+    def headings(self, value: np.ndarray) -> None:
+        self.state[:, 2] = value
+
+    @property
+    def banks(self) -> np.ndarray:
+        return self.state[:, 3]
+
+    @banks.setter
+    def banks(self, value: np.ndarray) -> None:
+        self.state[:, 3] = value
 
     def reset_drones(self, rng: np.random.Generator) -> None:
         """Uniform start positions in the start square, uniform headings, wings level."""
         p = self.aircraft.params
         self.positions = rng.uniform(p.start_low_m, p.start_high_m, size=(self.n_drones, 2))
         self.headings = rng.uniform(0.0, 2.0 * math.pi, size=self.n_drones)
-        self.banks = np.zeros(self.n_drones)
+        self.banks = 0.0
 
-    def advance(self, actions: np.ndarray) -> None:
-        """Move every drone one decision step; ``actions`` is an int array of 0/1 per drone."""
+    def _actions(self, actions: np.ndarray) -> np.ndarray:
         actions = np.asarray(actions)
         if actions.shape != (self.n_drones,):
             raise ValueError(f"expected {self.n_drones} actions, got shape {actions.shape}")
@@ -72,11 +103,12 @@ class World:
             if not np.all(np.isin(actions, (0, 1))):
                 raise ValueError(f"actions must be 0 or 1, got {actions.tolist()}")
             actions = actions.astype(np.int64)
-        bad = _kernels.advance(
-            self.positions, self.headings, self.banks, actions,
-            self.aircraft.bank_step_rad, self.aircraft.max_bank_rad,
-            self._turn_coef, self._step_len, self.size_m,
-        )
+        return actions
+
+    def advance(self, actions: np.ndarray) -> None:
+        """Move every drone one decision step; ``actions`` is an int array of 0/1 per drone."""
+        actions = self._actions(actions)
+        bad = _kernels.advance(self.state, actions, self.consts)
         if bad >= 0:
             raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
 
@@ -128,12 +160,17 @@ class ActiveCellWorld(World):
         self.steps = 0
         self.n_updates = 0  # cell updates since reset, spin-up excluded
         ac = self.aircraft
-        self._az_cos = np.cos(ac.azimuths_rad)
-        self._az_sin = np.sin(ac.azimuths_rad)
-        self._lambdas = self.reward_params.lambdas
+        self._azimuths = np.stack([np.cos(ac.azimuths_rad), np.sin(ac.azimuths_rad)])
+        rp = self.reward_params
+        c = self.consts
+        c[_kernels.C_CELL_SIZE] = self.cell_size_m
+        c[_kernels.C_LAMBDA : _kernels.C_LAMBDA + 4] = rp.lambdas
+        c[_kernels.C_DIST_SCALE] = rp.distance_scale_m
+        c[_kernels.C_DISK_AREA] = rp.disk_area_cells
+        c[_kernels.C_PROX_SCALE] = rp.proximity_scale_m
         self._cells_rng = np.random.default_rng()
-        n_feat = 1 + 4 * (self.n_drones - 1)
-        self.feature_size = n_feat
+        self.feature_size = 1 + 4 * (self.n_drones - 1)
+        self._obs_shapes = ((self.n_drones, *ac.image_shape), (self.n_drones, self.feature_size), (self.n_drones, 4))
 
     # -- to be provided by tasks -------------------------------------------------------------
     def reset_cells(self, rng: np.random.Generator) -> None:
@@ -152,19 +189,34 @@ class ActiveCellWorld(World):
         self.steps = 0
         self.n_updates = 0
         self.reset_cells(cells_rng)
-        self.maps.update(self.active)
+        self.maps.reset(self.active)
         self.reset_drones(drones_rng)
         return self.observe()
 
     def step(self, actions: np.ndarray) -> SwarmObservation:
         """Advance the drones, update the cells when due, then observe."""
-        self.advance(actions)
-        self.steps += 1
-        if self.steps % self.update_every == 0:
+        if (self.steps + 1) % self.update_every == 0:
+            self.advance(actions)
+            self.steps += 1
             self.update_cells()
             self.n_updates += 1
             self.maps.update(self.active)
-        return self.observe()
+            return self.observe()
+        # the common case: one compiled call moves and observes the swarm
+        if type(actions) is not np.ndarray or actions.dtype.kind not in "iub" or actions.shape != (self.n_drones,):
+            actions = self._actions(actions)
+        s_img, s_feat, s_terms = self._obs_shapes
+        images = np.empty(s_img, dtype=np.uint8)
+        features = np.empty(s_feat, dtype=np.float32)
+        terms = np.empty(s_terms)
+        bad = _kernels.step(
+            self.state, actions, self.consts, self.active.view(np.uint8), self.aircraft.ranges_m,
+            self._azimuths, self.maps.stacked, images, features, terms,
+        )
+        if bad >= 0:
+            raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
+        self.steps += 1
+        return SwarmObservation(images, features, terms)
 
     @property
     def truncated(self) -> bool:
@@ -173,19 +225,13 @@ class ActiveCellWorld(World):
 
     def observe(self) -> SwarmObservation:
         """Images, features and reward terms of every drone in the current state."""
-        n = self.n_drones
-        ac = self.aircraft
-        images = np.empty((n, *ac.image_shape), dtype=np.uint8)
-        features = np.empty((n, self.feature_size), dtype=np.float32)
-        terms = np.empty((n, 4))
-        rp = self.reward_params
+        s_img, s_feat, s_terms = self._obs_shapes
+        images = np.empty(s_img, dtype=np.uint8)
+        features = np.empty(s_feat, dtype=np.float32)
+        terms = np.empty(s_terms)
         _kernels.observe(
-            self.positions, self.headings, self.banks, self.active.view(np.uint8),
-            ac.ranges_m, self._az_cos, self._az_sin, self.cell_size_m,
-            ac.params.camera_clamp_to_edge, ac.max_bank_rad, ac.params.feature_range_m,
-            self.maps.distance_m, self.maps.inactive_count, self._lambdas,
-            rp.distance_scale_m, rp.disk_area_cells, rp.proximity_scale_m,
-            images, features, terms,
+            self.state, self.consts, self.active.view(np.uint8), self.aircraft.ranges_m,
+            self._azimuths, self.maps.stacked, images, features, terms,
         )
         return SwarmObservation(images, features, terms)
 
