@@ -53,8 +53,8 @@ def frame(env, dpi: int = 80, size_in: float = 5.0) -> np.ndarray:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     fig = Figure(figsize=(size_in, size_in), dpi=dpi)
     canvas = FigureCanvasAgg(fig)

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from stable_baselines3.common.env_checker import check_env  # noqa: F401  (API users know)
 from stable_baselines3.common.vec_env import VecEnv
 
 from surveillance_env import SurveillanceEnv, SwarmVecEnv
@@ -22,7 +21,7 @@ def test_matches_the_parallel_env_drone_by_drone():
     envs = [SurveillanceEnv("wildfire", 2, reward_scheme="team", episode_steps=50) for _ in range(2)]
     ref = [e.reset(seed=40 + 2 * i)[0] for i, e in enumerate(envs)]
     rng = np.random.default_rng(0)
-    for t in range(20):
+    for _t in range(20):
         for e in range(2):
             for i in range(2):
                 k = 2 * e + i
@@ -38,12 +37,12 @@ def test_matches_the_parallel_env_drone_by_drone():
 def test_time_limit_truncation_and_terminal_observation():
     venv = SwarmVecEnv("wildfire", n_envs=2, n_drones=2, episode_steps=30, seed=1)
     venv.reset()
-    terms_sum = np.zeros(4)
+    returns = np.zeros(4)
     for t in range(30):
         obs, rew, dones, infos = venv.step(np.ones(4, dtype=int))
+        returns += rew
         if t < 29:
             assert not dones.any()
-            terms_sum_last = None  # noqa: F841
     assert dones.all()
     for k, info in enumerate(infos):
         assert info["TimeLimit.truncated"] is True
@@ -51,11 +50,13 @@ def test_time_limit_truncation_and_terminal_observation():
         assert term["image"].shape == (1, 30, 40) and term["features"].shape == (5,)
         ep = info["episode"]
         assert ep["l"] == 30
+        assert ep["r"] == pytest.approx(returns[k], rel=1e-5)
         assert ep["metric"] == pytest.approx(sum(infos[2 * (k // 2) + i]["episode"]["terms"].sum() for i in range(2)))
     # the returned observation is the first of the next episode, not the terminal one
     world = venv.envs[0].world
     assert world.steps == 0
-    assert terms_sum.shape == (4,)
+    first = venv.envs[0].world.observe()
+    np.testing.assert_array_equal(obs["features"][:2], first.features)
 
 
 def test_seeding_is_reproducible_and_auto_reset_continues_the_stream():
@@ -64,7 +65,7 @@ def test_seeding_is_reproducible_and_auto_reset_continues_the_stream():
         venv.seed(seed)
         o = venv.reset()
         trace = [o["features"].copy()]
-        for t in range(45):  # two auto-resets
+        for _t in range(45):  # two auto-resets
             o, r, d, _ = venv.step(np.arange(4) % 2)
             trace.append(o["features"].copy())
             trace.append(r.copy())
