@@ -16,7 +16,7 @@ Two networks are offered (``net=``):
 ``"compact"``
     A cheap stand-in for 2-CPU runs: 3 x [conv 3x3 stride 2, ReLU] with 16, 32,
     32 channels, flatten, FC 64; features 2 x FC 64; head FC 64, FC 64.
-    About 64 k parameters for N = 2 and ~25x fewer multiply-adds per sample.
+    72,162 parameters for N = 2 and ~23x fewer multiply-adds per sample.
 
 Images are fed as they are (a 1 in the image is 1.0 at the network input):
 SB3 would divide ``uint8`` image spaces by 255, so the policies here always set
@@ -133,7 +133,9 @@ _BRANCHES = {
 
 def _check_observation_space(observation_space: spaces.Space) -> tuple[spaces.Box, spaces.Box]:
     if not isinstance(observation_space, spaces.Dict):
-        raise ValueError(f"expected a Dict observation space with {IMAGE_KEY!r} and {FEATURES_KEY!r}, got {observation_space}")
+        raise ValueError(
+            f"expected a Dict observation space with {IMAGE_KEY!r} and {FEATURES_KEY!r}, got {observation_space}"
+        )
     missing = {IMAGE_KEY, FEATURES_KEY} - set(observation_space.spaces)
     if missing:
         raise ValueError(f"observation space lacks key(s) {sorted(missing)}: {observation_space}")
@@ -255,7 +257,11 @@ class SwarmDQNPolicy(DQNPolicy):
         for key in ("features_extractor_class", "normalize_images"):
             if key in kwargs:
                 raise ValueError(f"SwarmDQNPolicy fixes {key}; choose the network with net= instead")
-        extractor_kwargs = {"net": net, "channels_last": precision == "bf16", **(kwargs.pop("features_extractor_kwargs", None) or {})}
+        extractor_kwargs = {
+            "net": net,
+            "channels_last": precision == "bf16",
+            **(kwargs.pop("features_extractor_kwargs", None) or {}),
+        }
         super().__init__(
             observation_space,
             action_space,

@@ -2,35 +2,47 @@
 
 :class:`NumbaOverlandFlow` runs the numerical scheme of
 ``landlab.components.OverlandFlow`` (Landlab 2.11,
-``generate_overland_flow_deAlmeida.py``) on the same grid fields, as a few
-numba loops instead of a sequence of array calls. It exists for speed: one
-10 s update of a 100 x 100 dam break takes ~10 ms with Landlab here and about
-a tenth of that with this module (see ``benchmarks/``).
+``generate_overland_flow_deAlmeida.py`` and its Cython kernels) on the same
+grid fields, as a few numba loops instead of a chain of array calls. It exists
+for speed (~4x here: ~1.1 ms instead of ~4.5 ms per 10 s update of the flood
+task's 100 x 100 grid): it skips the Python overhead of about ten kernel calls
+per internal step, its loops over links and nodes vectorise, and the costly
+cube root is only taken where a link's flow depth has changed.
 
 The scheme, per internal time step (Bates et al. 2010; de Almeida et al. 2012):
 
-1. dt = alpha * min(dx, dy) / sqrt(g * h_max), h_max over the nodes touching an
-   active link, cut so the steps end exactly at the requested duration;
-2. at active links, the flow depth h_l = max(h + z at both ends) - max(z at both
-   ends), then at least h_init; the water-surface gradient S; links with h_l <= 0
+1. dt = alpha * min(dx, dy) / sqrt(g * h_max), h_max over the nodes that touch an
+   active link, shortened so that the steps end exactly at the requested duration;
+2. at active links, the flow depth h_l = max(h + z of both ends) - max(z of both
+   ends), at least h_init, and the water-surface gradient S; links with h_l <= 0
    get q = 0;
-3. q_mean = theta q + (1 - theta) / 2 (q_left + q_right) over the parallel links
-   upstream and downstream (one of them if the other is missing or inactive);
+3. q_mean = theta q + (1 - theta) / 2 (q_low + q_high) from the parallel links
+   upstream and downstream (theta q + (1 - theta) q_other if only one of them
+   exists and is not inactive, q itself if none);
 4. q = (q_mean - g dt h_l S) / (1 + g dt n^2 |q| / h_l^(7/3)) where h_l > 1e-6 m
-   (0 where 0 < h_l <= 1e-6 m);
-5. with ``steep_slopes``: |q| <= sqrt(g) h_l^(3/2) (Froude 1) and
-   |q| <= 0.8 * h_l dx / (4 dt) (a Courant-type limit);
-6. h += -div(q) dt at core nodes, then, with ``steep_slopes``, depths below
-   h_init are set to h_init / 1000 everywhere.
+   (0 where 0 < h_l <= 1e-6 m), with the |q| of the previous step;
+5. with ``steep_slopes``: |q| <= sqrt(g) h_l^(3/2) (Froude number 1), then
+   |q| <= 0.8 h_l dx / (4 dt) (a Courant-type limit);
+6. h += -div(q) dt at core nodes; with ``steep_slopes``, depths below h_init are
+   then set to h_init / 1000 at every node.
 
-Every floating-point operation is done in the same order as in Landlab's
-Cython kernels, without fast-math or fused multiply-adds, and the cube root
-is libm's ``cbrt`` as in Landlab, so on the same machine the two give the
-same depths bit for bit (``tests/test_flood.py`` checks it over a real dam
-break). Two choices differ from Landlab and do not change results: the link
-and node topology (active links, parallel links, core nodes) is read from the
-grid once, at construction, so boundary conditions changed afterwards are not
-seen (make a new solver instead); and ``rainfall_intensity`` must be a scalar.
+Every floating-point operation is done in the order of Landlab's Cython
+kernels, without fast-math or fused multiply-adds, and the cube root is libm's
+``cbrt`` as in Landlab, so on one machine the two give the same depths and
+discharges bit for bit (``tests/test_flood.py`` checks it over a dam break on
+an eroded terrain). Differences from Landlab's code, none of which changes a
+result:
+
+- the link and node topology (active links, parallel links, core nodes) is read
+  from the grid once, at construction; boundary conditions changed afterwards
+  are not seen (build a new solver instead);
+- ``rainfall_intensity`` must be a scalar, and the grid a ``RasterModelGrid``;
+- NaN or infinite depths are not supported (Landlab would take one step of NaN
+  length; this module stops as if there were no water).
+
+The thin film h_init that the constructor adds everywhere keeps flowing
+downhill in this scheme, so no node is ever provably idle: every link is
+computed at every step, and the saving comes from compiled, vectorised loops.
 """
 
 from __future__ import annotations
@@ -41,12 +53,97 @@ from numba import njit
 
 _INACTIVE_LINK = 4  # landlab.grid.linkstatus.LinkStatus.INACTIVE
 _ACTIVE_LINK = 0  # LinkStatus.ACTIVE
-_H_MIN = 1e-6  # m: below this link depth Landlab sets the discharge to 0
+_H_MIN = 1e-6  # m: at or below this link depth Landlab sets the discharge to 0
 _FROUDE = 1.0
 _COURANT_SAFETY = 0.8
 
+# bits of the per-link parallel-link code
+_LOW = 1  # the parallel link before it (to the left / below) counts in q_mean
+_HIGH = 2  # the one after it (to the right / above) counts
 
-@njit(cache=True)
+# error_model="numpy": IEEE division (no zero-division checks, which would block SIMD)
+_jit = njit(cache=True, error_model="numpy")
+
+
+@_jit
+def _link_depth_and_slope(z_t, z_h, h_t, h_h, length, active, h_link, slope, q, h_init):
+    """Steps 2 on one contiguous run of links (all arrays aligned on the run)."""
+    for c in range(z_t.size):
+        w_t = h_t[c] + z_t[c]
+        w_h = h_h[c] + z_h[c]
+        hl = max(w_t, w_h) - max(z_t[c], z_h[c])
+        hl = h_init if hl < h_init else hl
+        s = (w_h - w_t) / length[c]
+        if active[c]:
+            h_link[c] = hl
+            slope[c] = s
+            if hl <= 0.0:
+                q[c] = 0.0
+
+
+@_jit
+def _link_powers(links, h_link, h_key, h73, h_init, h73_init):
+    """h_l^(7/3) at the active links, recomputed only where h_l changed."""
+    for k in range(links.size):
+        link = links[k]
+        hl = h_link[link]
+        if hl != h_key[link]:
+            h_key[link] = hl
+            h73[link] = h73_init if hl == h_init else hl * hl * np.cbrt(hl)
+
+
+@_jit
+def _link_discharge(
+    q, q_self, q_low, q_high, parallel, h_link, slope, h73, mannings, active,
+    theta, one_minus_theta, g_dt, dx_over_dt, froude_factor, steep_slopes,
+):
+    """Steps 3-5 on one contiguous run of links; ``q_*`` hold the previous step's discharge."""
+    for c in range(q.size):
+        q_old = q_self[c]
+        code = parallel[c]
+        if code == _LOW | _HIGH:
+            q_mean = theta * q_old + one_minus_theta * ((0.0 + q_low[c]) + q_high[c]) * 0.5
+        elif code == _LOW:
+            q_mean = theta * q_old + one_minus_theta * (0.0 + q_low[c])
+        elif code == _HIGH:
+            q_mean = theta * q_old + one_minus_theta * (0.0 + q_high[c])
+        else:
+            q_mean = q_old
+        hl = h_link[c]
+        n = mannings[c]
+        q_new = (q_mean - g_dt * hl * slope[c]) / (1.0 + g_dt * n * n * abs(q_old) / h73[c])
+        if not hl > _H_MIN:
+            q_new = 0.0 if hl > 0.0 else q_old
+        if steep_slopes:
+            # copysign(fmin(|q|, limit), q), fmin keeping the number when the limit is NaN
+            limit = froude_factor * hl * np.sqrt(hl)
+            a = abs(q_new)
+            q_new = np.copysign(a if (limit != limit or a < limit) else limit, q_new)
+            limit = 0.25 * hl * dx_over_dt * _COURANT_SAFETY
+            a = abs(q_new)
+            q_new = np.copysign(a if (limit != limit or a < limit) else limit, q_new)
+        if active[c]:
+            q[c] = q_new
+
+
+@_jit
+def _node_depths(h, q_right, q_left, q_up, q_down, core, dx, dy, inv_area, rainfall, dt):
+    """Step 6 (without the floor) on one run of interior nodes of a row."""
+    for c in range(h.size):
+        div = (dy * (q_right[c] - q_left[c]) + dx * (q_up[c] - q_down[c])) * inv_area
+        new = h[c] + (rainfall - div) * dt
+        if core[c]:
+            h[c] = new
+
+
+@_jit
+def _floor_depths(h, h_init, h_floor):
+    for k in range(h.size):
+        if h[k] < h_init:
+            h[k] = h_floor
+
+
+@_jit
 def _max_depth(h, active_nodes):
     h_max = -np.inf
     for k in range(active_nodes.size):
@@ -56,33 +153,28 @@ def _max_depth(h, active_nodes):
     return h_max
 
 
-@njit(cache=True)
-def _clamp(q, threshold):
-    # copysign(fmin(|q|, threshold), q), with fmin's NaN rule (the other operand wins)
-    a = abs(q)
-    if threshold != threshold or a < threshold:
-        m = a
-    else:
-        m = threshold
-    return np.copysign(m, q)
-
-
-@njit(cache=True)
+@_jit
 def _run(
-    duration, z, h, q, h_link, slope, q_mean, links, tail, head, left, right,
-    n_parallel, length, mannings, is_core, active_nodes, n_rows, n_cols, dx, dy,
-    h_init, alpha, g, theta, rainfall, steep_slopes,
+    duration, z, h, q, q_pad, h_link, slope, h_key, h73, links, active_link, parallel,
+    length, mannings, core, active_nodes, n_rows, n_cols, dx, dy, h_init, alpha, g,
+    theta, rainfall, steep_slopes,
 ):
-    """Advance the flow by ``duration`` s in place; returns (elapsed s, internal steps)."""
-    n_links = links.size
+    """Advance the flow by ``duration`` s in place; returns (elapsed s, internal steps).
+
+    Links are numbered as in Landlab's raster: each row of nodes has its
+    n_cols - 1 horizontal links, then (below the top row) the n_cols vertical
+    links to the row above. ``q_pad`` is q with one row of links of padding on
+    each side, so that the parallel links of every link can be read without
+    bounds tests (the codes in ``parallel`` say which of them count).
+    """
+    nc = n_cols
+    per_row = 2 * nc - 1
+    n_links = q.size
     one_minus_theta = 1.0 - theta
     froude_factor = _FROUDE * np.sqrt(g)
     h_floor = h_init * 10.0**-3
     inv_area = 1.0 / (dx * dy)
-    links_per_row = 2 * n_cols - 1
-    # h_l^(7/3) and sqrt(h_l) at the common floor depth h_l = h_init, computed as below
     h73_init = h_init * h_init * np.cbrt(h_init)
-    sqrt_init = np.sqrt(h_init)
     n_steps = 0
     elapsed = 0.0
     while elapsed < duration:
@@ -97,121 +189,93 @@ def _run(
         elapsed += dt
         n_steps += 1
 
-        # flow depth and water-surface gradient at active links; dry links carry nothing
-        for k in range(n_links):
-            link = links[k]
-            t = tail[link]
-            hd = head[link]
-            w_t = h[t] + z[t]
-            w_h = h[hd] + z[hd]
-            hl = max(w_t, w_h) - max(z[t], z[hd])
-            if hl < h_init:
-                hl = h_init
-            h_link[link] = hl
-            slope[link] = (w_h - w_t) / length[link]
-            if hl <= 0.0:
-                q[link] = 0.0
+        for r in range(n_rows):
+            a = r * nc
+            f = r * per_row
+            m = nc - 1
+            _link_depth_and_slope(
+                z[a:a + m], z[a + 1:a + nc], h[a:a + m], h[a + 1:a + nc], length[f:f + m],
+                active_link[f:f + m], h_link[f:f + m], slope[f:f + m], q[f:f + m], h_init,
+            )
+            if r < n_rows - 1:
+                f += m
+                _link_depth_and_slope(
+                    z[a:a + nc], z[a + nc:a + 2 * nc], h[a:a + nc], h[a + nc:a + 2 * nc],
+                    length[f:f + nc], active_link[f:f + nc], h_link[f:f + nc], slope[f:f + nc],
+                    q[f:f + nc], h_init,
+                )
+        _link_powers(links, h_link, h_key, h73, h_init, h73_init)
 
-        # theta-weighted mean with the parallel links, from the discharge of the last step
-        for k in range(n_links):
-            link = links[k]
-            n_par = n_parallel[link]
-            if n_par == 2:
-                total = q[left[link]] + q[right[link]]
-                q_mean[link] = theta * q[link] + one_minus_theta * total * 0.5
-            elif n_par == 1:
-                total = q[left[link]] if left[link] >= 0 else q[right[link]]
-                q_mean[link] = theta * q[link] + one_minus_theta * total
-            else:
-                q_mean[link] = q[link]
-
+        q_pad[per_row:per_row + n_links] = q
         g_dt = g * dt
         dx_over_dt = dx / dt
-        for k in range(n_links):
-            link = links[k]
-            hl = h_link[link]
-            if hl > _H_MIN:
-                n = mannings[link]
-                if hl == h_init:
-                    h73 = h73_init
-                else:
-                    h73 = hl * hl * np.cbrt(hl)
-                numerator = q_mean[link] - g_dt * hl * slope[link]
-                denominator = 1.0 + g_dt * n * n * abs(q[link]) / h73
-                ql = numerator / denominator
-            elif hl > 0.0:
-                ql = 0.0
-            else:
-                ql = q[link]
-            if steep_slopes:
-                sq = sqrt_init if hl == h_init else np.sqrt(hl)
-                ql = _clamp(ql, froude_factor * hl * sq)
-                ql = _clamp(ql, 0.25 * hl * dx_over_dt * _COURANT_SAFETY)
-            q[link] = ql
+        for r in range(n_rows):
+            f = r * per_row
+            m = nc - 1
+            p = per_row + f
+            _link_discharge(
+                q[f:f + m], q_pad[p:p + m], q_pad[p - 1:p - 1 + m], q_pad[p + 1:p + 1 + m],
+                parallel[f:f + m], h_link[f:f + m], slope[f:f + m], h73[f:f + m],
+                mannings[f:f + m], active_link[f:f + m], theta, one_minus_theta, g_dt,
+                dx_over_dt, froude_factor, steep_slopes,
+            )
+            if r < n_rows - 1:
+                f += m
+                p += m
+                _link_discharge(
+                    q[f:f + nc], q_pad[p:p + nc], q_pad[p - per_row:p - per_row + nc],
+                    q_pad[p + per_row:p + per_row + nc], parallel[f:f + nc], h_link[f:f + nc],
+                    slope[f:f + nc], h73[f:f + nc], mannings[f:f + nc], active_link[f:f + nc],
+                    theta, one_minus_theta, g_dt, dx_over_dt, froude_factor, steep_slopes,
+                )
 
-        # flux divergence at interior nodes, applied at core nodes
-        for row in range(1, n_rows - 1):
-            node = row * n_cols
-            link = row * links_per_row
-            for col in range(1, n_cols - 1):
-                if is_core[node + col]:
-                    div = (
-                        dy * (q[link + 1] - q[link]) + dx * (q[link + n_cols] - q[link - n_cols + 1])
-                    ) * inv_area
-                    dhdt = rainfall - div
-                    h[node + col] = h[node + col] + dhdt * dt
-                link += 1
+        for r in range(1, n_rows - 1):
+            # node (r, c): links right f + c, left f + c - 1, up f + nc - 1 + c, down f - nc + c
+            a = r * nc + 1
+            f = r * per_row
+            m = nc - 2
+            _node_depths(
+                h[a:a + m], q[f + 1:f + 1 + m], q[f:f + m], q[f + nc:f + nc + m],
+                q[f - nc + 1:f - nc + 1 + m], core[a:a + m], dx, dy, inv_area, rainfall, dt,
+            )
         if steep_slopes:
-            for node in range(h.size):
-                if h[node] < h_init:
-                    h[node] = h_floor
+            _floor_depths(h, h_init, h_floor)
     return elapsed, n_steps
-
-
-@njit(cache=True)
-def _count_parallel(links, left, right, status, out):
-    for k in range(links.size):
-        link = links[k]
-        count = 0
-        if left[link] != -1 and status[left[link]] != _INACTIVE_LINK:
-            count += 1
-        else:
-            left[link] = -1
-        if right[link] != -1 and status[right[link]] != _INACTIVE_LINK:
-            count += 1
-        else:
-            right[link] = -1
-        out[link] = count
 
 
 class NumbaOverlandFlow:
     """Compiled drop-in for ``landlab.components.OverlandFlow`` on a raster grid.
 
-    Same constructor and ``run_one_step(dt)`` as Landlab's component; it reads
-    ``topographic__elevation`` and updates ``surface_water__depth`` (m, at nodes),
-    ``surface_water__discharge`` (m^2/s per unit width, at links) and
-    ``water_surface__gradient`` (at links) in place. As Landlab's constructor, it
-    adds ``h_init`` to the depth field and zeroes the discharge. See the module
-    docstring for the scheme and for the two ways it differs from Landlab's code
-    (neither changes the results).
+    Same constructor arguments and ``run_one_step(dt)`` as Landlab's component,
+    same results (see the module docstring). It reads ``topographic__elevation``
+    (m, at nodes) and updates in place ``surface_water__depth`` (m, at nodes),
+    ``surface_water__discharge`` (m^2/s, discharge per unit width, at links) and
+    ``water_surface__gradient`` (at links). As Landlab's constructor does, it adds
+    ``h_init`` to the depth field and zeroes the discharge and gradient.
 
     Parameters
     ----------
     grid : landlab.RasterModelGrid
     h_init : float
-        Thin film added to every node, m; the floor of the link depth (1e-5).
+        Thin film added to every node and floor of the link depth, m (1e-5).
     alpha : float
         Time-step coefficient (0.7).
     mannings_n : float or array of float
-        Manning's roughness, s / m^(1/3), scalar or one per link (0.03).
+        Manning's roughness, s / m^(1/3), one value or one per link (0.03).
     g : float
-        Gravity, m/s^2 (scipy.constants.g, as Landlab).
+        Gravity, m/s^2 (``scipy.constants.g``, as Landlab).
     theta : float
         Weight of a link's own discharge in the mean with its parallel links (0.8).
     rainfall_intensity : float
         Rain, m/s (0).
     steep_slopes : bool
-        Limit discharge by Froude and Courant numbers and floor the depths (False).
+        Limit the discharge by the Froude and Courant numbers and floor the depths
+        (False, as Landlab; the flood task needs True).
+
+    Attributes
+    ----------
+    n_internal_steps : int
+        Internal (adaptive) time steps taken since construction.
     """
 
     def __init__(
@@ -228,7 +292,7 @@ class NumbaOverlandFlow:
         from landlab import RasterModelGrid
 
         if not isinstance(grid, RasterModelGrid):
-            raise TypeError("NumbaOverlandFlow needs a RasterModelGrid")
+            raise TypeError(f"NumbaOverlandFlow needs a RasterModelGrid, got {type(grid).__name__}")
         if not h_init >= 0:
             raise ValueError(f"h_init must be >= 0, got {h_init!r}")
         if not alpha > 0:
@@ -239,8 +303,9 @@ class NumbaOverlandFlow:
             raise ValueError(f"theta must be in [0, 1], got {theta!r}")
         if np.ndim(rainfall_intensity) != 0 or not rainfall_intensity >= 0:
             raise ValueError(f"rainfall_intensity must be a scalar >= 0, got {rainfall_intensity!r}")
-        mannings = np.ascontiguousarray(
-            np.broadcast_to(np.asarray(mannings_n, dtype=float), grid.number_of_links)
+        n_links = grid.number_of_links
+        self._mannings = np.ascontiguousarray(
+            np.broadcast_to(np.asarray(mannings_n, dtype=np.float64), n_links)
         )
         for name in ("surface_water__discharge", "water_surface__gradient"):
             if not grid.has_field(name, at="link"):
@@ -252,32 +317,45 @@ class NumbaOverlandFlow:
         self._theta = float(theta)
         self._rainfall = float(rainfall_intensity)
         self._steep_slopes = bool(steep_slopes)
-        self._mannings = mannings
-
-        self._links = np.ascontiguousarray(grid.active_links, dtype=np.int64)
-        nodes_at_link = grid.nodes_at_link
-        self._tail = np.ascontiguousarray(nodes_at_link[:, 0], dtype=np.int64)
-        self._head = np.ascontiguousarray(nodes_at_link[:, 1], dtype=np.int64)
-        parallel = grid.parallel_links_at_link
-        self._left = np.ascontiguousarray(parallel[:, 0], dtype=np.int64)
-        self._right = np.ascontiguousarray(parallel[:, 1], dtype=np.int64)
-        self._n_parallel = np.zeros(grid.number_of_links, dtype=np.int64)
-        _count_parallel(
-            self._links, self._left, self._right,
-            np.ascontiguousarray(grid.status_at_link, dtype=np.uint8), self._n_parallel,
-        )
-        self._length = np.ascontiguousarray(grid.length_of_link, dtype=float)
-        self._is_core = np.zeros(grid.number_of_nodes, dtype=np.bool_)
-        self._is_core[grid.core_nodes] = True
-        active = np.any(grid.link_status_at_node == _ACTIVE_LINK, axis=1)
-        self._active_nodes = np.flatnonzero(active).astype(np.int64)
+        self._topology(grid)
 
         grid.at_link["surface_water__discharge"].fill(0.0)
         grid.at_node["surface_water__depth"] += self._h_init
         grid.at_link["water_surface__gradient"].fill(0.0)
-        self._h_links = np.full(grid.number_of_links, self._h_init)
-        self._q_mean = np.zeros(grid.number_of_links)
-        self.n_internal_steps = 0  # internal time steps taken so far (for diagnostics)
+        self._h_link = np.full(n_links, self._h_init)
+        self._h_key = np.full(n_links, np.nan)  # the h_l that _h73 was computed for
+        self._h73 = np.zeros(n_links)
+        self._q_pad = np.zeros(n_links + 2 * (2 * grid.shape[1] - 1))
+        self.n_internal_steps = 0
+
+    def _topology(self, grid) -> None:
+        n_links = grid.number_of_links
+        n_cols = grid.shape[1]
+        per_row = 2 * n_cols - 1
+        status = np.asarray(grid.status_at_link)
+        self._links = np.ascontiguousarray(grid.active_links, dtype=np.int64)
+        self._active_link = np.zeros(n_links, dtype=np.bool_)
+        self._active_link[self._links] = True
+
+        # which parallel links count in q_mean, checked against the raster numbering used by _run
+        link = np.arange(n_links)
+        horizontal = (link % per_row) < n_cols - 1
+        offset = np.where(horizontal, 1, per_row)
+        self._parallel = np.zeros(n_links, dtype=np.uint8)
+        for side, sign, bit in ((0, -1, _LOW), (1, 1, _HIGH)):
+            other = np.asarray(grid.parallel_links_at_link)[:, side]
+            exists = other != -1
+            if np.any(other[exists] != (link + sign * offset)[exists]):
+                raise ValueError("unexpected link numbering: not a Landlab raster grid?")
+            counts = exists & (status[np.where(exists, other, 0)] != _INACTIVE_LINK)
+            self._parallel[counts] |= bit
+        if not np.allclose(grid.length_of_link, np.where(horizontal, grid.dx, grid.dy)):
+            raise ValueError("unexpected link lengths: not a Landlab raster grid?")
+        self._length = np.ascontiguousarray(grid.length_of_link, dtype=np.float64)
+        self._core = np.zeros(grid.number_of_nodes, dtype=np.bool_)
+        self._core[grid.core_nodes] = True
+        touches_active = np.any(grid.link_status_at_node == _ACTIVE_LINK, axis=1)
+        self._active_nodes = np.flatnonzero(touches_active).astype(np.int64)
 
     @property
     def grid(self):
@@ -288,28 +366,34 @@ class NumbaOverlandFlow:
         """The depth of water at each node, m."""
         return self._grid.at_node["surface_water__depth"]
 
+    def calc_time_step(self) -> float:
+        """The stable time step alpha * min(dx, dy) / sqrt(g * h_max), s."""
+        h_max = _max_depth(self.h, self._active_nodes)
+        if self._active_nodes.size == 0 or not h_max > 0.0:
+            raise ValueError("no water on landscape, unable to determine time step")
+        return self._alpha * min(self._grid.dx, self._grid.dy) / np.sqrt(self._g * h_max)
+
     def run_one_step(self, dt: float | None = None) -> float:
-        """Advance the flow by ``dt`` s (one stable internal step if None); returns it."""
+        """Advance the flow by ``dt`` s (by one stable step if None); returns the time simulated."""
         grid = self._grid
         if dt is None:
-            h_max = _max_depth(self.h, self._active_nodes)
-            if self._active_nodes.size == 0 or not h_max > 0.0:
-                raise ValueError("no water on landscape and dt not provided, unable to determine time step")
-            dt = self._alpha * min(grid.dx, grid.dy) / np.sqrt(self._g * h_max)
-        h = grid.at_node["surface_water__depth"]
-        q = grid.at_link["surface_water__discharge"]
-        slope = grid.at_link["water_surface__gradient"]
-        z = grid.at_node["topographic__elevation"]
-        for name, a in (("surface_water__depth", h), ("surface_water__discharge", q),
-                        ("water_surface__gradient", slope), ("topographic__elevation", z)):
+            dt = self.calc_time_step()
+        fields = (
+            grid.at_node["topographic__elevation"],
+            grid.at_node["surface_water__depth"],
+            grid.at_link["surface_water__discharge"],
+            grid.at_link["water_surface__gradient"],
+        )
+        for a in fields:
             if a.dtype != np.float64 or not a.flags.c_contiguous:
-                raise TypeError(f"field {name} must be a contiguous float64 array")
+                raise TypeError("the flow fields must be contiguous float64 arrays")
+        z, h, q, slope = fields
         elapsed, n_steps = _run(
-            float(dt), z, h, q, self._h_links, slope, self._q_mean, self._links,
-            self._tail, self._head, self._left, self._right, self._n_parallel, self._length,
-            self._mannings, self._is_core, self._active_nodes, grid.shape[0], grid.shape[1],
-            float(grid.dx), float(grid.dy), self._h_init, self._alpha, self._g, self._theta,
-            self._rainfall, self._steep_slopes,
+            float(dt), z, h, q, self._q_pad, self._h_link, slope, self._h_key, self._h73,
+            self._links, self._active_link, self._parallel, self._length, self._mannings,
+            self._core, self._active_nodes, grid.shape[0], grid.shape[1], float(grid.dx),
+            float(grid.dy), self._h_init, self._alpha, self._g, self._theta, self._rainfall,
+            self._steep_slopes,
         )
         self.n_internal_steps += n_steps
         return elapsed

@@ -1,0 +1,218 @@
+"""Benchmarks of the DRQN: update cost on batches of traces, and onboard decision latency.
+
+Run ``python benchmarks/bench_drqn.py`` (``--help`` for options; a few minutes
+on 2 CPU cores). It prints Markdown tables and rewrites the section of
+``results/benchmarks.md`` between ``<!-- drqn:start -->`` and
+``<!-- drqn:end -->``, keeping the rest of the file.
+
+Measured:
+
+- **update**: one gradient step of :class:`algorithms.drqn.DRQN` on a batch of
+  ``batch // L`` traces of L steps (``--batch`` 2000 transitions as the
+  thesis's DQN: 250 traces of 8, or 100 of 20), sampled from an episode
+  buffer of real-shaped observations: online and target networks over the
+  L + 1 observations of each trace from a zero state, Double DQN targets,
+  masked Huber loss (second half of each trace), backward, clipping, Adam.
+  Trace sampling is included; environment stepping is not. Median of
+  ``--reps`` after one warm-up step.
+- **decision latency**: one drone's observation and LSTM state -> action,
+  through the exported ONNX graph (:class:`algorithms.export.OnboardPolicy`,
+  onnxruntime, one thread) and through ``DRQN.predict`` (PyTorch, one thread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import pathlib
+import statistics
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.logger import configure
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from anywhere
+    sys.path.insert(0, str(ROOT))
+
+import algorithms.export_drqn  # noqa: E402,F401  (registers the DRQN exporter)
+from algorithms.drqn import DRQN  # noqa: E402
+from algorithms.export import OnboardPolicy, export_onnx  # noqa: E402
+from algorithms.memory_env import CueMemorySwarmVecEnv  # noqa: E402
+from algorithms.policies import NET_NAMES, PRECISIONS, count_parameters  # noqa: E402
+from benchmarks._report import write_section  # noqa: E402
+from benchmarks.bench_algorithms import THESIS_UPDATES, Table, _machine, _sync, torch_threads  # noqa: E402
+
+SECTION = "drqn"  # markers <!-- drqn:start --> / <!-- drqn:end -->
+
+
+def filled_model(net: str, precision: str, trace_length: int, batch: int, device: str, n_drones: int = 2) -> DRQN:
+    """A DRQN on the real observation shapes whose buffer holds episodes of random observations.
+
+    Episodes of 500 steps (shorter than the real 5000, the same for sampling:
+    every trace lies inside one) on 4 streams, ``4 * batch`` transitions in all.
+    """
+    n_envs = 2
+    env = CueMemorySwarmVecEnv(n_envs=n_envs, n_drones=n_drones, episode_length=500, seed=0)
+    model = DRQN(
+        env,
+        net=net,
+        precision=precision,
+        device=device,
+        seed=0,
+        trace_length=trace_length,
+        buffer_size=4 * batch,
+        batch_size=batch,
+    )
+    model.set_logger(configure(folder=None, format_strings=[]))  # train() records to it
+    rng = np.random.default_rng(0)
+    space = env.observation_space
+    n = env.num_envs
+    steps = np.zeros(n, dtype=np.int64)
+    for _ in range(4 * batch // n):
+        obs = {
+            "image": (rng.random((n, *space["image"].shape)) < 0.2).astype(np.uint8),
+            "features": rng.uniform(-1, 1, (n, *space["features"].shape)).astype(np.float32),
+        }
+        done = steps == 499
+        infos = [{"TimeLimit.truncated": True} if d else {} for d in done]
+        model.replay_buffer.add(obs, obs, rng.integers(0, 2, n), rng.normal(size=n), done, infos)
+        steps = np.where(done, 0, steps + 1)
+    return model
+
+
+def bench_updates(args: argparse.Namespace) -> Table:
+    table = Table(
+        f"DRQN update, {args.batch} transitions per batch (device {args.device}, {th.get_num_threads()} torch threads)",
+        [
+            "net",
+            "params (N=2)",
+            "trace length L",
+            "traces",
+            "precision",
+            "s / update",
+            f"x {THESIS_UPDATES // 1000}k updates (h)",
+        ],
+    )
+    for net in args.nets:
+        for trace_length in args.trace_lengths:
+            for precision in args.precisions:
+                model = filled_model(net, precision, trace_length, args.batch, args.device)
+                n_traces = args.batch // trace_length
+                model.train(gradient_steps=1, batch_size=args.batch)  # warm-up (allocations, kernels)
+                slow = net == "thesis" and precision == "fp32"
+                reps = max(1, min(args.reps, args.slow_reps)) if slow else args.reps
+                times = []
+                for _ in range(reps):
+                    _sync(model.device)
+                    start = time.perf_counter()
+                    model.train(gradient_steps=1, batch_size=args.batch)
+                    _sync(model.device)
+                    times.append(time.perf_counter() - start)
+                seconds = statistics.median(times)
+                table.rows.append(
+                    [
+                        net,
+                        f"{count_parameters(model.q_net):,}",
+                        str(trace_length),
+                        str(n_traces),
+                        precision,
+                        f"{seconds:.3f}",
+                        f"{seconds * THESIS_UPDATES / 3600:.1f}",
+                    ]
+                )
+                print(
+                    f"  update {net:8s} L={trace_length:2d} {precision}: {seconds:.3f} s (median of {reps})", flush=True
+                )
+    table.notes.append(
+        "Each trace runs L + 1 observations through both networks (the last is the next observation of step L), "
+        "so a batch of 2000 transitions costs 2250 (L = 8) or 2100 (L = 20) network evaluations with gradient "
+        "and as many without; the loss covers the second half of each trace (1000 transitions). "
+        "bf16: autocast on the CNN and FC layers, channels-last convolutions; LSTM and output layer in fp32."
+    )
+    return table
+
+
+def bench_decision_latency(args: argparse.Namespace) -> Table:
+    table = Table(
+        "DRQN per-decision latency, one drone with its LSTM state, one CPU thread",
+        ["net", "ONNX Runtime (ms)", "PyTorch predict (ms)"],
+    )
+    rng = np.random.default_rng(1)
+    with tempfile.TemporaryDirectory() as tmp, torch_threads(1):
+        for net in args.nets:
+            env = CueMemorySwarmVecEnv(n_envs=1, n_drones=2, seed=0)
+            model = DRQN(env, net=net, device="cpu", seed=0, buffer_size=1000, batch_size=64)
+            policy = OnboardPolicy(export_onnx(model, pathlib.Path(tmp) / f"drqn_{net}.onnx"), num_threads=1)
+            image = (rng.random((1, 30, 40)) < 0.2).astype(np.uint8)
+            features = rng.uniform(-1, 1, 5).astype(np.float32)
+            obs = {"image": image[None], "features": features[None]}
+
+            def torch_decide(m: DRQN = model, o: dict = obs, carried: list = [None]) -> None:  # noqa: B006
+                # carried[0]: the LSTM state from the previous call, as onboard
+                _, carried[0] = m.predict(o, carried[0], deterministic=True)
+
+            deciders = {"onnx": lambda p=policy, i=image, f=features: p.act(i, f), "torch": torch_decide}
+            timings = {}
+            for name, decide in deciders.items():
+                for _ in range(20):
+                    decide()
+                samples = []
+                for _ in range(args.decisions):
+                    start = time.perf_counter()
+                    decide()
+                    samples.append(time.perf_counter() - start)
+                timings[name] = 1e3 * statistics.median(samples)
+            table.rows.append([net, f"{timings['onnx']:.3f}", f"{timings['torch']:.3f}"])
+            print(f"  latency {net:8s}: onnx {timings['onnx']:.3f} ms, torch {timings['torch']:.3f} ms", flush=True)
+    table.notes.append(
+        f"Median of {args.decisions} calls after 20 warm-up calls, the state carried from call to call; "
+        "the drone decides at 10 Hz (100 ms budget)."
+    )
+    return table
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    parser.add_argument("--nets", nargs="+", default=list(NET_NAMES), choices=NET_NAMES)
+    parser.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS)
+    parser.add_argument("--trace-lengths", nargs="+", type=int, default=[8, 20], help="L (thesis: 8 and 20)")
+    parser.add_argument("--batch", type=int, default=2000, help="transitions per update: batch // L traces")
+    parser.add_argument("--reps", type=int, default=5, help="timed updates per case")
+    parser.add_argument("--slow-reps", type=int, default=2, help="timed updates for thesis/fp32")
+    parser.add_argument("--decisions", type=int, default=300, help="timed decisions per net")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads for the updates (default: torch's)")
+    parser.add_argument("--device", default="cpu", help="torch device for the updates")
+    parser.add_argument("--no-latency", action="store_true", help="skip the decision-latency table")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    with torch_threads(args.threads):
+        machine = _machine()
+        tables = [bench_updates(args)]
+        if not args.no_latency:
+            tables.append(bench_decision_latency(args))
+    body = "\n\n".join(
+        [
+            "## DRQN",
+            f"`python benchmarks/bench_drqn.py`, {datetime.date.today().isoformat()}; {machine}.",
+            *(t.markdown() for t in tables),
+        ]
+    )
+    print()
+    print(body)
+    if not args.no_write:
+        path = write_section(SECTION, body)
+        print(f"\nwrote the {SECTION!r} section of {path.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""Command line: ``python -m experiments {train,validate,compare,figures,reproduce} ...``.
+
+Run ``python -m experiments COMMAND --help`` for the options of each command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # Landlab's and torch's threads slow small machines down
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+from experiments import paths  # noqa: E402
+from experiments.config import (  # noqa: E402
+    EXPERIMENTS, PRESETS, VALIDATION_SEEDS, add_config_options, config_from_args, get_config,
+)
+
+DESCRIPTION = """\
+Reproduce the thesis's experiments: swarms of fixed-wing drones that learn (multi-agent DQN and
+DRQN) to keep a wildfire or a flood in view.
+
+commands:
+  train       train one experiment with a preset and a seed; writes model.zip, training_log.csv
+              (episode, swarm steps, mean drone return, episode metric), TensorBoard logs and
+              config.json into results/training/EXP/PRESET_seedS/
+  validate    fly a trained model, or the random / hand-written baseline, greedily on the 100
+              validation seeds (10000..10099), all episodes in lockstep; writes episodes.csv
+              (seed, metric, r1..r4) and config.json into results/validation/TASK/POLICY/
+  compare     the tables (Table 7.1 independent vs team reward, DRQN vs DQN, flood DQN vs
+              baselines) with Welch's t-test, from the validation CSVs only: CSV + Markdown into
+              results/tables/
+  figures     Figs 5.1-5.3 (wildfire, flood, observation sampling) and 7.1-7.4 (training curves,
+              example episodes) as PNG into thesis_figures/
+  reproduce   validate every trained model in results/ and the baselines again, then compare and
+              figures, printing the Welch tests (~10 min on 2 CPU cores); --retrain trains first
+
+experiments: {experiments}
+presets: thesis (the thesis's hyperparameters and network; a GPU job), quick (compact network,
+~20 min per training run on 2 CPU cores)
+""".format(experiments=", ".join(EXPERIMENTS))
+
+
+def _seeds(args: argparse.Namespace) -> list[int]:
+    if args.seeds:
+        lo, _, hi = args.seeds.partition(":")
+        seeds = list(range(int(lo), int(hi))) if hi else [int(s) for s in lo.split(",")]
+    else:
+        seeds = list(VALIDATION_SEEDS)
+    if args.n_seeds is not None:
+        seeds = seeds[: args.n_seeds]
+    return seeds
+
+
+def _env_params(args: argparse.Namespace) -> dict:
+    return {} if getattr(args, "episode_steps", None) is None else {"episode_steps": args.episode_steps}
+
+
+def _add_validation_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seeds", help="validation seeds as START:STOP or a comma list (default 10000:10100)")
+    p.add_argument("--n-seeds", type=int, help="use only the first N seeds (smoke tests)")
+    p.add_argument("--episode-steps", type=int, help="shorten the episodes (smoke tests only; default: the task's)")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from experiments.train import train
+
+    cfg = config_from_args(args)
+    if args.print_config:
+        for k, v in cfg.to_dict().items():
+            print(f"{k} = {v!r}")
+        return 0
+    out = Path(args.out) if args.out else paths.run_dir(cfg.name, cfg.preset, args.seed, args.results)
+    run = train(cfg, args.seed, out, progress=not args.no_progress, tensorboard=not args.no_tensorboard)
+    print(f"trained {cfg.name} ({cfg.label}, seed {args.seed}): {run.as_posix()}/")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from experiments.policies import ModelPolicy, baseline, load_model
+    from experiments.validate import run_validation
+
+    if args.policy in paths.BASELINES:
+        task = args.task or "wildfire"
+        policy = baseline(args.policy, args.random_seed)
+        name, n_drones, extra = args.policy, args.n_drones, {}
+    else:
+        cfg = get_config(args.policy, args.preset)
+        if args.task and args.task != cfg.task:
+            print(f"{args.policy} is a {cfg.task} experiment, not {args.task}", file=sys.stderr)
+            return 2
+        task = cfg.task
+        model = Path(args.model) if args.model else paths.model_path(args.policy, args.preset, args.train_seed, args.results)
+        name = paths.policy_name(args.policy, args.preset)
+        policy = ModelPolicy(load_model(model), name, chunk_rows=args.chunk_rows, source=model.as_posix())
+        n_drones, extra = policy.n_drones, {"experiment": args.policy, "preset": args.preset}
+    out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results)
+    df = run_validation(policy, task, out, _seeds(args), n_drones, _env_params(args), progress=not args.no_progress, extra=extra)
+    print(f"{task}/{name}: mean episode metric {df.metric.mean():.1f} (std {df.metric.std():.1f}) over {len(df)} episodes "
+          f"-> {(out / paths.EPISODES_CSV).as_posix()}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from experiments import tables
+    from experiments.provenance import run_record, write_config
+
+    out = Path(args.out) if args.out else paths.tables_dir(args.results)
+    made = tables.make_tables(args.results, args.preset, out, names=args.tables)
+    write_config(out, run_record("compare", preset=args.preset, results=Path(args.results).as_posix(),
+                                 tables=[r.spec.name for r in made]))
+    for result in made:
+        print(tables.to_markdown(result))
+    print(f"tables written to {out.as_posix()}/")
+    return 0
+
+
+def cmd_figures(args: argparse.Namespace) -> int:
+    from experiments.figures import make_figures
+    from experiments.provenance import run_record, write_config
+
+    written = make_figures(args.results, args.out, args.preset, names=args.only, env_params=_env_params(args),
+                           progress=not args.no_progress)
+    write_config(args.out, run_record("figures", preset=args.preset, figures=[p.name for p in written]))
+    for p in written:
+        print(p.as_posix())
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from experiments.reproduce import reproduce
+
+    overrides = {k: getattr(args, k) for k in get_config(next(iter(EXPERIMENTS)), args.preset).field_names()
+                 if k not in ("name", "preset") and hasattr(args, k)}
+    reproduce(args.preset, args.retrain, args.results, args.figures, _seeds(args), args.jobs, overrides,
+              _env_params(args), progress=not args.no_progress)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m experiments", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(p: argparse.ArgumentParser, preset: bool = True) -> None:
+        p.add_argument("--results", default=paths.RESULTS.as_posix(), help="results folder (default: results)")
+        if preset:
+            p.add_argument("--preset", choices=PRESETS, default="quick", help="which preset's models (default: quick)")
+        p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    p = sub.add_parser("train", help="train one experiment (model, training log, TensorBoard, config.json)",
+                       description="Train EXPERIMENT with a preset; every setting can be changed with its option below.")
+    p.add_argument("experiment", choices=list(EXPERIMENTS), metavar="EXPERIMENT", help=", ".join(EXPERIMENTS))
+    p.add_argument("--seed", type=int, default=0, help="training seed (model and environments; default 0)")
+    p.add_argument("--out", help="run folder (default: results/training/EXPERIMENT/PRESET_seedSEED)")
+    p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard logs")
+    p.add_argument("--print-config", action="store_true", help="print the resolved settings and exit")
+    common(p)
+    add_config_options(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("validate", help="fly a model or a baseline on the validation seeds (episodes.csv)",
+                       description="Validate POLICY greedily on the fixed validation seeds, all episodes in lockstep.")
+    p.add_argument("policy", metavar="POLICY", choices=[*EXPERIMENTS, *paths.BASELINES],
+                   help=f"an experiment (its trained model), or {' / '.join(paths.BASELINES)}")
+    p.add_argument("--task", choices=["wildfire", "flood"], help="task of a baseline (default wildfire)")
+    p.add_argument("--model", help="model file (default: the experiment's run folder, see --train-seed)")
+    p.add_argument("--train-seed", type=int, default=0, help="training seed of the default model (default 0)")
+    p.add_argument("--n-drones", type=int, default=2, help="swarm size for a baseline (default 2)")
+    p.add_argument("--random-seed", type=int, default=0, help="seed of the random policy (default 0)")
+    p.add_argument("--chunk-rows", type=int, default=50, help="drone rows per network call (default 50)")
+    p.add_argument("--out", help="output folder (default: results/validation/TASK/POLICY)")
+    _add_validation_options(p)
+    common(p)
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("compare", help="tables with Welch's t-test from the validation CSVs",
+                       description="Compute the tables from results/validation/ (nothing is retrained or re-flown).")
+    p.add_argument("--tables", nargs="+", help="only these tables (table_7_1, table_drqn_vs_dqn, table_flood)")
+    p.add_argument("--out", help="output folder (default: results/tables)")
+    common(p)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("figures", help="draw the thesis's figures as PNG",
+                       description="Draw Figs 5.1-5.3 and 7.1-7.4 into thesis_figures/.")
+    p.add_argument("--out", default=paths.FIGURES.as_posix(), help="output folder (default: thesis_figures)")
+    p.add_argument("--only", nargs="+", metavar="FIG", help="only these figures (5.1 5.2 5.3 7.1 7.2 7.3 7.4)")
+    p.add_argument("--episode-steps", type=int, help="shorten the episodes flown (smoke tests only)")
+    common(p)
+    p.set_defaults(func=cmd_figures)
+
+    p = sub.add_parser("reproduce", help="re-validate the committed models, then compare and figures",
+                       description="Regenerate every table and figure from the trained networks in results/ "
+                                   "(re-running the validation); --retrain trains them from scratch first.")
+    p.add_argument("--retrain", action="store_true", help="train every experiment (seed 0) before validating")
+    p.add_argument("--figures", default=paths.FIGURES.as_posix(), help="figures folder (default: thesis_figures)")
+    p.add_argument("--jobs", type=int, default=2, help="validation worker processes (default 2)")
+    p.add_argument("--seeds", help="validation seeds as START:STOP or a comma list (default 10000:10100)")
+    p.add_argument("--n-seeds", type=int, help="use only the first N seeds (smoke tests)")
+    common(p)
+    add_config_options(p)  # with --retrain: settings changed for every experiment (e.g. --total-swarm-steps)
+    p.set_defaults(func=cmd_reproduce)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,131 @@
+"""What made a result: the ``config.json`` written next to every run's outputs.
+
+Each command writes, beside what it produced, a JSON record of its settings,
+its seed, the package version, the git commit of the source tree and the
+versions of the main libraries (CleanRL keeps the same next to its runs).
+The commit is read from the ``.git`` folder directly, so no ``git`` program
+is needed; it is ``None`` outside a repository.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import platform
+import sys
+from pathlib import Path
+from typing import Any
+
+CONFIG_NAME = "config.json"
+
+
+def package_version() -> str:
+    """Version of this package (the one ``setup.py`` reads)."""
+    from surveillance_env import __version__
+
+    return __version__
+
+
+def _git_dir(start: Path) -> Path | None:
+    for folder in (start, *start.parents):
+        candidate = folder / ".git"
+        if candidate.is_dir():
+            return candidate
+        if candidate.is_file():  # a worktree or submodule: "gitdir: <path>"
+            text = candidate.read_text().strip()
+            if text.startswith("gitdir:"):
+                target = Path(text.split(":", 1)[1].strip())
+                return target if target.is_absolute() else (folder / target).resolve()
+    return None
+
+
+def git_commit(start: str | Path | None = None) -> str | None:
+    """The commit checked out in the repository holding ``start`` (default: this package), or None."""
+    git = _git_dir(Path(start or Path(__file__).parent).resolve())
+    if git is None:
+        return None
+    try:
+        head = (git / "HEAD").read_text().strip()
+        if not head.startswith("ref:"):
+            return head or None  # detached HEAD
+        ref = head.split(":", 1)[1].strip()
+        common = git
+        if (git / "commondir").is_file():  # linked worktrees keep refs in the main .git
+            common = (git / (git / "commondir").read_text().strip()).resolve()
+        for base in (git, common):
+            loose = base / ref
+            if loose.is_file():
+                return loose.read_text().strip() or None
+        for base in (git, common):
+            packed = base / "packed-refs"
+            if packed.is_file():
+                for line in packed.read_text().splitlines():
+                    parts = line.split()
+                    if len(parts) == 2 and parts[1] == ref:
+                        return parts[0]
+    except OSError:
+        return None
+    return None  # a branch without commits yet
+
+
+def library_versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for module in ("numpy", "scipy", "torch", "stable_baselines3", "gymnasium", "pettingzoo", "landlab"):
+        mod = sys.modules.get(module)
+        if mod is not None:
+            versions[module] = getattr(mod, "__version__", "?")
+    return versions
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, Path):
+        return value.as_posix()
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return value.item()
+    return value
+
+
+def run_record(command: str, **fields: Any) -> dict[str, Any]:
+    """The provenance of one run: ``command``, ``fields`` and where the code came from."""
+    return {
+        "command": command,
+        **_jsonable(fields),
+        "package_version": package_version(),
+        "git_commit": git_commit(),
+        "versions": library_versions(),
+        "written": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def write_config(folder: str | Path, record: dict[str, Any]) -> Path:
+    """Write ``record`` as ``folder/config.json``; returns the path."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / CONFIG_NAME
+    path.write_text(json.dumps(_jsonable(record), indent=2, sort_keys=False) + "\n")
+    return path
+
+
+def read_config(folder: str | Path) -> dict[str, Any]:
+    """The record a run wrote into ``folder`` (``{}`` when there is none)."""
+    path = Path(folder) / CONFIG_NAME
+    if not path.is_file():
+        return {}
+    return json.loads(path.read_text())
+
+
+def relative(path: str | Path, root: str | Path | None = None) -> str:
+    """``path`` relative to ``root`` (default: the working directory) when inside it, for records."""
+    path = Path(path).resolve()
+    root = Path(root or Path.cwd()).resolve()
+    try:
+        return path.relative_to(root).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+__all__ = ["CONFIG_NAME", "git_commit", "package_version", "read_config", "relative", "run_record", "write_config"]

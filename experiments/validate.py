@@ -1,0 +1,186 @@
+"""Validation: a policy on the fixed validation seeds, many episodes in lockstep.
+
+Every model and baseline of a task is flown on the same seeds under the same
+conditions (the task's default environment, N drones, greedy actions,
+epsilon 0). All episodes of a task have the same length, so the episodes are
+stepped together: at every step one policy call returns the actions of all
+drones of all episodes (:mod:`experiments.policies`), which keeps 100 wildfire
+episodes of 5000 steps with the compact network to a couple of minutes on 2
+CPU cores.
+
+Each episode gives one row: its seed, the episode metric (the sum over steps
+and drones of the individual rewards, whatever reward the model was trained
+with) and the sums of the four reward terms r1..r4 over steps and drones.
+The same model on the same seeds gives the same rows bit for bit, whichever
+seeds run together (tested).
+
+Examples
+--------
+>>> from experiments.policies import HeuristicLockstep
+>>> df = validate_policy(HeuristicLockstep(), "wildfire", seeds=[10_000, 10_001],
+...                      env_params={"episode_steps": 20}, progress=False)
+>>> list(df.columns)
+['seed', 'metric', 'r1', 'r2', 'r3', 'r4', 'steps']
+>>> bool(np.allclose(df.metric, df[["r1", "r2", "r3", "r4"]].sum(axis=1)))
+True
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from experiments import paths
+from experiments.config import VALIDATION_SEEDS
+from experiments.policies import LockstepPolicy
+from experiments.provenance import run_record, write_config
+
+COLUMNS = ["seed", "metric", "r1", "r2", "r3", "r4", "steps"]
+
+
+def validate_policy(
+    policy: LockstepPolicy,
+    task: str,
+    seeds: Sequence[int] = VALIDATION_SEEDS,
+    n_drones: int = 2,
+    env_params: dict[str, Any] | None = None,
+    episodes_per_batch: int | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Fly one episode per seed with ``policy``; one row per episode (:data:`COLUMNS`).
+
+    Parameters
+    ----------
+    policy : LockstepPolicy
+    task : {"wildfire", "flood"}
+    seeds : sequence of int
+        Episode seeds (default: the 100 validation seeds).
+    n_drones : int
+    env_params : dict, optional
+        Extra :class:`~surveillance_env.SurveillanceEnv` parameters, the same for
+        every policy compared (only tests shorten ``episode_steps``).
+    episodes_per_batch : int, optional
+        Episodes stepped together (default: all); fewer bound the memory. The
+        results do not depend on it.
+    progress : bool
+        Show a tqdm bar over the steps.
+    """
+    from surveillance_env import SurveillanceEnv
+
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("no seeds to validate on")
+    batch = len(seeds) if episodes_per_batch is None else int(episodes_per_batch)
+    if batch < 1:
+        raise ValueError(f"episodes_per_batch must be >= 1, got {episodes_per_batch}")
+    params = dict(env_params or {})
+    rows: list[dict[str, Any]] = []
+    bar = None
+    for lo in range(0, len(seeds), batch):
+        group = seeds[lo : lo + batch]
+        envs = [SurveillanceEnv(task, n_drones=n_drones, reward_scheme="independent", **params) for _ in group]
+        n = envs[0].n_drones
+        first = [env.reset_swarm(seed) for env, seed in zip(envs, group)]
+        images = np.concatenate([o.images for o in first])
+        features = np.concatenate([o.features for o in first])
+        terms = np.zeros((len(group), 4))
+        steps = envs[0].world.episode_steps
+        if bar is None and progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=steps * len(seeds), desc=f"validating {policy.name} on {task}", unit="step", unit_scale=True)
+        policy.start(group, n)
+        for t in range(steps):
+            actions = policy.act({"image": images, "features": features})
+            done = False
+            for e, env in enumerate(envs):
+                sl = slice(e * n, (e + 1) * n)
+                o, _, truncated = env.step_swarm(actions[sl])
+                images[sl] = o.images
+                features[sl] = o.features
+                terms[e] += o.reward_terms.sum(axis=0)
+                done = truncated
+            if bar is not None:
+                bar.update(len(group))
+            if done:
+                break
+        for e, seed in enumerate(group):
+            rows.append(
+                {
+                    "seed": seed,
+                    "metric": float(terms[e].sum()),
+                    **{f"r{k + 1}": float(terms[e, k]) for k in range(4)},
+                    "steps": t + 1,
+                }
+            )
+        for env in envs:
+            env.close()
+    if bar is not None:
+        bar.close()
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def write_validation(
+    df: pd.DataFrame,
+    folder: str | Path,
+    policy: LockstepPolicy,
+    task: str,
+    n_drones: int,
+    env_params: dict[str, Any],
+    wall_time_s: float,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write ``episodes.csv`` and ``config.json`` into ``folder``; returns the CSV path."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    csv = folder / paths.EPISODES_CSV
+    # repr-exact floats: a re-run must be comparable bit for bit with the file
+    df.to_csv(csv, index=False, float_format="%.17g")
+    record = run_record(
+        "validate",
+        policy=policy.name,
+        policy_details=policy.describe(),
+        task=task,
+        n_drones=n_drones,
+        env_params=env_params,
+        seeds=[int(s) for s in df["seed"]],
+        episodes=len(df),
+        metric_mean=float(df["metric"].mean()),
+        wall_time_s=round(wall_time_s, 1),
+        **(extra or {}),
+    )
+    write_config(folder, record)
+    return csv
+
+
+def read_episodes(path: str | Path) -> pd.DataFrame:
+    """A validation CSV as written by :func:`write_validation` (exact floats)."""
+    return pd.read_csv(path)  # pandas >= 3 parses floats round-trip exactly (tested)
+
+
+def run_validation(
+    policy: LockstepPolicy,
+    task: str,
+    folder: str | Path,
+    seeds: Sequence[int] = VALIDATION_SEEDS,
+    n_drones: int = 2,
+    env_params: dict[str, Any] | None = None,
+    progress: bool = True,
+    extra: dict[str, Any] | None = None,
+) -> pd.DataFrame:
+    """:func:`validate_policy` then :func:`write_validation`."""
+    import torch as th
+
+    th.set_num_threads(1)  # one thread always: fastest here (measured), and part of the fixed conditions
+    t0 = time.perf_counter()
+    df = validate_policy(policy, task, seeds, n_drones, env_params, progress=progress)
+    write_validation(df, folder, policy, task, n_drones, env_params or {}, time.perf_counter() - t0, extra)
+    return df
+
+
+__all__ = ["COLUMNS", "read_episodes", "run_validation", "validate_policy", "write_validation"]

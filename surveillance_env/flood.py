@@ -1,0 +1,224 @@
+"""Flood after a dam break (SPEC section 5): shallow-water flow over an eroded terrain, with Landlab."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.constants
+
+from surveillance_env._validation import require_non_negative, require_positive
+from surveillance_env.aircraft import AircraftParams
+from surveillance_env.rewards import RewardParams
+from surveillance_env.terrain import Terrain, TerrainParams
+from surveillance_env.world import ActiveCellWorld
+
+FLOW_SOLVERS = ("numba", "landlab")
+
+
+@dataclass(frozen=True)
+class FloodParams:
+    """Parameters of the flood task.
+
+    Attributes
+    ----------
+    n_cells : int
+        Grid of n_cells x n_cells cells, one Landlab node per cell (100).
+    cell_size_m : float
+        Cell side and node spacing, in m (10 m: a 1 km square).
+    update_every : int
+        Steps between flood updates (100 steps = 10 s).
+    episode_steps : int
+        Steps per episode (10000 = 1000 s).
+    flow_dt_s : float
+        Simulated time per flood update, s (10: real time at 0.1 s per step;
+        the solver takes its own adaptive internal steps inside it).
+    mannings_n : float
+        Manning's roughness of the ground, s / m^(1/3) (0.01).
+    steep_slopes : bool
+        ``OverlandFlow``'s Froude/Courant discharge limits (True; without them depths
+        go negative on this terrain).
+    h_init_m : float
+        Thin film of water ``OverlandFlow`` adds to every node, m (1e-5, Landlab's default).
+    alpha : float
+        Adaptive time-step coefficient (0.7, Landlab's default).
+    theta : float
+        de Almeida's weighting of a link's discharge with its neighbours' (0.8, Landlab's default).
+    gravity_mps2 : float
+        g, m/s^2 (scipy.constants.g, as Landlab).
+    dam_depth_m : float
+        Water poured on the central cells at the start (5 m).
+    dam_size_cells : int
+        Side of the central square of cells that gets it (2: the 4 central cells).
+    detection_depth_m : float
+        A cell is active (flooded, seen by the cameras) where the depth exceeds this (0.05 m).
+    spinup_updates : int
+        Flood updates run before the drones appear (0).
+    flow_solver : str
+        "numba" (default): :class:`~surveillance_env._overland.NumbaOverlandFlow`, a compiled
+        copy of Landlab's scheme with identical results; "landlab": Landlab's own
+        ``OverlandFlow`` (the reference, ~4x slower).
+    terrain : TerrainParams
+        The random terrain (a dict of its fields is accepted too).
+    """
+
+    n_cells: int = 100
+    cell_size_m: float = 10.0
+    update_every: int = 100
+    episode_steps: int = 10000
+    flow_dt_s: float = 10.0
+    mannings_n: float = 0.01
+    steep_slopes: bool = True
+    h_init_m: float = 1e-5
+    alpha: float = 0.7
+    theta: float = 0.8
+    gravity_mps2: float = scipy.constants.g
+    dam_depth_m: float = 5.0
+    dam_size_cells: int = 2
+    detection_depth_m: float = 0.05
+    spinup_updates: int = 0
+    flow_solver: str = "numba"
+    terrain: TerrainParams = field(default_factory=TerrainParams)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.terrain, dict):
+            known = {f.name for f in dataclasses.fields(TerrainParams)}
+            unknown = sorted(set(self.terrain) - known)
+            if unknown:
+                raise ValueError(
+                    f"unknown terrain parameter(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
+                )
+            object.__setattr__(self, "terrain", TerrainParams(**self.terrain))
+        if not isinstance(self.terrain, TerrainParams):
+            raise ValueError(f"terrain must be a TerrainParams or a dict, got {type(self.terrain).__name__}")
+        for name in ("n_cells", "update_every", "episode_steps", "dam_size_cells"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        v = self.spinup_updates
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"spinup_updates must be an integer >= 0, got {v!r}")
+        if self.n_cells < 3:
+            raise ValueError(f"n_cells must be at least 3 (an interior for the water), got {self.n_cells}")
+        if self.dam_size_cells > self.n_cells - 2:
+            raise ValueError("dam_size_cells must fit inside the boundary ring (at most n_cells - 2)")
+        for name in ("cell_size_m", "flow_dt_s", "mannings_n", "alpha", "gravity_mps2", "dam_depth_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool):
+                raise ValueError(f"{name} must be a number, got {v!r}")
+            require_positive(v, name)
+        require_non_negative(self.h_init_m, "h_init_m")
+        require_non_negative(self.detection_depth_m, "detection_depth_m")
+        if not isinstance(self.theta, (int, float)) or isinstance(self.theta, bool) or not 0 <= self.theta <= 1:
+            raise ValueError(f"theta must be in [0, 1], got {self.theta!r}")
+        if not isinstance(self.steep_slopes, bool):
+            raise ValueError(f"steep_slopes must be a bool, got {self.steep_slopes!r}")
+        if self.flow_solver not in FLOW_SOLVERS:
+            raise ValueError(f"flow_solver must be one of {', '.join(FLOW_SOLVERS)}, got {self.flow_solver!r}")
+
+
+class FloodWorld(ActiveCellWorld):
+    """A dam break flooding a random eroded terrain; active cells are the flooded ones.
+
+    Each episode draws a new terrain (:class:`~surveillance_env.terrain.Terrain`:
+    a band-limited Brownian surface eroded for 50 years with Landlab's
+    ``FlowAccumulator`` + ``FastscapeEroder``), empties the grid of water, and
+    pours ``dam_depth_m`` of water on the central ``dam_size_cells`` x
+    ``dam_size_cells`` cells. Every ``update_every`` steps the water flows for
+    ``flow_dt_s`` seconds with Landlab's ``OverlandFlow`` scheme (de Almeida et
+    al. 2012, ``steep_slopes=True``); water leaving through the open edges is
+    lost. A cell is active when its depth exceeds ``detection_depth_m``.
+
+    The world reuses one Landlab grid, but every field the terrain and the flow
+    read is rewritten at each reset and the flow solver is rebuilt (Landlab's
+    ``OverlandFlow`` adds ``h_init`` to the depth field in its constructor, so the
+    depth is zeroed first): a reset world replays exactly what a fresh one does
+    with the same generator.
+
+    Cell (row, col) is Landlab node (row, col): node spacing = cell size, row 0
+    at y = 0. The nodes of the outer ring are open boundaries (fixed depth
+    h_init, never active).
+
+    Attributes
+    ----------
+    grid : landlab.RasterModelGrid
+        Fields ``topographic__elevation`` and ``surface_water__depth`` (m) at nodes.
+    terrain : Terrain
+    flow : NumbaOverlandFlow or landlab OverlandFlow
+        This episode's flow solver (None before the first reset).
+    active : ndarray (n, n) bool
+        Flooded cells (depth > detection_depth_m).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> world = FloodWorld(2)
+    >>> obs = world.reset(np.random.default_rng(0))
+    >>> int(world.active.sum())  # the 4 cells of the dam
+    4
+    >>> for _ in range(100):
+    ...     obs = world.step(np.array([0, 1]))
+    >>> world.n_updates, int(world.active.sum()) > 4
+    (1, True)
+    """
+
+    def __init__(
+        self,
+        n_drones: int,
+        params: FloodParams | None = None,
+        aircraft: AircraftParams | None = None,
+        rewards: RewardParams | None = None,
+    ) -> None:
+        self.params = p = params or FloodParams()
+        super().__init__(
+            n_drones, p.n_cells, p.cell_size_m, p.update_every, p.episode_steps, aircraft, rewards
+        )
+        self.terrain = Terrain((p.n_cells, p.n_cells), p.cell_size_m, p.terrain)
+        self.grid = self.terrain.grid
+        self.grid.add_zeros("surface_water__depth", at="node")
+        self.flow: Any = None
+
+    def _make_flow(self) -> Any:
+        p = self.params
+        kwargs = dict(
+            h_init=p.h_init_m, alpha=p.alpha, mannings_n=p.mannings_n, g=p.gravity_mps2,
+            theta=p.theta, steep_slopes=p.steep_slopes,
+        )
+        if p.flow_solver == "landlab":
+            from landlab.components import OverlandFlow
+
+            return OverlandFlow(self.grid, **kwargs)
+        from surveillance_env._overland import NumbaOverlandFlow
+
+        return NumbaOverlandFlow(self.grid, **kwargs)
+
+    def reset_cells(self, rng: np.random.Generator) -> None:
+        p = self.params
+        self.terrain.generate(rng)
+        depth = self.grid.at_node["surface_water__depth"]
+        depth.fill(0.0)
+        lo = p.n_cells // 2 - p.dam_size_cells // 2
+        depth.reshape(p.n_cells, p.n_cells)[lo : lo + p.dam_size_cells, lo : lo + p.dam_size_cells] = p.dam_depth_m
+        self.flow = self._make_flow()  # adds h_init to the depth, zeroes discharge and gradient
+        self._detect()
+        for _ in range(p.spinup_updates):
+            self.update_cells()
+
+    def update_cells(self) -> None:
+        self.flow.run_one_step(self.params.flow_dt_s)
+        self._detect()
+
+    def _detect(self) -> None:
+        self.active = self.depth > self.params.detection_depth_m
+
+    @property
+    def elevation(self) -> np.ndarray:
+        """Ground elevation, m, (n, n) [row, col] view of ``topographic__elevation``."""
+        return self.grid.at_node["topographic__elevation"].reshape(self.n_cells, self.n_cells)
+
+    @property
+    def depth(self) -> np.ndarray:
+        """Water depth, m, (n, n) [row, col] view of ``surface_water__depth`` (copy it to keep it)."""
+        return self.grid.at_node["surface_water__depth"].reshape(self.n_cells, self.n_cells)

@@ -1,0 +1,290 @@
+"""Tests of the experiment layer: configs, tables, validation determinism, and smoke runs of every command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from experiments import paths
+from experiments.__main__ import main
+from experiments.config import (
+    EXPERIMENTS, VALIDATION_SEEDS, add_config_options, check_training_seed, config_from_args, get_config,
+)
+from experiments.policies import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
+from experiments.tables import TABLES, build_table, make_tables, to_markdown, welch_test
+from experiments.validate import read_episodes, validate_policy, write_validation
+
+REPO = Path(__file__).resolve().parents[1]
+
+# A training budget of seconds: short episodes, few steps, small batches.
+TINY = [
+    "--total-swarm-steps", "240", "--episode-steps", "40", "--learning-starts", "80", "--n-envs", "2",
+    "--batch-size", "32", "--buffer-size", "2000", "--train-every", "16", "--target-update-every", "64",
+]
+
+
+def flood_available() -> bool:
+    from experiments.reproduce import task_available
+
+    return task_available("flood")
+
+
+# -- configs ---------------------------------------------------------------------------------
+def test_thesis_presets_are_the_thesis_hyperparameters():
+    for name in EXPERIMENTS:
+        cfg = get_config(name, "thesis")
+        assert (cfg.total_swarm_steps, cfg.batch_size, cfg.train_every, cfg.target_update_every) == (3_000_000, 2000, 100, 1000)
+        assert (cfg.learning_starts, cfg.buffer_size, cfg.exploration_fraction) == (10_000, 100_000, 0.7)
+        assert (cfg.exploration_initial_eps, cfg.exploration_final_eps, cfg.learning_rate, cfg.gamma) == (1.0, 0.1, 5e-4, 0.99)
+        assert (cfg.net, cfg.device, cfg.n_envs, cfg.n_drones, cfg.max_grad_norm) == ("thesis", "auto", 1, 2, 10.0)
+        assert not cfg.changes_from_preset() and cfg.label == "thesis"
+    assert get_config("wildfire_dqn_team", "thesis").reward_scheme == "team"
+    assert get_config("wildfire_drqn", "thesis").algorithm_config().trace_length == 8
+    assert get_config("flood_dqn", "thesis").task == "flood"
+
+
+def test_quick_presets_use_the_compact_net_and_a_smaller_budget():
+    for name in EXPERIMENTS:
+        q, t = get_config(name, "quick"), get_config(name, "thesis")
+        assert q.net == "compact" and q.total_swarm_steps < t.total_swarm_steps
+        assert q.label == "quick" and not q.changes_from_preset()
+        assert (q.task, q.reward_scheme, q.algorithm) == (t.task, t.reward_scheme, t.algorithm)
+    with pytest.raises(TypeError, match="unknown experiment setting"):
+        get_config("flood_dqn", "quick").replace(batchsize=3)
+
+
+def test_validation_seeds_are_disjoint_from_training_seeds():
+    assert VALIDATION_SEEDS == tuple(range(10_000, 10_100))
+    cfg = get_config("wildfire_dqn_independent", "quick")
+    check_training_seed(cfg, 0)
+    with pytest.raises(ValueError, match="validation seed"):
+        check_training_seed(cfg, 10_000 - 2 * cfg.n_drones)
+
+
+def test_command_line_options_come_from_the_config():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("experiment")
+    ap.add_argument("--preset", default="quick")
+    add_config_options(ap)
+    args = ap.parse_args(["wildfire_drqn", "--batch-size", "64", "--burn-in", "none", "--lstm-hidden-size", "32"])
+    cfg = config_from_args(args)
+    assert (cfg.batch_size, cfg.burn_in, cfg.lstm_hidden_size) == (64, None, 32)
+    assert cfg.label == "quick*" and set(cfg.changes_from_preset()) == {"batch_size", "lstm_hidden_size"}
+    assert config_from_args(ap.parse_args(["flood_dqn"])) == get_config("flood_dqn", "quick")
+
+
+# -- tables ----------------------------------------------------------------------------------
+def _write_episodes(results: Path, task: str, policy: str, metrics: list[float]) -> None:
+    m = np.asarray(metrics, dtype=float)
+    df = pd.DataFrame({"seed": 10_000 + np.arange(len(m)), "metric": m, "r1": m / 2, "r2": m / 4, "r3": m / 8,
+                       "r4": m / 8, "steps": 5000})
+    folder = paths.validation_dir(task, policy, results)
+    folder.mkdir(parents=True)
+    df.to_csv(folder / paths.EPISODES_CSV, index=False)
+
+
+def test_table_7_1_from_synthetic_csvs_matches_a_hand_computed_welch_test(tmp_path):
+    independent, team = [1.0, 2.0, 3.0, 4.0], [2.0, 4.0, 6.0]
+    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_independent__quick", independent)
+    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_team__quick", team)
+    _write_episodes(tmp_path, "wildfire", "random", [-10.0, -12.0, -11.0])
+    _write_episodes(tmp_path, "wildfire", "heuristic", [-5.0, -6.0])
+    (result,) = make_tables(tmp_path, "quick", names=["table_7_1"])
+
+    # by hand: means 2.5 and 4, variances 5/3 and 4, standard error sqrt(5/12 + 4/3) = sqrt(1.75)
+    t_hand = (2.5 - 4.0) / math.sqrt(1.75)
+    dof_hand = 1.75**2 / ((5 / 12) ** 2 / 3 + (4 / 3) ** 2 / 2)
+    assert t_hand == pytest.approx(-1.1338934190276817, rel=1e-12)
+    assert dof_hand == pytest.approx(3.2347188, rel=1e-6)
+    row = result.tests.iloc[0]
+    assert (row.a, row.b) == ("DQN, independent reward", "DQN, team reward")
+    assert row["T"] == pytest.approx(t_hand, rel=1e-12)
+    assert row["dof"] == pytest.approx(dof_hand, rel=1e-12)
+    assert row["p"] == pytest.approx(0.3338237, abs=1e-6)  # two-sided, t distribution with 3.235 dof
+
+    summary = result.summary.set_index("method")
+    assert summary.loc["DQN, team reward", "std_metric"] == pytest.approx(2.0)  # ddof = 1
+    assert summary.loc["random policy", "mean_metric"] == pytest.approx(-11.0)
+    assert summary.loc["hand-written controller", "preset"] == "-"
+    assert summary.loc["DQN, independent reward", "preset"] == "quick"
+
+    out = paths.tables_dir(tmp_path)
+    md = (out / "table_7_1.md").read_text()
+    assert "**quick**" in md and "random policy" in md and "hand-written controller" in md and "-1.134" in md
+    again = pd.read_csv(out / "table_7_1_welch.csv")
+    assert again["T"].iloc[0] == pytest.approx(t_hand, rel=1e-5)
+    # a pure function of the CSVs: the same files give the same table
+    assert to_markdown(make_tables(tmp_path, "quick", names=["table_7_1"])[0]) == md
+
+
+def test_tables_note_missing_policies_instead_of_failing():
+    result = build_table(TABLES["table_drqn_vs_dqn"], {}, "quick")
+    assert result.summary.empty and result.tests.empty
+    assert any("DRQN" in n for n in result.notes)
+
+
+def test_welch_matches_scipy_on_random_samples():
+    from scipy import stats
+
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0, 1, 100), rng.normal(0.3, 2, 80)
+    t, p, _ = welch_test(a, b)
+    ref = stats.ttest_ind(a, b, equal_var=False)
+    assert (t, p) == (ref.statistic, ref.pvalue)
+
+
+# -- validation ------------------------------------------------------------------------------
+SHORT = {"episode_steps": 120}
+
+
+def test_validation_rows_sum_the_reward_terms():
+    df = validate_policy(HeuristicLockstep(), "wildfire", seeds=[10_000, 10_001], env_params=SHORT, progress=False)
+    assert list(df.seed) == [10_000, 10_001] and (df.steps == 120).all()
+    np.testing.assert_allclose(df.metric, df[["r1", "r2", "r3", "r4"]].sum(axis=1), rtol=1e-12)
+    assert (df.metric < 0).all()
+
+
+@pytest.mark.parametrize("make_policy", [HeuristicLockstep, lambda: RandomPolicy(3)], ids=["heuristic", "random"])
+def test_baselines_validate_the_same_whichever_seeds_run_together(make_policy):
+    seeds = [10_000, 10_001, 10_002]
+    together = validate_policy(make_policy(), "wildfire", seeds, env_params=SHORT, progress=False)
+    alone = pd.concat([validate_policy(make_policy(), "wildfire", [s], env_params=SHORT, progress=False) for s in seeds])
+    pd.testing.assert_frame_equal(together, alone.reset_index(drop=True), check_exact=True)
+
+
+def _tiny_model(algorithm: str = "dqn"):
+    from experiments.train import make_env, make_model
+
+    cfg = get_config("wildfire_drqn" if algorithm == "drqn" else "wildfire_dqn_independent", "quick")
+    cfg = cfg.replace(n_envs=1, episode_steps=50, total_swarm_steps=100, learning_starts=50, batch_size=32)
+    return make_model(cfg, make_env(cfg, 0), seed=0)
+
+
+@pytest.mark.parametrize("algorithm", ["dqn", "drqn"])
+def test_model_validation_is_bit_for_bit_reproducible(tmp_path, algorithm):
+    model = _tiny_model(algorithm)
+    model.save(tmp_path / "model.zip")
+    seeds = [10_000, 10_001, 10_002]
+    # chunk_rows=4: the 6 drone rows make one full and one padded network call
+    policy = ModelPolicy(model, "tiny", chunk_rows=4)
+    first = validate_policy(policy, "wildfire", seeds, env_params=SHORT, progress=False)
+    write_validation(first, tmp_path / "val", policy, "wildfire", 2, SHORT, 0.0)
+    stored = read_episodes(tmp_path / "val" / paths.EPISODES_CSV)
+    pd.testing.assert_frame_equal(stored, first, check_exact=True)
+
+    reloaded = ModelPolicy(load_model(tmp_path / "model.zip"), "tiny", chunk_rows=4)
+    for subset in ([10_001], [10_002, 10_000]):
+        again = validate_policy(reloaded, "wildfire", subset, env_params=SHORT, progress=False).set_index("seed")
+        pd.testing.assert_frame_equal(again, stored.set_index("seed").loc[subset], check_exact=True)
+
+
+def _committed(task: str, policy: str) -> Path:
+    return paths.validation_csv(task, policy, REPO / paths.RESULTS)
+
+
+@pytest.mark.parametrize("baseline", ["heuristic", "random"])
+def test_committed_baseline_validation_is_reproduced_exactly(baseline):
+    csv = _committed("wildfire", baseline)
+    if not csv.is_file():
+        pytest.skip(f"no committed {csv.relative_to(REPO)}")
+    stored = read_episodes(csv).set_index("seed")
+    policy = HeuristicLockstep() if baseline == "heuristic" else RandomPolicy(0)
+    seeds = list(stored.index[:2])
+    again = validate_policy(policy, "wildfire", seeds, progress=False).set_index("seed")
+    pd.testing.assert_frame_equal(again, stored.loc[seeds], check_exact=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", list(EXPERIMENTS))
+def test_committed_model_validation_is_reproduced_exactly(experiment):
+    cfg = get_config(experiment, "quick")
+    model = paths.model_path(experiment, "quick", 0, REPO / paths.RESULTS)
+    csv = _committed(cfg.task, paths.policy_name(experiment, "quick"))
+    if not (model.is_file() and csv.is_file()):
+        pytest.skip(f"no committed quick model and validation of {experiment}")
+    stored = read_episodes(csv).set_index("seed")
+    seeds = list(stored.index[:2])
+    policy = ModelPolicy(load_model(model), experiment)
+    again = validate_policy(policy, cfg.task, seeds, progress=False).set_index("seed")
+    pd.testing.assert_frame_equal(again, stored.loc[seeds], check_exact=True)
+
+
+# -- the command line ------------------------------------------------------------------------
+@pytest.mark.parametrize("command", ["train", "validate", "compare", "figures", "reproduce"])
+def test_every_command_explains_itself(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    assert len(capsys.readouterr().out) > 300
+
+
+def test_module_help_lists_the_commands():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "experiments", "--help"], capture_output=True, text=True, cwd=REPO, check=True)
+    for command in ("train", "validate", "compare", "figures", "reproduce"):
+        assert command in out.stdout
+
+
+def test_smoke_train_validate_compare_figures(tmp_path):
+    results = tmp_path / "results"
+    common = ["--results", str(results), "--no-progress"]
+    assert main(["train", "wildfire_dqn_independent", *TINY, *common]) == 0
+    run = paths.run_dir("wildfire_dqn_independent", "quick", 0, results)
+    record = json.loads((run / "config.json").read_text())
+    assert record["status"] == "finished" and record["seed"] == 0 and record["package_version"]
+    assert "git_commit" in record and record["config"]["total_swarm_steps"] == 240
+    assert record["changed_from_preset"]["episode_steps"] == 40
+    log = pd.read_csv(run / paths.TRAINING_LOG)
+    assert list(log.columns[:4]) == ["episode", "swarm_steps", "mean_drone_return", "episode_metric"]
+    assert len(log) == 240 // 40 and (log.swarm_steps.diff().dropna() >= 0).all()
+    assert any((run / "tensorboard").rglob("events.out.tfevents.*"))
+
+    val = ["--n-seeds", "2", "--episode-steps", "40", *common]
+    assert main(["validate", "wildfire_dqn_independent", *val]) == 0
+    assert main(["validate", "random", "--task", "wildfire", *val]) == 0
+    assert main(["validate", "heuristic", "--task", "wildfire", *val]) == 0
+    for policy in ("wildfire_dqn_independent__quick", "random", "heuristic"):
+        df = read_episodes(paths.validation_csv("wildfire", policy, results))
+        assert list(df.seed) == [10_000, 10_001]
+        assert json.loads((paths.validation_dir("wildfire", policy, results) / "config.json").read_text())["command"] == "validate"
+
+    assert main(["compare", *common]) == 0
+    md = (paths.tables_dir(results) / "table_7_1.md").read_text()
+    assert "random policy" in md and "team reward" not in md.split("|---")[1]  # team not trained: noted, not a row
+    figs = tmp_path / "figs"
+    assert main(["figures", "--out", str(figs), "--only", "5.1", "5.3", "7.1", "7.2", "7.3", "--episode-steps", "40", *common]) == 0
+    for name in ("fig_5_1_wildfire.png", "fig_5_3_observation.png", "fig_7_1_training.png",
+                 "fig_7_2_wildfire_episode.png", "fig_7_3_training_rewards.png"):
+        assert (figs / name).stat().st_size > 10_000
+    assert (figs / "config.json").is_file()
+
+
+def test_smoke_train_drqn(tmp_path):
+    out = tmp_path / "drqn"
+    assert main(["train", "wildfire_drqn", *TINY, "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
+    from experiments.policies import model_kind
+
+    assert model_kind(out / paths.MODEL_NAME) == "drqn"
+
+
+@pytest.mark.slow
+def test_smoke_reproduce_with_retrain(tmp_path, capsys):
+    results, figs = tmp_path / "results", tmp_path / "figs"
+    assert main(["reproduce", "--retrain", *TINY, "--n-seeds", "2", "--jobs", "1", "--results", str(results),
+                 "--figures", str(figs), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "table_7_1: DQN, independent reward" in out and "T = " in out and "p = " in out
+    tables = {p.name for p in paths.tables_dir(results).iterdir()}
+    assert {"table_7_1.csv", "table_7_1.md", "table_drqn_vs_dqn.md", "config.json"} <= tables
+    pngs = {p.name for p in figs.glob("*.png")}
+    assert {"fig_5_1_wildfire.png", "fig_7_1_training.png", "fig_7_2_wildfire_episode.png"} <= pngs
+    if flood_available():
+        assert {"fig_5_2_flood.png", "fig_7_4_flood_episode.png"} <= pngs and "table_flood.md" in tables
