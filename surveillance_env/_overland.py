@@ -28,10 +28,13 @@ The scheme, per internal time step (Bates et al. 2010; de Almeida et al. 2012):
 
 Every floating-point operation is done in the order of Landlab's Cython
 kernels, without fast-math or fused multiply-adds, and the cube root is libm's
-``cbrt`` as in Landlab, so on one machine the two give the same depths and
-discharges bit for bit (``tests/test_flood.py`` checks it over a dam break on
-an eroded terrain). Differences from Landlab's code, none of which changes a
-result:
+``cbrt`` as in Landlab (numba lowers ``np.cbrt`` to it; NumPy's own ``np.cbrt``
+differs in the last bit for about half of all inputs), so the two give the same
+depths and discharges bit for bit (``tests/test_flood.py`` checks it over a dam
+break on an eroded terrain). That holds where Landlab's compiled kernels use no
+fused multiply-adds either, as its x86-64 wheels; elsewhere expect differences
+in the last bits (the test then bounds them at 1e-9 m). Differences from
+Landlab's code, none of which changes a result:
 
 - the link and node topology (active links, parallel links, core nodes) is read
   from the grid once, at construction; boundary conditions changed afterwards
@@ -40,9 +43,12 @@ result:
 - NaN or infinite depths are not supported (Landlab would take one step of NaN
   length; this module stops as if there were no water).
 
-The thin film h_init that the constructor adds everywhere keeps flowing
-downhill in this scheme, so no node is ever provably idle: every link is
-computed at every step, and the saving comes from compiled, vectorised loops.
+Dry regions are not skipped: the thin film h_init that the constructor adds
+everywhere keeps flowing downhill and gathering in hollows (on the flood
+task's terrain about half of the nodes change depth within every 10 s update),
+and the film's discharges feed, through q_mean, the links next to the flood.
+So every link is computed at every step; the saving comes from compiled,
+vectorised loops and from the cube-root cache.
 """
 
 from __future__ import annotations
@@ -67,7 +73,7 @@ _jit = njit(cache=True, error_model="numpy")
 
 @_jit
 def _link_depth_and_slope(z_t, z_h, h_t, h_h, length, active, h_link, slope, q, h_init):
-    """Steps 2 on one contiguous run of links (all arrays aligned on the run)."""
+    """Step 2 on one contiguous run of links (all arrays aligned on the run)."""
     for c in range(z_t.size):
         w_t = h_t[c] + z_t[c]
         w_h = h_h[c] + z_h[c]

@@ -140,7 +140,7 @@ class Terrain:
     >>> import numpy as np
     >>> terrain = Terrain((100, 100), 10.0)
     >>> z = terrain.generate(np.random.default_rng(0))
-    >>> z.shape, 10.0 < z.max() - z.min() < 30.0
+    >>> z.shape, bool(10.0 < z.max() - z.min() < 30.0)
     ((100, 100), True)
     """
 
