@@ -20,19 +20,24 @@ def _draw(env, ax) -> None:
     extent = (0, size, 0, size)
     ax.clear()
     if hasattr(world, "elevation"):
-        ax.imshow(world.elevation, origin="lower", extent=extent, cmap="terrain", interpolation="nearest")
-        depth = np.ma.masked_less_equal(world.depth, 0.0)
-        ax.imshow(depth, origin="lower", extent=extent, cmap="Blues", vmin=0, vmax=1.0, alpha=0.85, interpolation="nearest")
-        label = "flood (depth > detection threshold)"
+        import matplotlib
+
+        # land colours only (the low end of "gist_earth" is blue, which would read as water)
+        land = ListedColormap(matplotlib.colormaps["gist_earth"](np.linspace(0.4, 0.95, 256)))
+        ax.imshow(world.elevation, origin="lower", extent=extent, cmap=land, interpolation="nearest")
+        # Landlab keeps a micro-film of water everywhere: draw only water that is really there
+        depth = np.ma.masked_less(world.depth, 0.01)
+        ax.imshow(depth, origin="lower", extent=extent, cmap="Blues", vmin=0, vmax=0.5, alpha=0.6, interpolation="nearest")
+        active_colour = "#08306b"
     else:
         fuel = getattr(world, "fuel", None)
         if fuel is not None:
             ax.imshow(fuel, origin="lower", extent=extent, cmap="Greens", vmin=0, vmax=25, interpolation="nearest")
             burned = np.ma.masked_where(fuel > 0, np.ones_like(fuel))
             ax.imshow(burned, origin="lower", extent=extent, cmap=ListedColormap(["#3b3b3b"]), interpolation="nearest")
-        label = "fire"
+        active_colour = "#ff4500"
     active = np.ma.masked_where(~world.active, np.ones(world.active.shape))
-    ax.imshow(active, origin="lower", extent=extent, cmap=ListedColormap(["#ff4500"]), alpha=0.9, interpolation="nearest")
+    ax.imshow(active, origin="lower", extent=extent, cmap=ListedColormap([active_colour]), alpha=0.9, interpolation="nearest")
     tracks = env.tracks()
     for i in range(world.n_drones):
         c = _DRONE_COLOURS[i % len(_DRONE_COLOURS)]
@@ -45,7 +50,8 @@ def _draw(env, ax) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     t = world.steps * world.aircraft.params.dt_s
-    ax.set_title(f"{env.task}: {label}, t = {t:.0f} s, {world.n_drones} drones")
+    what = "burning cells" if env.task == "wildfire" else "water deeper than the detection threshold"
+    ax.set_title(f"{env.task}, t = {t:.0f} s, {world.n_drones} drones\n(dark: {what})", fontsize=10)
 
 
 def frame(env, dpi: int = 80, size_in: float = 5.0) -> np.ndarray:
