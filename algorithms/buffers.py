@@ -110,6 +110,21 @@ class EpisodeReplayBuffer(BaseBuffer):
     seed : int, optional
         Seed of the buffer's own generator, used for sampling.
 
+    Examples
+    --------
+    Two streams: one episode of 10 steps, and two of 5.
+
+    >>> space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+    >>> buffer = EpisodeReplayBuffer(40, space, spaces.Discrete(2), "cpu", n_envs=2, trace_length=4, seed=0)
+    >>> for t in range(10):
+    ...     done = np.array([t == 9, t % 5 == 4])
+    ...     buffer.add(np.full((2, 2), t), np.zeros((2, 2)), np.zeros(2), np.zeros(2), done, [{}, {}])
+    >>> buffer.n_valid_traces()  # 7 windows of 4 in the long episode, 2 in each short one
+    11
+    >>> batch = buffer.sample(3)
+    >>> tuple(batch.observations.shape), batch.mask[0].tolist()
+    ((3, 5, 2), [0.0, 0.0, 1.0, 1.0])
+
     Notes
     -----
     Start points are drawn uniformly among all valid ones, with replacement.

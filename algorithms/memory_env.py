@@ -53,6 +53,18 @@ class CueMemorySwarmVecEnv(VecEnv):
         ``(channels, rows, columns)``, rows >= 2.
     seed : int, optional
         Seed of the environment's generator (``VecEnv.seed`` also works).
+
+    Examples
+    --------
+    >>> env = CueMemorySwarmVecEnv(n_envs=1, n_drones=2, episode_length=3, seed=0)
+    >>> obs = env.reset()
+    >>> obs["image"].shape, obs["features"].shape
+    ((2, 1, 30, 40), (2, 5))
+    >>> answer = env.cues  # what a perfect memory would answer
+    >>> for _ in range(3):
+    ...     obs, rewards, dones, infos = env.step(answer)
+    >>> rewards.tolist(), dones.tolist(), infos[0]["episode"]["r"]
+    ([1.0, 1.0], [True, True], 1.0)
     """
 
     def __init__(

@@ -13,6 +13,7 @@ Two networks are offered (``net=``):
     'same', ReLU, max-pool 2x2 stride 2], flatten, FC 500, FC 100. Feature
     branch: 5 x FC 100. Concatenation (200), head FC 200, FC 200, linear to the
     Q-values; ReLU after every hidden layer. 726,898 parameters for N = 2.
+    (Each conv block runs as conv, pool, ReLU: the same numbers, less work.)
 ``"compact"``
     A cheap stand-in for 2-CPU runs: 3 x [conv 3x3 stride 2, ReLU] with 16, 32,
     32 channels, flatten, FC 64; features 2 x FC 64; head FC 64, FC 64.
@@ -24,12 +25,13 @@ SB3 would divide ``uint8`` image spaces by 255, so the policies here always set
 
 Precision (``precision=``): ``"fp32"`` or ``"bf16"``. With ``"bf16"`` the
 extractor and the hidden layers run under :func:`torch.autocast` with
-bfloat16 and the convolutions use the channels-last memory format (the AMX
-units of recent x86 CPUs and tensor cores of GPUs are used this way); the
-final linear layer that produces the Q-values runs in fp32 so that the small
-gaps between the Q-values of the two actions are not rounded away (bf16 keeps
-8 significant bits: at Q = -50 its resolution is 0.25). Weights and optimizer
-state stay fp32.
+bfloat16 and the convolutions use the channels-last memory format (how the
+AMX / AVX512-BF16 units of x86 CPUs and the tensor cores of GPUs get used);
+the final linear layer runs in fp32 so that the Q-values themselves are not
+rounded to bf16, whose 8 significant bits give a resolution of 0.25 at
+Q = -50, coarser than the gap between the two actions' values can be. The
+hidden activations are still bf16: prefer fp32 where speed allows. Weights
+and optimizer state stay fp32.
 
 The DRQN (``algorithms.drqn``) reuses :class:`ImageFeatureExtractor` and
 :data:`HEAD_SIZES`: it keeps every head layer but the last and replaces the
@@ -105,11 +107,14 @@ def _thesis_image_branch(in_channels: int) -> nn.Sequential:
     layers: list[nn.Module] = []
     channels = in_channels
     for _ in range(3):
+        # The reference order is conv, ReLU, pool. ReLU is monotonic, so pooling first gives
+        # bit-identical outputs and gradients while the ReLU touches 4x fewer values
+        # (the image branch's forward + backward at batch 2000 gets ~20% faster in bf16).
         layers += [
             nn.Conv2d(channels, 64, kernel_size=3, padding="same"),
-            nn.ReLU(),
             # TF's default 'valid' pooling: odd sizes are floored (30x40 -> 15x20 -> 7x10 -> 3x5).
             nn.MaxPool2d(kernel_size=2, stride=2),
+            nn.ReLU(),
         ]
         channels = 64
     return nn.Sequential(*layers, nn.Flatten())

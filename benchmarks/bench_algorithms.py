@@ -189,8 +189,13 @@ def _machine() -> str:
             if line.startswith("model name"):
                 cpu = line.split(":", 1)[1].strip()
                 break
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
-    return f"{cpu}, {os.cpu_count()} cores, load average {load} at start; torch {th.__version__}"
+    text = f"{cpu}, {os.cpu_count()} cores; torch {th.__version__}"
+    if hasattr(os, "getloadavg"):
+        load = os.getloadavg()
+        text += f"; load average {load[0]:.1f} at start"
+        if load[0] > (os.cpu_count() or 1):
+            text += " (the machine was shared with other jobs: read the times as upper bounds)"
+    return text
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import pathlib
 import statistics
 import sys
@@ -44,7 +45,14 @@ from algorithms.export import OnboardPolicy, export_onnx  # noqa: E402
 from algorithms.memory_env import CueMemorySwarmVecEnv  # noqa: E402
 from algorithms.policies import NET_NAMES, PRECISIONS, count_parameters  # noqa: E402
 from benchmarks._report import write_section  # noqa: E402
-from benchmarks.bench_algorithms import THESIS_UPDATES, Table, _machine, _sync, torch_threads  # noqa: E402
+from benchmarks.bench_algorithms import (  # noqa: E402
+    THESIS_UPDATES,
+    Table,
+    _filled_model,
+    _machine,
+    _sync,
+    torch_threads,
+)
 
 SECTION = "drqn"  # markers <!-- drqn:start --> / <!-- drqn:end -->
 
@@ -84,6 +92,18 @@ def filled_model(net: str, precision: str, trace_length: int, batch: int, device
     return model
 
 
+def _median_update_seconds(model, batch: int, reps: int) -> float:
+    model.train(gradient_steps=1, batch_size=batch)  # warm-up (allocations, kernels)
+    times = []
+    for _ in range(reps):
+        _sync(model.device)
+        start = time.perf_counter()
+        model.train(gradient_steps=1, batch_size=batch)
+        _sync(model.device)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
 def bench_updates(args: argparse.Namespace) -> Table:
     table = Table(
         f"DRQN update, {args.batch} transitions per batch (device {args.device}, {th.get_num_threads()} torch threads)",
@@ -97,41 +117,48 @@ def bench_updates(args: argparse.Namespace) -> Table:
             f"x {THESIS_UPDATES // 1000}k updates (h)",
         ],
     )
+
+    def add_row(name: str, params: int, length: str, traces: str, precision: str, seconds: float) -> None:
+        hours = seconds * THESIS_UPDATES / 3600
+        table.rows.append([name, f"{params:,}", length, traces, precision, f"{seconds:.3f}", f"{hours:.1f}"])
+
     for net in args.nets:
-        for trace_length in args.trace_lengths:
-            for precision in args.precisions:
+        for precision in args.precisions:
+            slow = net == "thesis" and precision == "fp32"
+            reps = max(1, min(args.reps, args.slow_reps)) if slow else args.reps
+            for trace_length in args.trace_lengths:
                 model = filled_model(net, precision, trace_length, args.batch, args.device)
-                n_traces = args.batch // trace_length
-                model.train(gradient_steps=1, batch_size=args.batch)  # warm-up (allocations, kernels)
-                slow = net == "thesis" and precision == "fp32"
-                reps = max(1, min(args.reps, args.slow_reps)) if slow else args.reps
-                times = []
-                for _ in range(reps):
-                    _sync(model.device)
-                    start = time.perf_counter()
-                    model.train(gradient_steps=1, batch_size=args.batch)
-                    _sync(model.device)
-                    times.append(time.perf_counter() - start)
-                seconds = statistics.median(times)
-                table.rows.append(
-                    [
-                        net,
-                        f"{count_parameters(model.q_net):,}",
-                        str(trace_length),
-                        str(n_traces),
-                        precision,
-                        f"{seconds:.3f}",
-                        f"{seconds * THESIS_UPDATES / 3600:.1f}",
-                    ]
+                seconds = _median_update_seconds(model, args.batch, reps)
+                add_row(
+                    net,
+                    count_parameters(model.q_net),
+                    str(trace_length),
+                    str(args.batch // trace_length),
+                    precision,
+                    seconds,
                 )
                 print(
                     f"  update {net:8s} L={trace_length:2d} {precision}: {seconds:.3f} s (median of {reps})", flush=True
                 )
+            if args.dqn_baseline:
+                # The DQN on the same batch, timed in the same run (and under the same CPU load).
+                dqn = _filled_model(net, precision, args.batch, args.device)
+                seconds = _median_update_seconds(dqn, args.batch, reps)
+                add_row(
+                    f"{net}, MultiAgentDQN",
+                    count_parameters(dqn.q_net),
+                    "-",
+                    f"{args.batch} transitions",
+                    precision,
+                    seconds,
+                )
+                print(f"  update {net:8s} DQN  {precision}: {seconds:.3f} s (median of {reps})", flush=True)
     table.notes.append(
         "Each trace runs L + 1 observations through both networks (the last is the next observation of step L), "
         "so a batch of 2000 transitions costs 2250 (L = 8) or 2100 (L = 20) network evaluations with gradient "
-        "and as many without; the loss covers the second half of each trace (1000 transitions). "
-        "bf16: autocast on the CNN and FC layers, channels-last convolutions; LSTM and output layer in fp32."
+        "and as many without (the DQN: 2000 with gradient and 4000 without, for s and the Double DQN targets on s'); "
+        "the DRQN's loss covers the second half of each trace (1000 transitions). "
+        "bf16: autocast on the CNN and FC layers, channels-last convolutions; the DRQN's LSTM and output layer in fp32."
     )
     return table
 
@@ -189,6 +216,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=None, help="torch threads for the updates (default: torch's)")
     parser.add_argument("--device", default="cpu", help="torch device for the updates")
     parser.add_argument("--no-latency", action="store_true", help="skip the decision-latency table")
+    parser.add_argument("--no-dqn-baseline", dest="dqn_baseline", action="store_false", help="skip the DQN rows")
     parser.add_argument("--no-write", action="store_true", help="print only")
     return parser.parse_args(argv)
 
@@ -200,10 +228,13 @@ def main(argv: list[str] | None = None) -> None:
         tables = [bench_updates(args)]
         if not args.no_latency:
             tables.append(bench_decision_latency(args))
+    load_end = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
     body = "\n\n".join(
         [
             "## DRQN",
-            f"`python benchmarks/bench_drqn.py`, {datetime.date.today().isoformat()}; {machine}.",
+            f"`python benchmarks/bench_drqn.py`, {datetime.date.today().isoformat()}; {machine}; "
+            f"load average {load_end} at the end. A load above the core count means other processes "
+            "shared the CPU: the times are then upper bounds.",
             *(t.markdown() for t in tables),
         ]
     )

@@ -15,7 +15,12 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 from experiments import paths  # noqa: E402
 from experiments.config import (  # noqa: E402
-    EXPERIMENTS, PRESETS, VALIDATION_SEEDS, add_config_options, config_from_args, get_config,
+    EXPERIMENTS,
+    PRESETS,
+    VALIDATION_SEEDS,
+    add_config_options,
+    config_from_args,
+    get_config,
 )
 
 DESCRIPTION = """\
@@ -94,7 +99,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         task = cfg.task
         model = Path(args.model) if args.model else paths.model_path(args.policy, args.preset, args.train_seed, args.results)
         name = paths.policy_name(args.policy, args.preset)
-        policy = ModelPolicy(load_model(model), name, chunk_rows=args.chunk_rows, source=model.as_posix())
+        policy = ModelPolicy(load_model(model, args.device), name, chunk_rows=args.chunk_rows, source=model.as_posix())
         n_drones, extra = policy.n_drones, {"experiment": args.policy, "preset": args.preset}
     out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results)
     df = run_validation(policy, task, out, _seeds(args), n_drones, _env_params(args), progress=not args.no_progress, extra=extra)
@@ -135,7 +140,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     overrides = {k: getattr(args, k) for k in get_config(next(iter(EXPERIMENTS)), args.preset).field_names()
                  if k not in ("name", "preset") and hasattr(args, k)}
     reproduce(args.preset, args.retrain, args.results, args.figures, _seeds(args), args.jobs, overrides,
-              _env_params(args), progress=not args.no_progress)
+              _env_params(args), progress=not args.no_progress, model_device=args.model_device)
     return 0
 
 
@@ -171,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-drones", type=int, default=2, help="swarm size for a baseline (default 2)")
     p.add_argument("--random-seed", type=int, default=0, help="seed of the random policy (default 0)")
     p.add_argument("--chunk-rows", type=int, default=50, help="drone rows per network call (default 50)")
+    p.add_argument("--device", default="cpu", help="torch device of the model (default cpu; thesis nets want cuda)")
     p.add_argument("--out", help="output folder (default: results/validation/TASK/POLICY)")
     _add_validation_options(p)
     common(p)
@@ -197,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--retrain", action="store_true", help="train every experiment (seed 0) before validating")
     p.add_argument("--figures", default=paths.FIGURES.as_posix(), help="figures folder (default: thesis_figures)")
     p.add_argument("--jobs", type=int, default=2, help="validation worker processes (default 2)")
+    p.add_argument("--model-device", default="cpu", help="torch device for validating the models (default cpu)")
     p.add_argument("--seeds", help="validation seeds as START:STOP or a comma list (default 10000:10100)")
     p.add_argument("--n-seeds", type=int, help="use only the first N seeds (smoke tests)")
     common(p)

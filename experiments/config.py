@@ -62,14 +62,20 @@ TASKS = ("wildfire", "flood")
 ALGORITHMS = ("dqn", "drqn")
 PRESETS = ("thesis", "quick")
 
-#: Measurements behind the quick preset (2 shared CPU cores, torch 2.13 CPU,
-#: one thread, compact network, wildfire, 2 drones). Filled in by calibration
-#: runs; quoted in the docs and the report, not used by the code.
+#: Measurements behind the quick preset: 2 CPU cores shared with other jobs, torch 2.13 CPU with
+#: one thread, compact network, 2 drones. "idle" numbers were taken with the machine otherwise
+#: quiet, "loaded" ones with a load average of ~4 on the 2 cores (wall-clock seconds).
+#: Projection for one quick run (18750 updates + 600k swarm steps of acting): ~12 min idle,
+#: ~35 min loaded. Quoted by the docs and reports; the code does not use them.
 QUICK_TIMING: dict[str, float] = {
-    "env_swarm_steps_per_s": 11_600.0,  # one SurveillanceEnv, step_swarm only
-    "predict_ms_batch_32": 1.7,  # compact net, greedy, 32 drone rows (16 envs x 2 drones)
-    "update_s_batch_256": 0.033,  # one gradient step of MultiAgentDQN.train, compact net
-    "update_s_batch_2000": 0.76,
+    "env_swarm_steps_per_s": 11_600.0,  # one wildfire SurveillanceEnv, step_swarm only, idle
+    "predict_ms_rows_16": 1.5,  # compact net, greedy, 16 drone rows (8 envs x 2 drones), idle
+    "update_s_batch_256_idle": 0.033,  # one MultiAgentDQN gradient step, batch 256
+    "update_s_batch_2000_idle": 0.76,  # the thesis batch with the compact net
+    "update_s_batch_256_loaded": 0.103,  # measured inside learn(), 60k-step wildfire run
+    "drqn_update_s_batch_256_loaded": 0.091,  # 32 traces of 8 (+1) steps
+    "acting_ms_per_swarm_step_loaded": 0.29,  # learn() minus updates, wildfire (flood: 0.28)
+    "learn_swarm_steps_per_s_loaded": 337.0,  # learn() overall, wildfire, 60k steps, 1563 updates
 }
 
 
@@ -221,15 +227,19 @@ def _quick(name: str, **fields: Any) -> ExperimentConfig:
     """The quick preset of an experiment: the thesis's settings with this budget on top."""
     budget: dict[str, Any] = dict(
         net="compact",  # ~23x fewer multiply-adds than the thesis net (algorithms.policies)
-        device="cpu",  # the 2-core target machine; small batches gain nothing on a GPU
-        n_envs=16,  # 16 swarms in lockstep: one policy call per 16 swarm steps (1.7 ms for 32 rows)
-        total_swarm_steps=600_000,  # 120 wildfire / 60 flood episodes, 1/5 of the thesis run
-        batch_size=256,  # 0.033 s per update vs 0.76 s at 2000 (measured, compact net)
-        train_every=16,  # one update per VecEnv step of the 16 swarms: 37.5k updates
-        target_update_every=1024,  # thesis 1000, rounded to whole VecEnv steps of 16 swarms
+        device="cpu",  # the 2-core target machine; batches this small gain little on a GPU
+        # 8 swarms in lockstep: one policy call per 8 swarm steps (~1.5 ms for 16 rows), and
+        # still 15 points in time on the training curves (16 envs gave only 7)
+        n_envs=8,
+        total_swarm_steps=600_000,  # 120 wildfire episodes (15 rounds of 8), 1/5 of the thesis run
+        batch_size=256,  # 0.033 s per update on an idle core vs 0.76 s at 2000 (measured, compact net)
+        train_every=32,  # 18750 updates; replay ratio 4 (thesis: 10)
+        target_update_every=1024,  # thesis 1000, rounded to whole VecEnv steps of 8 swarms
         learning_starts=10_000,  # thesis
-        buffer_size=100_000,  # thesis: 50k swarm steps of 2 drones, 10 wildfire episodes
-        exploration_fraction=0.5,  # epsilon reaches 0.1 at 300k swarm steps
+        buffer_size=100_000,  # thesis: the last 50k swarm steps of 2 drones
+        # epsilon reaches 0.1 at 300k swarm steps; a 120k-step probe with this schedule already
+        # beat the random policy by ~600 (validation metric -2930 vs -3540 on 6 seeds)
+        exploration_fraction=0.5,
     )
     budget.update(fields.pop("quick", {}))
     return ExperimentConfig(name=name, preset="quick", **fields, **budget)
@@ -243,15 +253,14 @@ def _experiment(name: str, quick: dict[str, Any] | None = None, **fields: Any) -
 EXPERIMENTS: dict[str, dict[str, ExperimentConfig]] = {
     "wildfire_dqn_independent": _experiment("wildfire_dqn_independent", task="wildfire", reward_scheme="independent"),
     "wildfire_dqn_team": _experiment("wildfire_dqn_team", task="wildfire", reward_scheme="team"),
-    "wildfire_drqn": _experiment(
-        "wildfire_drqn",
-        task="wildfire",
+    "wildfire_drqn": _experiment("wildfire_drqn", task="wildfire", reward_scheme="independent", algorithm="drqn"),
+    "flood_dqn": _experiment(
+        "flood_dqn",
+        task="flood",
         reward_scheme="independent",
-        algorithm="drqn",
-        # a DRQN update runs L + 1 steps through both networks: fewer, same-size batches
-        quick=dict(train_every=32),
+        # 64 flood episodes of 10000 steps (8 rounds of 8): the last round ends inside the budget
+        quick=dict(total_swarm_steps=640_000),
     ),
-    "flood_dqn": _experiment("flood_dqn", task="flood", reward_scheme="independent"),
 }
 
 

@@ -224,18 +224,41 @@ def fig_flood_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Seq
     _contours(axes[0], elevation, size)
     _map_axes(axes[0], size, f"terrain, relief {elevation.max() - elevation.min():.1f} m")
     fig.colorbar(im, ax=axes[0], shrink=0.8, label="elevation (m)")
-    vmax = max(float(np.percentile(d[d > threshold], 95)) if (d > threshold).any() else 0.0 for d in depths.values()) or 1.0
+    from matplotlib.colors import LogNorm
+    from matplotlib.patches import Rectangle
+
+    deepest = max(float(d.max()) for d in depths.values())
+    norm = LogNorm(vmin=threshold, vmax=max(deepest, 2 * threshold))
+    x0, x1, y0, y1 = _zoom_box([d > threshold for d in depths.values()], size)
+    axes[0].add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="k", lw=1.2, ls="--"))
+    axes[0].text(x0, y1 + 12, "zoom of the next panels", fontsize=7.5, va="bottom")
     dim = None
     for ax, step in zip(axes[1:], steps):
         d = depths[step]
-        ax.imshow(elevation, origin="lower", extent=extent, cmap="Greys", alpha=0.45, interpolation="bilinear")
+        ax.imshow(elevation, origin="lower", extent=extent, cmap="Greys", alpha=0.5, interpolation="bilinear")
+        _contours(ax, elevation, size)
         dim = ax.imshow(np.ma.masked_less_equal(d, threshold), origin="lower", extent=extent, cmap="Blues",
-                        vmin=0, vmax=vmax, interpolation="nearest")
-        _map_axes(ax, size, f"t = {step * dt:.0f} s, {int((d > threshold).sum())} cells flooded")
+                        norm=norm, interpolation="nearest")
+        _map_axes(ax, size, f"t = {step * dt:.0f} s: {int((d > threshold).sum())} cells flooded")
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
         ax.set_ylabel("")
-    fig.colorbar(dim, ax=axes[1:].tolist(), shrink=0.8, label=f"water depth (m), shown above {threshold:g} m")
+    fig.colorbar(dim, ax=axes[1:].tolist(), shrink=0.8, label=f"water depth (m, log scale), shown above {threshold:g} m")
     fig.suptitle(f"Fig 5.2  Dam-break flood on eroded terrain (seed {seed})")
     return _save(fig, out)
+
+
+def _zoom_box(masks: Sequence[np.ndarray], size_m: float, pad_m: float = 80.0, min_side_m: float = 300.0) -> tuple[float, float, float, float]:
+    """A square (x0, x1, y0, y1) around every True cell of ``masks``, padded, inside the map."""
+    union = np.logical_or.reduce([np.asarray(m) for m in masks])
+    if not union.any():
+        return 0.0, size_m, 0.0, size_m
+    cell = size_m / union.shape[0]
+    rows, cols = np.nonzero(union)
+    cx, cy = (cols.min() + cols.max() + 1) * cell / 2, (rows.min() + rows.max() + 1) * cell / 2
+    half = min(size_m, max(min_side_m, (max(np.ptp(cols), np.ptp(rows)) + 1) * cell + 2 * pad_m)) / 2
+    cx, cy = np.clip(cx, half, size_m - half), np.clip(cy, half, size_m - half)
+    return cx - half, cx + half, cy - half, cy + half
 
 
 def _detection_threshold(world: Any) -> float:
@@ -318,6 +341,14 @@ def running_average(values: Sequence[float], window: int = RUNNING_WINDOW) -> np
     return pd.Series(np.asarray(values, dtype=float)).rolling(window, min_periods=1).mean().to_numpy()
 
 
+def _episode_axis_label(results: Path, preset: str, seed: int) -> str:
+    log = read_training_log(paths.training_log("wildfire_dqn_independent", preset, seed, results))
+    if log is None or log.empty:
+        return "training episode"
+    per = log.swarm_steps.max() / len(log)
+    return f"training episode (in order of ending; {per:.0f} steps of 0.1 s each)"
+
+
 def _missing(ax: Any, text: str) -> None:
     ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, fontsize=9, wrap=True, color="0.3")
 
@@ -332,15 +363,15 @@ def fig_training_curves(out: Path, results: Path, preset: str = "quick", seed: i
         log = read_training_log(paths.training_log(exp, preset, seed, results))
         if log is None or log.empty:
             continue
-        ax.plot(log.swarm_steps, log.episode_metric, ".", ms=2.5, color=colour, alpha=0.25)
-        ax.plot(log.swarm_steps, running_average(log.episode_metric), "-", lw=2, color=colour,
+        ax.plot(log.episode, log.episode_metric, ".", ms=3, color=colour, alpha=0.3)
+        ax.plot(log.episode, running_average(log.episode_metric), "-", lw=2, color=colour,
                 label=f"{label} ({RUNNING_WINDOW}-episode running average)")
         shown += 1
     if not shown:
         _missing(ax, f"no training logs for the {preset} preset in {results.as_posix()}/training/")
     else:
         ax.legend(fontsize=8.5, loc="lower right")
-    ax.set_xlabel("training time (swarm steps of 0.1 s)")
+    ax.set_xlabel(_episode_axis_label(results, preset, seed))
     ax.set_ylabel("episode metric (sum of r1+r2+r3+r4 over steps and drones)")
     ax.set_title(f"Fig 7.1  Wildfire DQN training, 2 drones ({preset} preset; dots: single episodes)", fontsize=10)
     ax.grid(alpha=0.3)
@@ -357,10 +388,10 @@ def fig_training_rewards(out: Path, results: Path, preset: str = "quick", seed: 
         if log is None or log.empty:
             _missing(ax, f"no training log of {exp} ({preset})")
         else:
-            ax.plot(log.swarm_steps, log.mean_drone_return, "-", lw=0.8, color=colour, marker=".", ms=3,
-                    label=f"{task}: return of one drone per episode")
+            ax.plot(log.episode, log.mean_drone_return, "-", lw=0.8, color=colour, marker=".", ms=3,
+                    label=f"{task}: mean return of the drones")
             ax.legend(fontsize=8.5, loc="lower right")
-        ax.set_xlabel("training time (swarm steps of 0.1 s)")
+        ax.set_xlabel("training episode (in order of ending)")
         ax.set_ylabel("episode return per drone (unfiltered)")
         ax.set_title(f"{task} ({'5000' if task == 'wildfire' else '10000'}-step episodes)", fontsize=10)
         ax.grid(alpha=0.3)
@@ -410,11 +441,13 @@ def fig_episode(out: Path, results: Path, task: str, experiment: str, preset: st
             ax.imshow(wildfire_rgb(m["fuel"], m["initial_fuel"], m["active"]), origin="lower", extent=extent, interpolation="nearest")
         else:
             assert ep.elevation is not None
-            ax.imshow(ep.elevation, origin="lower", extent=extent, cmap="terrain", interpolation="bilinear", alpha=0.8)
+            # grey relief, so that blue only means water
+            ax.imshow(ep.elevation, origin="lower", extent=extent, cmap="Greys", interpolation="bilinear", alpha=0.55)
+            _contours(ax, ep.elevation, size)
             flooded = np.ma.masked_where(~m["active"], np.ones(m["active"].shape))
             from matplotlib.colors import ListedColormap
 
-            ax.imshow(flooded, origin="lower", extent=extent, cmap=ListedColormap([WATER]), alpha=0.75, interpolation="nearest")
+            ax.imshow(flooded, origin="lower", extent=extent, cmap=ListedColormap([WATER]), alpha=0.85, interpolation="nearest")
         _trajectories(ax, ep.positions, lo, hi)
         _map_axes(ax, size, f"t = {lo * dt:.0f} to {hi * dt:.0f} s (map at {hi * dt:.0f} s)")
     extra = [Line2D([], [], marker="o", color="0.4", ls="none", label="segment start"),
@@ -425,7 +458,8 @@ def fig_episode(out: Path, results: Path, task: str, experiment: str, preset: st
     else:
         from matplotlib.patches import Patch
 
-        extra.append(Patch(color=WATER, alpha=0.75, label="flooded (detectable)"))
+        extra.append(Patch(color=WATER, alpha=0.85, label="flooded (depth above detection threshold)"))
+        extra.append(Line2D([], [], color="k", lw=0.5, label="elevation contours (grey: higher)"))
     axes[0, 0].legend(handles[: ep.positions.shape[1]] + extra, labels[: ep.positions.shape[1]] + [h.get_label() for h in extra],
                       fontsize=8, loc="lower left", framealpha=0.9)
     fig.suptitle(f"Fig {number}  {task.capitalize()} validation episode (seed {seed}), episode metric {ep.metric:.0f}\n"

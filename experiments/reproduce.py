@@ -77,13 +77,14 @@ def validation_jobs(
     return sorted(jobs, key=lambda j: -j.cost), notes
 
 
-def run_job(job: ValidationJob, results: str, seeds: Sequence[int], env_params: dict[str, Any], progress: bool) -> str:
+def run_job(job: ValidationJob, results: str, seeds: Sequence[int], env_params: dict[str, Any], progress: bool,
+            device: str = "cpu") -> str:
     """Run one validation (in a worker process) and write its folder; returns a one-line summary."""
     from experiments.policies import ModelPolicy, baseline, load_model
     from experiments.validate import run_validation
 
     if job.model is not None:
-        policy = ModelPolicy(load_model(job.model), job.policy, source=job.model)
+        policy = ModelPolicy(load_model(job.model, device), job.policy, source=job.model)
         extra = {"experiment": job.experiment, "preset": job.preset}
     else:
         assert job.baseline is not None
@@ -106,6 +107,7 @@ def reproduce(
     env_params: dict[str, Any] | None = None,
     progress: bool = True,
     log: Any = print,
+    model_device: str = "cpu",
 ) -> dict[str, Any]:
     """Retrain (optionally), validate, tabulate, draw; returns a summary (module docstring).
 
@@ -123,6 +125,12 @@ def reproduce(
         Experiment settings changed for every retrained experiment (tests shrink the budget).
     env_params : dict, optional
         Environment parameters for validation and figures (tests shorten ``episode_steps``).
+    progress : bool
+        Progress bars (with ``jobs=1``; workers run without).
+    log : callable
+        Where the messages and Welch tests go (default ``print``).
+    model_device : str
+        Torch device for validating the models (the thesis net wants a GPU).
     """
     from experiments import figures, tables
 
@@ -151,7 +159,7 @@ def reproduce(
         log(n)
     env_params = dict(env_params or {})
     seeds = [int(s) for s in seeds]
-    args = [(job, results.as_posix(), seeds, env_params, progress and jobs <= 1) for job in todo]
+    args = [(job, results.as_posix(), seeds, env_params, progress and jobs <= 1, model_device) for job in todo]
     if jobs <= 1:
         lines = [run_job(*a) for a in args]
     else:

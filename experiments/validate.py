@@ -95,7 +95,8 @@ def validate_policy(
 
             bar = tqdm(total=steps * len(seeds), desc=f"validating {policy.name} on {task}", unit="step", unit_scale=True)
         policy.start(group, n)
-        for t in range(steps):
+        flown = 0
+        for _ in range(steps):
             actions = policy.act({"image": images, "features": features})
             done = False
             for e, env in enumerate(envs):
@@ -105,6 +106,7 @@ def validate_policy(
                 features[sl] = o.features
                 terms[e] += o.reward_terms.sum(axis=0)
                 done = truncated
+            flown += 1
             if bar is not None:
                 bar.update(len(group))
             if done:
@@ -115,7 +117,7 @@ def validate_policy(
                     "seed": seed,
                     "metric": float(terms[e].sum()),
                     **{f"r{k + 1}": float(terms[e, k]) for k in range(4)},
-                    "steps": t + 1,
+                    "steps": flown,
                 }
             )
         for env in envs:
@@ -123,6 +125,13 @@ def validate_policy(
     if bar is not None:
         bar.close()
     return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def seeds_text(seeds: Sequence[int]) -> str:
+    """``"START:STOP"`` for consecutive seeds (the command line's syntax), else a comma list."""
+    if seeds and list(seeds) == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}:{seeds[0] + len(seeds)}"
+    return ",".join(str(s) for s in seeds)
 
 
 def write_validation(
@@ -148,7 +157,7 @@ def write_validation(
         task=task,
         n_drones=n_drones,
         env_params=env_params,
-        seeds=[int(s) for s in df["seed"]],
+        seeds=seeds_text([int(s) for s in df["seed"]]),
         episodes=len(df),
         metric_mean=float(df["metric"].mean()),
         wall_time_s=round(wall_time_s, 1),
@@ -183,4 +192,4 @@ def run_validation(
     return df
 
 
-__all__ = ["COLUMNS", "read_episodes", "run_validation", "validate_policy", "write_validation"]
+__all__ = ["COLUMNS", "read_episodes", "run_validation", "seeds_text", "validate_policy", "write_validation"]

@@ -466,3 +466,19 @@ def test_drqn_learns_a_task_that_needs_memory_and_dqn_does_not():
     dqn_env = CueMemorySwarmVecEnv(n_envs=4, n_drones=2, episode_length=8, seed=1)
     dqn = MultiAgentDQN(dqn_env, net="compact", seed=0, **MEMORY_TASK).learn()
     assert abs(_greedy_return(dqn, recurrent=False)) < 0.4
+
+
+def test_drqn_runs_on_the_wildfire_swarm_vec_env():
+    from surveillance_env import SwarmVecEnv
+
+    env = SwarmVecEnv("wildfire", n_envs=2, n_drones=2, seed=0, episode_steps=60)
+    model = DRQN(env, net="compact", seed=0, trace_length=8, **{**TINY, "learning_starts": 80})
+    model.learn()
+    assert model._n_updates > 0 and len(model.ep_info_buffer) == 4  # 4 drone episodes ended by the time limit
+    # per stream: the finished 60-step episode (53 windows) and the running one (40 steps, 32 with a next observation)
+    assert model.replay_buffer.n_valid_traces() == 4 * (53 + 32)
+    batch = model.replay_buffer.sample(64)
+    assert batch.observations["image"].dtype == th.uint8
+    assert batch.dones.sum() == 0  # time limits are not terminations
+    actions, state = model.predict(env.reset(), episode_start=np.ones(env.num_envs, dtype=bool))
+    assert actions.shape == (4,) and state[0].shape == (1, 4, 64)

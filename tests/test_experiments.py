@@ -14,7 +14,12 @@ import pytest
 from experiments import paths
 from experiments.__main__ import main
 from experiments.config import (
-    EXPERIMENTS, VALIDATION_SEEDS, add_config_options, check_training_seed, config_from_args, get_config,
+    EXPERIMENTS,
+    VALIDATION_SEEDS,
+    add_config_options,
+    check_training_seed,
+    config_from_args,
+    get_config,
 )
 from experiments.policies import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
 from experiments.tables import TABLES, build_table, make_tables, to_markdown, welch_test

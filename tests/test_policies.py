@@ -84,6 +84,18 @@ def test_thesis_net_layers_and_parameter_count():
     assert count_parameters(q_net) == 726_898  # "~0.73 M parameters for N = 2"
 
 
+def test_pooling_before_relu_equals_the_reference_order():
+    th.manual_seed(0)
+    ours = make_policy("thesis").q_net.features_extractor.image_net[:9]  # the 3 conv blocks
+    reference = nn.Sequential(*[m for i in range(3) for m in (ours[3 * i], nn.ReLU(), nn.MaxPool2d(2, 2))])
+    x = (th.rand(8, 1, 30, 40) < 0.3).float().requires_grad_()
+    y_ours, y_ref = ours(x), reference(x)
+    assert th.equal(y_ours, y_ref)
+    (g_ours,) = th.autograd.grad(y_ours.sum(), x)
+    (g_ref,) = th.autograd.grad(y_ref.sum(), x)
+    assert th.equal(g_ours, g_ref)
+
+
 def test_parameter_count_grows_with_the_swarm_only_in_the_first_feature_layer():
     two, three = (count_parameters(make_policy("thesis", n_drones=n).q_net) for n in (2, 3))
     assert three - two == 4 * 100
