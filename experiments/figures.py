@@ -370,7 +370,7 @@ def fig_training_curves(out: Path, results: Path, preset: str = "quick", seed: i
     if not shown:
         _missing(ax, f"no training logs for the {preset} preset in {results.as_posix()}/training/")
     else:
-        ax.legend(fontsize=8.5, loc="lower right")
+        ax.legend(fontsize=8.5, loc="best")
     ax.set_xlabel(_episode_axis_label(results, preset, seed))
     ax.set_ylabel("episode metric (sum of r1+r2+r3+r4 over steps and drones)")
     ax.set_title(f"Fig 7.1  Wildfire DQN training, 2 drones ({preset} preset; dots: single episodes)", fontsize=10)
