@@ -7,14 +7,14 @@ the task and swarm, the algorithm and its network, and the schedule in
 (``python -m experiments train EXP --preset P``) starts from a preset and
 offers one option per field (:func:`add_config_options`).
 
-========================== ========= ============ =============== ===========
-experiment                 task      algorithm    reward scheme   thesis item
-========================== ========= ============ =============== ===========
-``wildfire_dqn_independent`` wildfire  DQN          independent     Table 7.1, Fig 7.1-7.3
-``wildfire_dqn_team``        wildfire  DQN          team (mean)     Table 7.1, Fig 7.1
-``wildfire_drqn``            wildfire  DRQN (L = 8) independent     DRQN vs DQN
-``flood_dqn``                flood     DQN          independent     Flood table, Fig 7.3-7.4
-========================== ========= ============ =============== ===========
+============================  ========  ============  ===========  ==========================
+experiment                    task      algorithm     reward       thesis item
+============================  ========  ============  ===========  ==========================
+``wildfire_dqn_independent``  wildfire  DQN           independent  Table 7.1, Figs 7.1-7.3
+``wildfire_dqn_team``         wildfire  DQN           team (mean)  Table 7.1, Fig 7.1
+``wildfire_drqn``             wildfire  DRQN (L = 8)  independent  DRQN vs DQN
+``flood_dqn``                 flood     DQN           independent  flood table, Figs 7.3, 7.4
+============================  ========  ============  ===========  ==========================
 
 Presets
 -------
@@ -25,9 +25,12 @@ Presets
     100000 transitions, epsilon 1 -> 0.1 over 70 %, Adam 5e-4, gamma 0.99,
     one environment. A GPU job (30k updates of ~12 s each on 2 CPU cores).
 ``quick``
-    The compact network and a budget measured to finish in about 20 minutes
-    on 2 CPU cores while still learning (see :data:`QUICK_TIMING` for the
-    measurements behind it).
+    The compact network and a budget sized by measurement for 2 CPU cores:
+    8 swarms in lockstep, 600k swarm steps (640k for the flood), batches of
+    256 every 32 swarm steps (18750 updates), epsilon 1 -> 0.1 over the first
+    half. About 12 minutes per run on an idle core, up to ~35 when other jobs
+    share the cores (:data:`QUICK_TIMING`); a 120k-step probe of it already
+    beat the random policy clearly.
 
 Seeds
 -----

@@ -1,16 +1,16 @@
 """The thesis's figures, regenerated as PNG files in ``thesis_figures/``.
 
-=============================  =============================================================
-file                           content
-=============================  =============================================================
-``fig_5_1_wildfire.png``       a wildfire's burning and fuel maps over one episode
-``fig_5_2_flood.png``          eroded terrain relief and the dam-break flood's depth over time
-``fig_5_3_observation.png``    how a drone's 30 x 40 image samples the map (polar points)
-``fig_7_1_training.png``       training curves (21-episode running average), independent vs team
-``fig_7_2_wildfire_episode.png``  trained drones over a validation wildfire (trajectories)
-``fig_7_3_training_rewards.png``  unfiltered training rewards per episode, wildfire vs flood
-``fig_7_4_flood_episode.png``  trained drones over a validation flood
-=============================  =============================================================
+==================================  ==============================================================
+file                                content
+==================================  ==============================================================
+``fig_5_1_wildfire.png``            a wildfire's burning and fuel maps over one episode
+``fig_5_2_flood.png``               eroded terrain relief and the dam-break flood's depth over time
+``fig_5_3_observation.png``         how a drone's 30 x 40 image samples the map (polar points)
+``fig_7_1_training.png``            training curves (21-episode running average), independent vs team
+``fig_7_2_wildfire_episode.png``    trained drones over a validation wildfire (trajectories)
+``fig_7_3_training_rewards.png``    unfiltered training rewards per episode, wildfire vs flood
+``fig_7_4_flood_episode.png``       trained drones over a validation flood
+==================================  ==============================================================
 
 Figures 5.x need only the environments; 7.1 and 7.3 read the training logs
 (``training_log.csv``) and 7.2 and 7.4 fly a trained model (greedy) on the
@@ -368,7 +368,7 @@ def fig_training_curves(out: Path, results: Path, preset: str = "quick", seed: i
                 label=f"{label} ({RUNNING_WINDOW}-episode running average)")
         shown += 1
     if not shown:
-        _missing(ax, f"no training logs for the {preset} preset in {results.as_posix()}/training/")
+        _missing(ax, f"no finished training episodes of the {preset} preset in {results.as_posix()}/training/")
     else:
         ax.legend(fontsize=8.5, loc="best")
     ax.set_xlabel(_episode_axis_label(results, preset, seed))
@@ -386,7 +386,7 @@ def fig_training_rewards(out: Path, results: Path, preset: str = "quick", seed: 
                                               ("flood_dqn", "flood", WATER))):
         log = read_training_log(paths.training_log(exp, preset, seed, results))
         if log is None or log.empty:
-            _missing(ax, f"no training log of {exp} ({preset})")
+            _missing(ax, f"no finished training episode of {exp} ({preset}) logged")
         else:
             ax.plot(log.episode, log.mean_drone_return, "-", lw=0.8, color=colour, marker=".", ms=3,
                     label=f"{task}: mean return of the drones")
@@ -434,7 +434,7 @@ def fig_episode(out: Path, results: Path, task: str, experiment: str, preset: st
     segs = [(lo, min(hi, len(ep.positions) - 1)) for lo, hi in segs]
     size = ep.size_m
     extent = (0, size, 0, size)
-    fig, axes = plt.subplots(1, len(segs), figsize=(4.1 * len(segs), 4.6), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(1, len(segs), figsize=(4.1 * len(segs), 4.9), squeeze=False, layout="constrained")
     for ax, (lo, hi) in zip(axes[0], segs):
         m = ep.snapshots.get(hi) or next(iter(ep.snapshots.values()))
         if task == "wildfire":
@@ -452,16 +452,18 @@ def fig_episode(out: Path, results: Path, task: str, experiment: str, preset: st
         _map_axes(ax, size, f"t = {lo * dt:.0f} to {hi * dt:.0f} s (map at {hi * dt:.0f} s)")
     extra = [Line2D([], [], marker="o", color="0.4", ls="none", label="segment start"),
              Line2D([], [], marker="X", color="0.4", ls="none", label="segment end")]
+    from matplotlib.patches import Patch
+
     handles, labels = axes[0, 0].get_legend_handles_labels()
     if task == "wildfire":
-        _wildfire_legend(axes[0, -1], loc="upper right")
+        extra += [Patch(color=FIRE, label="burning"), Patch(color=BURNED, label="burned out"),
+                  Patch(color=(0.2, 0.55, 0.2), label="unburned")]
     else:
-        from matplotlib.patches import Patch
-
         extra.append(Patch(color=WATER, alpha=0.85, label="flooded (depth above detection threshold)"))
-        extra.append(Line2D([], [], color="k", lw=0.5, label="elevation contours (grey: higher)"))
-    axes[0, 0].legend(handles[: ep.positions.shape[1]] + extra, labels[: ep.positions.shape[1]] + [h.get_label() for h in extra],
-                      fontsize=8, loc="lower left", framealpha=0.9)
+        extra.append(Line2D([], [], color="k", lw=0.5, label="elevation contours (darker grey: higher)"))
+    n = ep.positions.shape[1]
+    fig.legend(handles[:n] + extra, labels[:n] + [h.get_label() for h in extra], fontsize=8.5,
+               loc="outside lower center", ncol=len(extra) + n, frameon=False)
     fig.suptitle(f"Fig {number}  {task.capitalize()} validation episode (seed {seed}), episode metric {ep.metric:.0f}\n"
                  f"flown by the {who}", fontsize=10.5)
     return _save(fig, out)

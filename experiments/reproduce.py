@@ -10,8 +10,10 @@ experiment from scratch with the preset (about 20 minutes each for
 
 The validations are independent, so they run in ``jobs`` worker processes
 (longest first); each is deterministic, so the result does not depend on
-``jobs``. On 2 CPU cores with the quick preset the whole run takes about
-ten minutes.
+``jobs``. Measured on 2 shared CPU cores with compact networks, 20 seeds:
+160 s in all, of which flood episodes take the most (the flood DQN 89 s,
+its baselines 30-40 s each, a wildfire DQN 15-27 s); for 100 seeds that is
+about 8-10 minutes with ``jobs=2``.
 """
 
 from __future__ import annotations
