@@ -34,6 +34,7 @@ setup(
         "stable-baselines3>=2.3",
         "onnx>=1.16",
         "onnxruntime>=1.18",
+        "onnxscript>=0.2",
         "pandas>=2.0",
         "matplotlib>=3.8",
         "imageio>=2.30",
