@@ -110,6 +110,7 @@ def reproduce(
     progress: bool = True,
     log: Any = print,
     model_device: str = "cpu",
+    gifs: bool = True,
 ) -> dict[str, Any]:
     """Retrain (optionally), validate, tabulate, draw; returns a summary (module docstring).
 
@@ -133,6 +134,9 @@ def reproduce(
         Where the messages and Welch tests go (default ``print``).
     model_device : str
         Torch device for validating the models (the thesis net wants a GPU).
+    gifs : bool
+        Also fly the hand-written controller over one episode of each task and write it as a
+        GIF into ``figures_out/episodes/`` (validation seed 0 of the list, 3 drones).
     """
     from experiments import figures, tables
 
@@ -190,9 +194,28 @@ def reproduce(
     fig_names = [k for k, f in figures.FIGURES.items() if "flood" in tasks or "flood" not in f]
     written = figures.make_figures(results, figures_out, preset, names=fig_names, env_params=env_params, progress=progress)
     write_config(figures_out, run_record("figures", preset=preset, figures=[p.name for p in written]))
+    animations = episode_gifs(Path(figures_out) / "episodes", tasks, seeds[0], env_params, progress) if gifs else []
     wall = time.perf_counter() - t_start
-    log(f"reproduced {len(made)} tables and {len(written)} figures in {wall:.0f} s")
-    return {"trained": trained, "validations": lines, "tables": made, "figures": written, "wall_time_s": wall}
+    for p in [*written, *animations]:
+        log(f"wrote {Path(p).as_posix()}")
+    log(f"reproduced {len(made)} tables, {len(written)} figures and {len(animations)} episode GIFs in {wall:.0f} s")
+    return {"trained": trained, "validations": lines, "tables": made, "figures": written, "gifs": animations,
+            "wall_time_s": wall}
+
+
+def episode_gifs(out: Path, tasks: Sequence[str], seed: int, env_params: dict[str, Any], progress: bool,
+                 n_drones: int = 3, n_frames: int = 40) -> list[Path]:
+    """One episode of the hand-written controller per task, as a GIF of ``n_frames`` frames."""
+    from surveillance_env import HeuristicPolicy, SurveillanceEnv
+    from surveillance_env.render import record_episode
+
+    written = []
+    for task in tasks:
+        env = SurveillanceEnv(task, n_drones=n_drones, render_mode="rgb_array", **env_params)
+        every = max(env.world.episode_steps // n_frames, 1)
+        written.append(record_episode(env, HeuristicPolicy(), out / f"{task}_heuristic_{n_drones}drones.gif",
+                                      seed=seed, frame_every=every, progress=progress))
+    return written
 
 
 __all__ = ["ValidationJob", "reproduce", "run_job", "task_available", "validation_jobs"]
