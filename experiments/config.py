@@ -26,11 +26,11 @@ Presets
     one environment. A GPU job (30k updates of ~12 s each on 2 CPU cores).
 ``quick``
     The compact network and a budget sized by measurement for 2 CPU cores:
-    8 swarms in lockstep, 600k swarm steps (640k for the flood), batches of
-    256 every 32 swarm steps (18750 updates), epsilon 1 -> 0.1 over the first
-    half. About 12 minutes per run on an idle core, up to ~35 when other jobs
-    share the cores (:data:`QUICK_TIMING`); a 120k-step probe of it already
-    beat the random policy clearly.
+    8 swarms in lockstep, 400k swarm steps, batches of 256 every 32 swarm
+    steps (12500 updates), epsilon 1 -> 0.1 over the first half. About 8
+    minutes per run on an idle core (projected from :data:`QUICK_TIMING`),
+    several times that when other jobs share the cores; a 120k-step probe of
+    it already beat the random policy clearly.
 
 Seeds
 -----
@@ -68,8 +68,7 @@ PRESETS = ("thesis", "quick")
 #: Measurements behind the quick preset: 2 CPU cores shared with other jobs, torch 2.13 CPU with
 #: one thread, compact network, 2 drones. "idle" numbers were taken with the machine otherwise
 #: quiet, "loaded" ones with a load average of ~4 on the 2 cores (wall-clock seconds).
-#: Projection for one quick run (18750 updates + 600k swarm steps of acting): ~12 min idle,
-#: ~35 min loaded. Quoted by the docs and reports; the code does not use them.
+#: Projection for one quick run (12500 updates + 400k swarm steps of acting): ~8 min idle. Quoted by the docs and reports; the code does not use them.
 QUICK_TIMING: dict[str, float] = {
     "env_swarm_steps_per_s": 11_600.0,  # one wildfire SurveillanceEnv, step_swarm only, idle
     "predict_ms_rows_16": 1.5,  # compact net, greedy, 16 drone rows (8 envs x 2 drones), idle
@@ -234,13 +233,13 @@ def _quick(name: str, **fields: Any) -> ExperimentConfig:
         # 8 swarms in lockstep: one policy call per 8 swarm steps (~1.5 ms for 16 rows), and
         # still 15 points in time on the training curves (16 envs gave only 7)
         n_envs=8,
-        total_swarm_steps=600_000,  # 120 wildfire episodes (15 rounds of 8), 1/5 of the thesis run
+        total_swarm_steps=400_000,  # 80 wildfire episodes (10 rounds of 8), 2/15 of the thesis run
         batch_size=256,  # 0.033 s per update on an idle core vs 0.76 s at 2000 (measured, compact net)
-        train_every=32,  # 18750 updates; replay ratio 4 (thesis: 10)
+        train_every=32,  # 12500 updates; replay ratio 4 (thesis: 10)
         target_update_every=1024,  # thesis 1000, rounded to whole VecEnv steps of 8 swarms
         learning_starts=10_000,  # thesis
         buffer_size=100_000,  # thesis: the last 50k swarm steps of 2 drones
-        # epsilon reaches 0.1 at 300k swarm steps; a 120k-step probe with this schedule already
+        # epsilon reaches 0.1 at 200k swarm steps; a 120k-step probe with this schedule already
         # beat the random policy by ~600 (validation metric -2930 vs -3540 on 6 seeds)
         exploration_fraction=0.5,
     )
@@ -261,8 +260,8 @@ EXPERIMENTS: dict[str, dict[str, ExperimentConfig]] = {
         "flood_dqn",
         task="flood",
         reward_scheme="independent",
-        # 64 flood episodes of 10000 steps (8 rounds of 8): the last round ends inside the budget
-        quick=dict(total_swarm_steps=640_000),
+        # 40 flood episodes of 10000 steps (5 rounds of 8): the last round ends inside the budget
+        quick=dict(total_swarm_steps=400_000),
     ),
 }
 
