@@ -44,7 +44,6 @@ the same happens for every sub-environment; during the random warm-up
 
 from __future__ import annotations
 
-import pathlib
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
@@ -54,16 +53,12 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
-from stable_baselines3.common.utils import check_for_correct_spaces
-from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
 from algorithms.buffers import EpisodeReplayBuffer
 from algorithms.madqn import MultiAgentDQN, SwarmDQNConfig
 from algorithms.policies import SwarmDQNPolicy, autocast, check_net, check_precision, head_sizes, mlp
-from algorithms.serialization import ModelFileError, read_model_file, space_from_json
-from algorithms.units import SwarmShape
 
 SelfDRQN = TypeVar("SelfDRQN", bound="DRQN")
 
@@ -446,6 +441,7 @@ class DRQN(MultiAgentDQN):
 
     FILE_FORMAT: ClassVar[str] = "algorithms.DRQN"
     FILE_FORMAT_VERSION: ClassVar[int] = 1
+    CONFIG_CLASS: ClassVar[type] = DRQNConfig
     policy: DRQNPolicy  # type: ignore[assignment]
     replay_buffer: EpisodeReplayBuffer  # type: ignore[assignment]
     config: DRQNConfig
@@ -669,86 +665,5 @@ class DRQN(MultiAgentDQN):
         return q.cpu().numpy(), (h.cpu().numpy(), c.cpu().numpy())
 
     # ------------------------------------------------------------ save / load
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfDRQN],
-        path: str | pathlib.Path,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        **kwargs: Any,
-    ) -> SelfDRQN:
-        """Rebuild a model written by :meth:`save` (``MultiAgentDQN.save``: JSON header + tensors).
-
-        Parameters
-        ----------
-        path : path
-            The file (``.zip`` may be left out).
-        env : VecEnv, optional
-            Its spaces must match the saved ones; without it the model can
-            only ``predict``.
-        device : torch device or "auto"
-        **kwargs
-            ``precision``, ``verbose``, ``tensorboard_log``, ``seed`` or fields of
-            :class:`DRQNConfig` to change.
-
-        Raises
-        ------
-        ModelFileError
-            (a ``ValueError``) when the file is missing, damaged, of another
-            kind, or does not fit ``env``.
-        """
-        header, state_dicts = read_model_file(path, cls.FILE_FORMAT, cls.FILE_FORMAT_VERSION)
-        try:
-            config = DRQNConfig(**header["config"])
-            observation_space = space_from_json(header["observation_space"])
-            action_space = space_from_json(header["action_space"])
-            saved_shape = SwarmShape(**header["shape"])
-            counters = header["state"]
-            net, precision, policy_kwargs = header["net"], header["precision"], header["policy_kwargs"]
-            policy_state, optimizer_state = state_dicts["policy"], state_dicts["optimizer"]
-        except (KeyError, TypeError, ValueError) as err:
-            raise ModelFileError(
-                f"{str(path)!r} is damaged: incomplete header or members ({type(err).__name__}: {err})"
-            ) from None
-
-        options = {key: kwargs.pop(key) for key in ("verbose", "tensorboard_log") if key in kwargs}
-        precision = kwargs.pop("precision", precision)
-        seed = kwargs.pop("seed", counters.get("seed"))
-        config = config.replace(**kwargs)
-        common: dict[str, Any] = dict(
-            net=net,
-            precision=precision,
-            n_drones=saved_shape.n_drones,
-            policy_kwargs=policy_kwargs,
-            device=device,
-            seed=seed,
-            **options,
-        )
-        if env is not None:
-            vec_env = env if isinstance(env, VecEnv) else cls._wrap_env(env)
-            try:
-                check_for_correct_spaces(vec_env, observation_space, action_space)
-            except ValueError as err:
-                raise ModelFileError(f"{str(path)!r} does not fit this env: {err}") from None
-            model = cls(vec_env, config, **common)
-        else:
-            model = cls(None, config, _init_setup_model=False, **common)
-            model.observation_space = observation_space
-            model.action_space = action_space
-            model.n_envs = saved_shape.num_envs
-            model._set_shape(saved_shape)
-            model._setup_model()
-        try:
-            model.policy.load_state_dict(policy_state)
-            model.policy.optimizer.load_state_dict(optimizer_state)
-        except (RuntimeError, ValueError, KeyError) as err:
-            raise ModelFileError(f"{str(path)!r} does not match its own network description: {err}") from None
-        model.num_timesteps = int(counters["num_timesteps"])
-        model._n_updates = int(counters["n_updates"])
-        model._n_calls = int(counters["n_calls"])
-        model._episode_num = int(counters["episode_num"])
-        model.exploration_rate = float(counters["exploration_rate"])
-        return model
-
 
 __all__ = ["DRQN", "DRQNConfig", "DRQNPolicy", "LSTM_SIZES", "RecurrentQNetwork"]

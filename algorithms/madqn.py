@@ -197,6 +197,7 @@ class MultiAgentDQN(DQN):
 
     FILE_FORMAT: ClassVar[str] = "algorithms.MultiAgentDQN"
     FILE_FORMAT_VERSION: ClassVar[int] = 1
+    CONFIG_CLASS: ClassVar[type] = SwarmDQNConfig  # what load() rebuilds the saved config as
     policy: SwarmDQNPolicy
 
     def __init__(
@@ -485,7 +486,7 @@ class MultiAgentDQN(DQN):
         """
         header, state_dicts = read_model_file(path, cls.FILE_FORMAT, cls.FILE_FORMAT_VERSION)
         try:
-            config = SwarmDQNConfig(**header["config"])
+            config = cls.CONFIG_CLASS(**header["config"])
             observation_space = space_from_json(header["observation_space"])
             action_space = space_from_json(header["action_space"])
             saved_shape = SwarmShape(**header["shape"])
