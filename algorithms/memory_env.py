@@ -10,16 +10,16 @@ features, ``Discrete(2)`` actions, SB3's info keys at episode ends).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnv
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+
+from algorithms.toy_envs import ToyVecEnv
 
 
-class CueMemorySwarmVecEnv(VecEnv):
+class CueMemorySwarmVecEnv(ToyVecEnv):
     """Every drone must recall a cue shown only at the first step of its episode.
 
     Each drone (sub-environment) plays its own episodes of ``episode_length``
@@ -123,9 +123,6 @@ class CueMemorySwarmVecEnv(VecEnv):
         self._start(np.arange(self.num_envs))
         return self._observe()
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-
     def step_wait(self) -> VecEnvStepReturn:
         last = self._t == self.episode_length - 1
         rewards = np.where(last, np.where(self._actions == self._cue, 1.0, -1.0), 0.0).astype(np.float32)
@@ -148,28 +145,6 @@ class CueMemorySwarmVecEnv(VecEnv):
                 obs[key][done_idx] = fresh[key][done_idx]
         return obs, rewards, dones, infos
 
-    def close(self) -> None:
-        pass
-
-    def _indices(self, indices: VecEnvIndices) -> Sequence[int]:
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else list(indices)
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
-    ) -> list[Any]:
-        method = getattr(self, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
 
 
 __all__ = ["CueMemorySwarmVecEnv"]

@@ -20,7 +20,37 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 
-class CorridorSwarmVecEnv(VecEnv):
+class ToyVecEnv(VecEnv):
+    """What the small test VecEnvs share: a single process holding every sub-environment."""
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+
+    def close(self) -> None:
+        pass
+
+    def _indices(self, indices: VecEnvIndices) -> Sequence[int]:
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else list(indices)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+
+class CorridorSwarmVecEnv(ToyVecEnv):
     """Every drone walks a corridor of cells to the end its image points at.
 
     Each drone (sub-environment) lives on its own corridor of ``length`` cells.
@@ -124,9 +154,6 @@ class CorridorSwarmVecEnv(VecEnv):
         self._start(np.arange(self.num_envs))
         return self._observe()
 
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-
     def step_wait(self) -> VecEnvStepReturn:
         self._pos = np.clip(self._pos + 2 * self._actions - 1, 0, self.length - 1)
         self._t += 1
@@ -151,28 +178,4 @@ class CorridorSwarmVecEnv(VecEnv):
                 obs[key][done_idx] = fresh[key][done_idx]
         return obs, rewards, dones, infos
 
-    def close(self) -> None:
-        pass
-
-    def _indices(self, indices: VecEnvIndices) -> Sequence[int]:
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else list(indices)
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
-    ) -> list[Any]:
-        method = getattr(self, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
-
-
-__all__ = ["CorridorSwarmVecEnv"]
+__all__ = ["CorridorSwarmVecEnv", "ToyVecEnv"]
