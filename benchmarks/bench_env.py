@@ -62,6 +62,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5000, help="swarm steps per timing (a wildfire episode)")
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args()
+    load_start = os.getloadavg()[0]
     rows = []
     for task in ("wildfire", "flood"):
         steps = args.steps if task == "wildfire" else 2 * args.steps
@@ -81,7 +82,9 @@ def main() -> None:
     lines = [
         "## Environments (`benchmarks/bench_env.py`)",
         "",
-        f"Commit `{git_commit()}`, {machine()}, one environment in one process, OMP_NUM_THREADS=1.",
+        f"Commit `{git_commit()}`, {machine()}, one environment in one process, OMP_NUM_THREADS=1; "
+        f"load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
+        "(above 0 means other jobs shared the cores: read the speeds as lower bounds).",
         "Swarm steps per second including cell updates (best of 3 runs of "
         f"{args.steps} wildfire / {2 * args.steps} flood steps, random actions).",
         "",
