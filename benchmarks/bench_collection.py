@@ -1,6 +1,6 @@
 """Collection throughput: swarm steps per second of ``MultiAgentDQN.learn()`` without updates.
 
-Run ``python benchmarks/bench_collection.py`` (about 2 minutes; ``--help`` for
+Run ``python benchmarks/bench_collection.py`` (about 2 minutes idle; ``--help`` for
 options). It prints a Markdown table and rewrites the section of
 ``results/benchmarks.md`` between ``<!-- collection:start -->`` and
 ``<!-- collection:end -->``.
@@ -20,8 +20,9 @@ drone of one swarm) per second of wall time:
 Gradient updates are left out on purpose (``benchmarks/bench_algorithms.py``
 measures them): the table says what acting costs, the part of a run that
 grows with the number of swarm steps rather than of updates. Each measurement
-continues a ``learn()`` that already ran a few steps, so environment resets
-and first-call allocations are not timed; the best of ``--repeats`` is kept.
+continues a ``learn()`` that already ran a few steps (first-call allocations
+are not timed) on episodes longer than the measurement (nor are resets); the
+best of ``--repeats`` is kept.
 """
 
 from __future__ import annotations
@@ -49,17 +50,19 @@ from surveillance_env import SwarmVecEnv  # noqa: E402
 SECTION = "collection"  # markers <!-- collection:start --> / <!-- collection:end -->
 N_DRONES = 2
 WARMUP_VEC_STEPS = 4  # VecEnv steps of the untimed first learn() call
+ENV_ONLY_FACTOR = 5  # the env alone is fast: time it over more steps, for calls of similar length
 
 
 def _env(task: str, n_envs: int) -> SwarmVecEnv:
-    return SwarmVecEnv(task, n_envs=n_envs, n_drones=N_DRONES, seed=0)
+    # Episodes longer than any measurement: steps are timed, resets (bench_env.py) are not.
+    return SwarmVecEnv(task, n_envs=n_envs, n_drones=N_DRONES, seed=0, episode_steps=10**9)
 
 
 def env_only(task: str, n_envs: int, swarm_steps: int, repeats: int) -> float:
     """Swarm steps/s of ``VecEnv.step`` with random actions."""
     env = _env(task, n_envs)
     rng = np.random.default_rng(0)
-    vec_steps = max(1, swarm_steps // n_envs)
+    vec_steps = max(1, ENV_ONLY_FACTOR * swarm_steps // n_envs)
     best = 0.0
     env.reset()
     for _ in range(repeats):
@@ -116,8 +119,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--task", default="wildfire", choices=["wildfire", "flood"])
     parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 4, 16], help="E values")
     parser.add_argument("--nets", nargs="+", default=["compact", "thesis"], choices=["compact", "thesis"])
-    parser.add_argument("--swarm-steps", type=int, default=2000, help="swarm steps per timed call")
-    parser.add_argument("--repeats", type=int, default=2, help="timed calls per cell; the best is kept")
+    parser.add_argument("--swarm-steps", type=int, default=4000, help="swarm steps per timed learn() call")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls per cell; the best is kept")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--no-write", action="store_true", help="print only; leave results/benchmarks.md alone")
     args = parser.parse_args(argv)
@@ -155,9 +158,10 @@ def main(argv: list[str] | None = None) -> None:
         "*env only*: `SwarmVecEnv.step` with random actions. *learn, random actions*: `MultiAgentDQN.learn()` "
         "before `learning_starts` (the network is not run): env + replay buffer + SB3 bookkeeping. "
         "*learn, net acting*: `learn()` with updates switched off and epsilon held at 0.1, one batched "
-        f"forward pass of E x N rows per VecEnv step. Best of {args.repeats} calls of {args.swarm_steps} "
-        "swarm steps each, after a warm-up call; environment resets not timed. Updates: see the "
-        "algorithms section.",
+        f"forward pass of E x N rows per VecEnv step. Best of {args.repeats} calls of {args.swarm_steps:,} "
+        f"swarm steps each ({ENV_ONLY_FACTOR * args.swarm_steps:,} for the env alone), after a warm-up call; "
+        "episodes are made longer than the measurement, so environment resets are not timed. "
+        "Updates: see the algorithms section.",
     ]
     body = "\n".join(lines)
     print(body)
