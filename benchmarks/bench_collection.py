@@ -109,9 +109,7 @@ def learn_only(task: str, n_envs: int, swarm_steps: int, repeats: int, net: str 
 
 
 def _load() -> str:
-    if not hasattr(os, "getloadavg"):
-        return "load average unknown"
-    return "load average " + ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -143,7 +141,7 @@ def main(argv: list[str] | None = None) -> None:
         "## Collection throughput",
         "",
         f"`python benchmarks/bench_collection.py`, {datetime.date.today().isoformat()}; {machine()}; "
-        f"torch {th.__version__}, {th.get_num_threads()} thread(s); {load_start} at start, {load_end} at the end. "
+        f"torch {th.__version__}, {th.get_num_threads()} thread(s); load average {load_start} at start, {load_end} at the end. "
         "A load above the core count means other processes shared the CPU: the rates are then lower bounds.",
         "",
         f"### Swarm steps per second, {args.task}, N = {N_DRONES} drones, no gradient updates",

@@ -28,8 +28,8 @@ The tests train with seed 0. Another CPU or library version rounds
 differently and the run then takes another path, as a different seed would:
 one DQN seed in three landed near 0.45 here, still above the bar. Fewer
 updates, or target copies every 500 swarm steps, left the greedy policy
-circling in most runs. Each test takes ~2 minutes on 2 idle CPU cores (up to
-~4 when other jobs share them).
+circling in most runs. Each test took 125-165 s here, with one other job on
+the 2 cores (up to ~4 minutes when more jobs share them).
 """
 
 from __future__ import annotations
