@@ -70,7 +70,7 @@ PRESETS = ("thesis", "quick")
 #: quiet, "loaded" ones with a load average of ~4 on the 2 cores (wall-clock seconds).
 #: Projection for one quick run (12500 updates + 400k swarm steps of acting): ~8 min idle. Quoted by the docs and reports; the code does not use them.
 QUICK_TIMING: dict[str, float] = {
-    "env_swarm_steps_per_s": 11_600.0,  # one wildfire SurveillanceEnv, step_swarm only, idle
+    "env_swarm_steps_per_s": 55_000.0,  # one wildfire SurveillanceEnv, step_swarm only (results/benchmarks.md)
     "predict_ms_rows_16": 1.5,  # compact net, greedy, 16 drone rows (8 envs x 2 drones), idle
     "update_s_batch_256_idle": 0.033,  # one MultiAgentDQN gradient step, batch 256
     "update_s_batch_2000_idle": 0.76,  # the thesis batch with the compact net
