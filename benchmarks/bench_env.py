@@ -1,10 +1,16 @@
-"""Environment speed: swarm steps per second, cost per extra drone, reset times.
+"""Environment speed: swarm steps per second, cost per drone, reset times.
 
-Run: ``python benchmarks/bench_env.py`` (about 2 minutes). Prints a table and
-writes the ``env`` section of results/benchmarks.md. Steps/s count swarm
+Run: ``python benchmarks/bench_env.py`` (about 3 minutes). Prints tables and
+writes the ``env`` and ``env_drones`` sections of results/benchmarks.md
+(``--part speed`` or ``--part drones`` for one of them). Steps/s count swarm
 steps (one decision of every drone) including the cell updates, through the
 PettingZoo ``step`` (dict API) and through ``step_swarm`` (the array path the
 VecEnv adapter uses), one environment, one process.
+
+The cost per drone: ``step_swarm`` timed for N = 2, 5, 10, 50, 200 drones and
+fitted as ``a + b N + c N (N - 1) / 2`` (a fixed cost per swarm step, a cost
+per drone: its kinematics, camera and reward lookups, and a cost per pair of
+drones: the relative features and the proximity term).
 """
 
 from __future__ import annotations
@@ -46,6 +52,110 @@ def steps_per_second(task: str, n: int, steps: int, api: str, repeats: int = 3) 
     return best
 
 
+DRONE_COUNTS = (2, 5, 10, 50, 200)
+TARGET_N50_US = 300.0  # the budget for one swarm step of 50 drones
+
+
+def swarm_step_us(task: str, n: int, steps: int, repeats: int = 3) -> tuple[float, float]:
+    """Time of one ``step_swarm`` of N drones, us, its share of a cell update included.
+
+    Every step is timed on its own (random actions). Returns (typical, fastest): the
+    median plain step plus 1 / update_every of the median step with a cell update, and
+    the same with the fastest steps. On a shared machine some steps lose their core (or
+    share it with a busy hyperthread sibling): the median is what a run under that load
+    gets, the fastest is close to the cost on a machine of one's own.
+    """
+    env = SurveillanceEnv(task, n_drones=n, episode_steps=steps + 1)
+    every = env.world.update_every
+    actions = np.random.default_rng(0).integers(0, 2, size=(steps, n))
+    env.reset_swarm(seed=0)
+    env.step_swarm(actions[0])  # load the compiled kernels
+    plain, update = [], []
+    clock = time.perf_counter
+    for r in range(repeats):
+        env.reset_swarm(seed=r)
+        for t, a in enumerate(actions, start=1):
+            t0 = clock()
+            env.step_swarm(a)
+            (update if t % every == 0 else plain).append(clock() - t0)
+
+    def cost(stat) -> float:
+        return float(stat(plain) * (every - 1) / every + stat(update) / every) * 1e6
+
+    return cost(np.median), cost(np.min)
+
+
+def fit_scaling(counts: list[int], us: list[float]) -> tuple[float, float, float]:
+    """(a us, b us per drone, c us per pair) of ``a + b N + c N (N - 1) / 2``, least squares in relative error."""
+    n = np.asarray(counts, dtype=float)
+    t = np.asarray(us)
+    design = np.column_stack([np.ones_like(n), n, n * (n - 1) / 2]) / t[:, None]
+    coef, *_ = np.linalg.lstsq(design, np.ones_like(t), rcond=None)
+    return float(coef[0]), float(coef[1]), float(coef[2])
+
+
+def _fit_text(fit: tuple[float, float, float]) -> str:
+    a, b, c = fit
+    return f"{a:.0f} us + {b:.2f} us N + {c * 1e3:.0f} ns N(N-1)/2"
+
+
+def per_drone_section(steps: int) -> str:
+    load_start = os.getloadavg()
+    rows = []
+    for task in ("wildfire", "flood"):
+        typical, fastest = [], []
+        for n in DRONE_COUNTS:
+            k = steps if n <= 10 else (2000 if n <= 50 else 500)  # fewer steps for the large swarms
+            med, low = swarm_step_us(task, n, k)
+            typical.append(med)
+            fastest.append(low)
+            print(f"{task:8s} N={n:3d}: {med:8.1f} us per swarm step (median), {low:8.1f} (fastest)", flush=True)
+        fits = fit_scaling(list(DRONE_COUNTS), typical), fit_scaling(list(DRONE_COUNTS), fastest)
+        rows.append((task, typical, fastest, fits))
+        print(f"{task:8s} ~ {_fit_text(fits[0])} (median); {_fit_text(fits[1])} (fastest)", flush=True)
+    load_end = os.getloadavg()
+    lines = [
+        "## Environments: cost per drone (`benchmarks/bench_env.py --part drones`)",
+        "",
+        f"Commit `{git_commit()}`, {machine()}, one environment in one process, OMP_NUM_THREADS=1; "
+        f"load average {', '.join(f'{x:.1f}' for x in load_start)} at the start, "
+        f"{', '.join(f'{x:.1f}' for x in load_end)} at the end (a load above 0 means other jobs "
+        "shared the cores: the medians are then upper bounds).",
+        "Microseconds per swarm step through `step_swarm` (the VecEnv path), random actions, every "
+        "step timed on its own over 3 runs of 5000 steps (2000 for N = 50, 500 for N = 200): the "
+        "median plain step plus 1/25 (wildfire) or 1/100 (flood) of the median step with a cell "
+        "update, and in brackets the same with the fastest steps (those that had the core to "
+        "themselves: close to the cost on an idle machine).",
+        "",
+        "| task | " + " | ".join(f"N = {n}" for n in DRONE_COUNTS) + " |",
+        "|---|" + "---|" * len(DRONE_COUNTS),
+    ]
+    for task, typical, fastest, _ in rows:
+        cells = [f"{t:,.0f} ({f:,.0f}) us" for t, f in zip(typical, fastest)]
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "| task | fit a + b N + c N(N-1)/2, medians | same, fastest steps | us per drone, N = 2 / 10 / 50 / 200 |",
+        "|---|---|---|---|",
+    ]
+    for task, typical, _, fits in rows:
+        per = " / ".join(f"{typical[DRONE_COUNTS.index(n)] / n:.1f}" for n in (2, 10, 50, 200))
+        lines.append(f"| {task} | {_fit_text(fits[0])} | {_fit_text(fits[1])} | {per} |")
+    n50 = DRONE_COUNTS.index(50)
+    lines += [
+        "",
+        f"Target: one swarm step of 50 drones <= {TARGET_N50_US:.0f} us; measured "
+        + ", ".join(f"{task} {typical[n50]:.0f} us median, {fastest[n50]:.0f} us fastest"
+                    for task, typical, fastest, _ in rows) + ". "
+        "a is the fixed cost of a step (Python, the compiled call, the cell updates' share: the flood's "
+        "solver is the larger); b the kinematics, the camera (1,200 map reads: a vectorised pass of "
+        "cell indices, then the reads) and two reward-map lookups of one drone; c one visit of an "
+        "unordered pair, which computes both drones' features of each other (two `atan2`, one "
+        "`sqrt`, one `exp`), bit for bit what one visit per ordered pair gave.",
+    ]
+    return "\n".join(lines)
+
+
 def reset_seconds(task: str, repeats: int) -> float:
     env = SurveillanceEnv(task, n_drones=2)
     env.reset(seed=0)
@@ -61,7 +171,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=5000, help="swarm steps per timing (a wildfire episode)")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--part", choices=("all", "speed", "drones"), default="all",
+                    help="speed: the steps/s and reset table; drones: the cost per drone")
     args = ap.parse_args()
+    if args.part in ("all", "drones"):
+        section = per_drone_section(args.steps)
+        if not args.no_write:
+            print("wrote", write_section("env_drones", section))
+    if args.part == "drones":
+        return
     load_start = os.getloadavg()[0]
     rows = []
     for task in ("wildfire", "flood"):

@@ -1,7 +1,8 @@
 """Swarms of fixed-wing drones watching wildfires and floods (PettingZoo environments).
 
 Registered names: ``"wildfire-v0"`` and ``"flood-v0"`` (N given as ``n_drones``), and
-``"wildfire-{N}drones-v0"`` / ``"flood-{N}drones-v0"``; build one with :func:`make`.
+``"wildfire-1drone-v0"``, ``"wildfire-{N}drones-v0"`` for N >= 2 (likewise ``"flood-..."``);
+build one with :func:`make`.
 """
 
 from __future__ import annotations
@@ -19,21 +20,46 @@ from surveillance_env.world import ActiveCellWorld, SwarmObservation, World
 
 __version__ = "0.1.0"
 
-_NAME = re.compile(r"^(?P<task>wildfire|flood)(-(?P<n>\d+)drones)?-v0$")
+_NAME = re.compile(r"^(?P<task>[a-z]+)(-(?P<n>[1-9]\d*)(?P<noun>drones?))?-v0$")
+
+
+def env_name(task: str, n_drones: int | None = None) -> str:
+    """The registered name of ``task`` with N drones: ``"wildfire-1drone-v0"``, ``"flood-3drones-v0"``.
+
+    Without ``n_drones``, the name that takes N as a keyword (``"wildfire-v0"``).
+    """
+    if n_drones is None:
+        return f"{task}-v0"
+    return f"{task}-{n_drones}drone{'' if n_drones == 1 else 's'}-v0"
 
 
 def registered_names() -> list[str]:
-    """The environment names :func:`make` understands (N from 1 to 10 listed; any N works)."""
-    names = [f"{t}-v0" for t in TASKS]
-    names += [f"{t}-{n}drones-v0" for t in TASKS for n in range(1, 11)]
-    return names
+    """The environment names :func:`make` understands (N from 1 to 10 listed; any N >= 1 works)."""
+    return [env_name(t) for t in TASKS] + [env_name(t, n) for t in TASKS for n in range(1, 11)]
 
 
 def make(name: str, **kwargs: Any) -> SurveillanceEnv:
-    """Build a registered environment, e.g. ``make("wildfire-2drones-v0")``."""
-    m = _NAME.match(name)
-    if m is None:
-        raise ValueError(f"unknown environment {name!r}; examples: {', '.join(registered_names()[:4])}")
+    """Build a registered environment, e.g. ``make("wildfire-2drones-v0")``.
+
+    Examples
+    --------
+    >>> make("flood-1drone-v0").n_drones
+    1
+    >>> make("wildfire-v0", n_drones=3).possible_agents
+    ['drone_0', 'drone_1', 'drone_2']
+    """
+    m = _NAME.match(name) if isinstance(name, str) else None
+    hint = ""
+    valid = m is not None and m.group("task") in TASKS
+    if valid and m.group("n") is not None:
+        expected = env_name(m.group("task"), int(m.group("n")))  # "1drone", "2drones", ...
+        valid = name == expected
+        hint = f"did you mean {expected!r}? "
+    if not valid:
+        raise ValueError(
+            f"unknown environment {name!r}; {hint}registered: {', '.join(registered_names())} "
+            "(and '<task>-<N>drones-v0' for any N > 10)"
+        )
     if m.group("n") is not None:
         if "n_drones" in kwargs:
             raise ValueError(f"{name!r} already fixes n_drones")
@@ -53,5 +79,5 @@ def __getattr__(name: str):
 __all__ = [
     "ActiveCellWorld", "Aircraft", "AircraftParams", "FloodParams", "FloodWorld", "HeuristicPolicy",
     "RewardParams", "SurveillanceEnv", "SwarmObservation", "SwarmVecEnv", "WildfireParams",
-    "WildfireWorld", "World", "make", "registered_names",
+    "WildfireWorld", "World", "env_name", "make", "registered_names",
 ]

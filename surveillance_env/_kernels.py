@@ -75,69 +75,146 @@ def _wrap_unit(x):
 
 
 @njit(cache=True)
+def _camera(
+    state, i, inv_cell, clamp, flat_active, n_rows, n_cols, ranges, azimuths, cos_buf, sin_buf, idx_buf, image_out
+):
+    """Image of drone ``i``: one read of the map per (ring, azimuth) sample.
+
+    Two passes: the cell index of every sample (a loop that vectorises), then
+    the reads. One fused loop gets vectorised with gather instructions, which
+    measured slower than plain reads here (Intel's Gather Data Sampling
+    microcode slows gathers down on many x86 CPUs). The indices, hence the
+    image, are those of ``floor(position / cell)`` computed sample by sample.
+    """
+    n_az = azimuths.shape[1]
+    hi = state[i, 2]
+    ch = math.cos(hi)
+    sh = math.sin(hi)
+    gx = state[i, 0] * inv_cell
+    gy = state[i, 1] * inv_cell
+    for j in range(n_az):
+        ca = azimuths[0, j]
+        sa = azimuths[1, j]
+        cos_buf[j] = (ch * ca - sh * sa) * inv_cell
+        sin_buf[j] = (sh * ca + ch * sa) * inv_cell
+    x_max = float(n_cols)
+    y_max = float(n_rows)
+    x_last = float(n_cols - 1)
+    y_last = float(n_rows - 1)
+    stride = np.uint32(n_cols)
+    off_map = np.uint32(n_rows * n_cols)  # the index of a sample that reads 0
+    # Clipping to [0, n - 1] before truncating gives floor() on the map and the nearest
+    # edge cell off it. One loop per mode: a test inside the loop would stop it vectorising.
+    p = 0
+    if clamp:
+        for k in range(ranges.shape[0]):
+            r = ranges[k]
+            for j in range(n_az):
+                fx = gx + r * cos_buf[j]
+                fy = gy + r * sin_buf[j]
+                cell = np.uint32(min(max(fy, 0.0), y_last)) * stride + np.uint32(min(max(fx, 0.0), x_last))
+                idx_buf[p + j] = cell
+            p += n_az
+    else:
+        for k in range(ranges.shape[0]):
+            r = ranges[k]
+            for j in range(n_az):
+                fx = gx + r * cos_buf[j]
+                fy = gy + r * sin_buf[j]
+                cell = np.uint32(min(max(fy, 0.0), y_last)) * stride + np.uint32(min(max(fx, 0.0), x_last))
+                inside = (fx >= 0.0) & (fx < x_max) & (fy >= 0.0) & (fy < y_max)
+                idx_buf[p + j] = cell if inside else off_map
+            p += n_az
+    out = image_out[i, 0].ravel()
+    if clamp:
+        for q in range(idx_buf.shape[0]):
+            out[q] = flat_active[idx_buf[q]]
+    else:
+        for q in range(idx_buf.shape[0]):
+            c = idx_buf[q]
+            out[q] = flat_active[c] if c < off_map else 0
+
+
+@njit(cache=True)
 def observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out):
     """Camera images, relative features and the four reward terms of every drone.
 
     ``azimuths`` is (2, A): cos and sin of the image columns' angles from the
     heading; ``maps`` is (2, H, W): distance to the nearest active cell (m) and
     inactive-cell count within r0.
+
+    Each unordered pair of drones is visited once: range and proximity are
+    symmetric, and drone i's "bearing of self from j" is drone j's "bearing of
+    i" (``-(y_m - y_i)`` and ``y_i - y_m`` are the same float, except for the
+    sign of a zero, which ``atan2`` sees: that rare case is computed apart), so
+    a pair costs two ``atan2``, one ``sqrt`` and one ``exp``. The proximity sums
+    run over partners in index order, as a loop over each drone's partners
+    would: the values are bit for bit those of that plain loop.
     """
     n = state.shape[0]
     n_rows, n_cols = active.shape
-    n_rings = ranges.shape[0]
     n_az = azimuths.shape[1]
     inv_cell = 1.0 / consts[C_CELL_SIZE]
     clamp = consts[C_CLAMP] != 0.0
     max_bank = consts[C_MAX_BANK]
     feature_range = consts[C_FEATURE_RANGE]
     prox_scale = consts[C_PROX_SCALE]
+    cos_buf = np.empty(n_az)
+    sin_buf = np.empty(n_az)
+    idx_buf = np.empty(n_az * ranges.shape[0], dtype=np.uint32)
+    flat_active = active.ravel()
+    prox = np.zeros(n)
+    bank = np.empty(n)  # bank / max_bank, the feature every other drone sees
+    for i in range(n):
+        _camera(
+            state, i, inv_cell, clamp, flat_active, n_rows, n_cols, ranges, azimuths,
+            cos_buf, sin_buf, idx_buf, image_out,
+        )
+        bank[i] = state[i, 3] / max_bank
+        feat_out[i, 0] = bank[i]
+    # drone m's block in row i starts at column 1 + 4 * (m if m < i else m - 1)
     for i in range(n):
         px = state[i, 0]
         py = state[i, 1]
         hi = state[i, 2]
-        ch = math.cos(hi)
-        sh = math.sin(hi)
-        gx = px * inv_cell
-        gy = py * inv_cell
-        for j in range(n_az):
-            ca = azimuths[0, j]
-            sa = azimuths[1, j]
-            c = (ch * ca - sh * sa) * inv_cell
-            s = (sh * ca + ch * sa) * inv_cell
-            for k in range(n_rings):
-                fx = gx + ranges[k] * c
-                fy = gy + ranges[k] * s
-                if fx >= 0.0 and fx < n_cols and fy >= 0.0 and fy < n_rows:
-                    image_out[i, 0, k, j] = active[int(fy), int(fx)]
-                elif clamp:
-                    ix = min(max(int(math.floor(fx)), 0), n_cols - 1)
-                    iy = min(max(int(math.floor(fy)), 0), n_rows - 1)
-                    image_out[i, 0, k, j] = active[iy, ix]
-                else:
-                    image_out[i, 0, k, j] = 0
-        # features: own bank, then (range, bearing, reverse bearing, bank) of every other drone
-        feat_out[i, 0] = state[i, 3] / max_bank
-        col = 1
-        prox = 0.0
-        for m in range(n):
-            if m == i:
-                continue
-            dx = state[m, 0] - px
-            dy = state[m, 1] - py
+        row_i = feat_out[i]
+        col_i = 1 + 4 * i  # drone i's block in the rows of drones m > i
+        for m in range(i + 1, n):
+            qx = state[m, 0]
+            qy = state[m, 1]
+            hm = state[m, 2]
+            dx = qx - px
+            dy = qy - py
             rho = math.sqrt(dx * dx + dy * dy)
-            feat_out[i, col] = rho / feature_range
-            feat_out[i, col + 1] = _wrap_unit((math.atan2(dy, dx) - hi) / TWO_PI)
-            feat_out[i, col + 2] = _wrap_unit((math.atan2(-dy, -dx) - state[m, 2]) / TWO_PI)
-            feat_out[i, col + 3] = state[m, 3] / max_bank
-            col += 4
-            prox += math.exp(-rho / prox_scale)
-        cx = min(max(int(math.floor(gx)), 0), n_cols - 1)
-        cy = min(max(int(math.floor(gy)), 0), n_rows - 1)
-        nb = state[i, 3] / max_bank
+            f_rho = rho / feature_range
+            b_im = _wrap_unit((math.atan2(dy, dx) - hi) / TWO_PI)
+            b_mi = _wrap_unit((math.atan2(-dy, -dx) - hm) / TWO_PI)
+            col_m = 4 * m - 3
+            row_i[col_m] = f_rho
+            row_i[col_m + 1] = b_im
+            row_i[col_m + 2] = b_mi
+            row_i[col_m + 3] = bank[m]
+            row_m = feat_out[m]
+            row_m[col_i] = f_rho
+            if dy == 0.0:
+                # -dy is -0.0 where py - qy is +0.0, and atan2 tells them apart
+                row_m[col_i + 1] = _wrap_unit((math.atan2(py - qy, px - qx) - hm) / TWO_PI)
+                row_m[col_i + 2] = _wrap_unit((math.atan2(-(py - qy), -(px - qx)) - hi) / TWO_PI)
+            else:
+                row_m[col_i + 1] = b_mi
+                row_m[col_i + 2] = b_im
+            row_m[col_i + 3] = bank[i]
+            e = math.exp(-rho / prox_scale)
+            prox[i] += e
+            prox[m] += e
+    for i in range(n):
+        cx = min(max(int(math.floor(state[i, 0] * inv_cell)), 0), n_cols - 1)
+        cy = min(max(int(math.floor(state[i, 1] * inv_cell)), 0), n_rows - 1)
+        nb = bank[i]
         terms_out[i, 0] = -consts[C_LAMBDA] * maps[0, cy, cx] / consts[C_DIST_SCALE]
         terms_out[i, 1] = -consts[C_LAMBDA + 1] * maps[1, cy, cx] / consts[C_DISK_AREA]
         terms_out[i, 2] = -consts[C_LAMBDA + 2] * nb * nb
-        terms_out[i, 3] = -consts[C_LAMBDA + 3] * prox
+        terms_out[i, 3] = -consts[C_LAMBDA + 3] * prox[i]
 
 
 @njit(cache=True)

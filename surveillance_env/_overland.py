@@ -262,6 +262,7 @@ class NumbaOverlandFlow:
     Parameters
     ----------
     grid : landlab.RasterModelGrid
+        Fields ``topographic__elevation`` and ``surface_water__depth`` at nodes.
     h_init : float
         Thin film added to every node and floor of the link depth, m (1e-5).
     alpha : float

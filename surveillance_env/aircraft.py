@@ -10,11 +10,11 @@ the reference formulas that the tests check against.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
-from surveillance_env._validation import require_positive
+from surveillance_env._validation import boolean, integer, non_negative, positive, real, validate_fields
 
 
 @dataclass(frozen=True)
@@ -30,25 +30,29 @@ class AircraftParams:
     dt_s : float
         Decision period, in s (10 Hz).
     bank_step_deg : float
-        Change of the bank angle per action, in degrees. Action 0 raises the
-        bank by this much, action 1 lowers it.
+        Change of the bank angle per action, in degrees, in (0, 90). Action 0
+        raises the bank by this much, action 1 lowers it.
     max_bank_deg : float
-        Bank angle limit (absolute value), in degrees.
+        Bank angle limit (absolute value), in degrees, in (0, 90): at 90 the
+        turn rate g tan(bank) / v would be infinite. A positive bank turns the
+        drone left (counter-clockwise seen from above), a negative one right.
     gravity_mps2 : float
-        Gravitational acceleration g, in m/s^2.
+        Gravitational acceleration g, in m/s^2, that sets the turn rate.
     start_low_m, start_high_m : float
-        Start positions are drawn uniformly in [start_low_m, start_high_m]^2.
+        Start positions are drawn uniformly in [start_low_m, start_high_m]^2
+        (0 <= low < high; the square must lie on the map).
     camera_n_azimuths : int
-        Image columns: azimuths evenly spread over 360 degrees. Column 0 looks
-        straight ahead; column j looks 360*j/n degrees counter-clockwise from
-        the heading (the same sense in which a positive bank turns the drone).
+        Image columns (>= 1): azimuths evenly spread over 360 degrees. Column 0
+        looks straight ahead; column j looks 360*j/n degrees counter-clockwise
+        from the heading (to the left: the side a positive bank turns to).
     camera_n_ranges : int
-        Image rows: range rings. Row k-1 samples range
+        Image rows (>= 1): range rings. Row k-1 samples range
         ``R * tan(k*D) / tan(n*D)`` for k = 1..n, denser right below the drone.
     camera_max_range_m : float
         R, the range of the outermost ring, in m.
     camera_ring_step_deg : float
-        D, the angular step between rings seen from the drone, in degrees.
+        D, the angular step between rings seen from the drone, in degrees
+        (n * D must stay below 90: the outermost ring below the horizon).
     camera_clamp_to_edge : bool
         Samples that fall off the map read the nearest edge cell (reference
         behaviour). If False they read "nothing of interest" (0).
@@ -71,11 +75,19 @@ class AircraftParams:
     feature_range_m: float = 500.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            if f.name not in ("camera_clamp_to_edge",):
-                require_positive(getattr(self, f.name), f.name)
+        below_right_angle = real(0.0, 90.0, low_open=True, high_open=True)
+        validate_fields(self, {
+            "speed_mps": positive(), "dt_s": positive(), "bank_step_deg": below_right_angle,
+            "max_bank_deg": below_right_angle, "gravity_mps2": positive(),
+            "start_low_m": non_negative(), "start_high_m": positive(),
+            "camera_n_azimuths": integer(1), "camera_n_ranges": integer(1),
+            "camera_max_range_m": positive(), "camera_ring_step_deg": below_right_angle,
+            "camera_clamp_to_edge": boolean(), "feature_range_m": positive(),
+        })
         if self.start_low_m >= self.start_high_m:
-            raise ValueError("start_low_m must be below start_high_m")
+            raise ValueError(
+                f"start_low_m ({self.start_low_m}) must be below start_high_m ({self.start_high_m})"
+            )
         if self.camera_n_ranges * self.camera_ring_step_deg >= 90.0:
             raise ValueError(
                 "camera_n_ranges * camera_ring_step_deg must stay below 90 degrees "
@@ -91,6 +103,13 @@ class Aircraft:
         bank    <- clip(bank + a * step, -max_bank, max_bank),  a = +1 for action 0, -1 for action 1
         heading <- (heading + g * tan(bank) / v * dt) mod 2 pi
         position <- clip(position + v * dt * (cos heading, sin heading), 0, world size)
+
+    with x east, y north and the heading counter-clockwise from east. A
+    positive bank makes the heading grow, so it **turns the drone left**
+    (counter-clockwise seen from above); a negative bank turns it right.
+    Action 0 (bank up) therefore steers left, action 1 right; held, either
+    one flies a circle of radius v^2 / (g tan(max_bank)) (34 m at 20 m/s and
+    50 degrees) with its centre on that side.
 
     The camera samples, for every drone, a polar grid of ``n_ranges x n_azimuths``
     points on the ground (see :class:`AircraftParams`).

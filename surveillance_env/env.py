@@ -8,7 +8,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from surveillance_env._validation import split_params
+from surveillance_env._validation import require_int, split_params
 from surveillance_env.aircraft import AircraftParams
 from surveillance_env.rewards import REWARD_SCHEMES, RewardParams, combine
 from surveillance_env.wildfire import WildfireParams, WildfireWorld
@@ -40,12 +40,19 @@ class SurveillanceEnv(ParallelEnv):
 
     **Actions** (per drone, ``Discrete(2)``, 10 Hz)
 
-    ======  ===================================
+    ======  =====================================================
     action  effect
-    ======  ===================================
-    0       bank angle +5 deg (clipped at 50 deg)
-    1       bank angle -5 deg (clipped at -50 deg)
-    ======  ===================================
+    ======  =====================================================
+    0       bank angle +5 deg (clipped at 50 deg): steers left
+    1       bank angle -5 deg (clipped at -50 deg): steers right
+    ======  =====================================================
+
+    The map has x east and y north, headings are counter-clockwise from east,
+    and each step the heading grows by g tan(bank) / v * dt: a **positive bank
+    turns the drone left** (counter-clockwise seen from above), a negative one
+    right. Action 0 held flies a counter-clockwise circle of radius
+    v^2 / (g tan 50 deg) = 34 m (centre on the drone's left), action 1 held the
+    clockwise mirror image.
 
     **Observations** (per drone, a ``Dict``)
 
@@ -75,16 +82,21 @@ class SurveillanceEnv(ParallelEnv):
     Parameters
     ----------
     task : {"wildfire", "flood"}
+        The disaster the swarm watches.
     n_drones : int
         N >= 1.
     reward_scheme : {"independent", "team", "team_sum"}
+        What each drone is paid (see **Rewards**).
     render_mode : {None, "human", "rgb_array"}
+        What :meth:`render` does: nothing, draw in a window, or return a frame.
     track_steps : int
-        How many recent positions per drone :meth:`render` draws.
+        How many recent positions per drone :meth:`render` draws (>= 1).
     **params
         Any field of :class:`AircraftParams`, :class:`RewardParams` and the task's
         params (:class:`WildfireParams` or :class:`FloodParams`), e.g.
-        ``episode_steps=500`` or ``speed_mps=25``. Unknown names raise ``ValueError``.
+        ``episode_steps=500`` or ``speed_mps=25``; no name belongs to two of them
+        (the drones' ``gravity_mps2`` and the flood's ``flow_gravity_mps2`` are
+        distinct). Unknown names and values out of range raise ``ValueError``.
 
     Examples
     --------
@@ -126,7 +138,6 @@ class SurveillanceEnv(ParallelEnv):
         self.task = task
         self.reward_scheme = reward_scheme
         self.render_mode = render_mode
-        self.params = params
         self.world: ActiveCellWorld = world_cls(
             n_drones,
             params=task_params_cls(**task_kw),
@@ -147,7 +158,7 @@ class SurveillanceEnv(ParallelEnv):
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(2) for a in self.possible_agents}
         self._seed_rng = np.random.default_rng()
-        self.track_steps = int(track_steps)
+        self.track_steps = require_int(track_steps, "track_steps", 1)
         self._track = np.full((self.track_steps, n, 2), np.nan)
         self._last: SwarmObservation | None = None
         self._fig = None
@@ -181,7 +192,7 @@ class SurveillanceEnv(ParallelEnv):
             raise RuntimeError("the episode has ended: call reset() before step()")
         obs = self.world.step(actions)
         world = self.world
-        self._track[world.steps % self.track_steps] = world.positions
+        self._track[world.steps % self.track_steps] = world.state[:, :2]
         self._last = obs
         truncated = world.steps >= world.episode_steps
         if truncated:

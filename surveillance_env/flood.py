@@ -9,13 +9,42 @@ from typing import Any
 import numpy as np
 import scipy.constants
 
-from surveillance_env._validation import require_non_negative, require_positive
+from surveillance_env._validation import (
+    boolean,
+    choice,
+    integer,
+    non_negative,
+    positive,
+    real,
+    validate_fields,
+)
 from surveillance_env.aircraft import AircraftParams
 from surveillance_env.rewards import RewardParams
 from surveillance_env.terrain import Terrain, TerrainParams
 from surveillance_env.world import ActiveCellWorld
 
 FLOW_SOLVERS = ("numba", "landlab")
+
+#: Upper bound of ``FloodParams.flow_dt_s``, s: 10 minutes of flood per update (an episode
+#: of 100 updates then spans ~17 h). The solver's internal steps are CFL-limited (about a
+#: second while the dam's water is deep), so an update's cost grows about linearly with
+#: flow_dt_s: 600 s costs ~60 times the default 10 s; 1e6 s would stall every update
+#: for minutes.
+MAX_FLOW_DT_S = 600.0
+
+
+def _terrain_params(value: Any, name: str) -> TerrainParams:
+    if isinstance(value, dict):
+        known = {f.name for f in dataclasses.fields(TerrainParams)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise ValueError(
+                f"unknown {name} parameter(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
+            )
+        return TerrainParams(**value)
+    if not isinstance(value, TerrainParams):
+        raise ValueError(f"{name} must be a TerrainParams or a dict, got {type(value).__name__}")
+    return value
 
 
 @dataclass(frozen=True)
@@ -25,7 +54,7 @@ class FloodParams:
     Attributes
     ----------
     n_cells : int
-        Grid of n_cells x n_cells cells, one Landlab node per cell (100).
+        Grid of n_cells x n_cells cells, one Landlab node per cell (100; at least 3).
     cell_size_m : float
         Cell side and node spacing, in m (10 m: a 1 km square).
     update_every : int
@@ -34,7 +63,8 @@ class FloodParams:
         Steps per episode (10000 = 1000 s).
     flow_dt_s : float
         Simulated time per flood update, s (10: real time at 0.1 s per step;
-        the solver takes its own adaptive internal steps inside it).
+        the solver takes its own adaptive internal steps inside it). At most
+        :data:`MAX_FLOW_DT_S` (600 s): the cost of an update grows with it.
     mannings_n : float
         Manning's roughness of the ground, s / m^(1/3) (0.01).
     steep_slopes : bool
@@ -43,19 +73,23 @@ class FloodParams:
     h_init_m : float
         Thin film of water ``OverlandFlow`` adds to every node, m (1e-5, Landlab's default).
     alpha : float
-        Adaptive time-step coefficient (0.7, Landlab's default).
+        Adaptive time-step coefficient, a Courant number in (0, 1] (0.7, Landlab's default).
     theta : float
-        de Almeida's weighting of a link's discharge with its neighbours' (0.8, Landlab's default).
-    gravity_mps2 : float
-        g, m/s^2 (scipy.constants.g, as Landlab).
+        de Almeida's weighting of a link's discharge with its neighbours', in [0, 1]
+        (0.8, Landlab's default).
+    flow_gravity_mps2 : float
+        g of the shallow-water equations, m/s^2 (scipy.constants.g, as Landlab). Named apart
+        from the drones' :attr:`AircraftParams.gravity_mps2` (9.8, the thesis's), which sets
+        their turn rate: the two are separate keywords of :class:`SurveillanceEnv`.
     dam_depth_m : float
         Water poured on the central cells at the start (5 m).
     dam_size_cells : int
-        Side of the central square of cells that gets it (2: the 4 central cells).
+        Side of the central square of cells that gets it (2: the 4 central cells; at most
+        n_cells - 2).
     detection_depth_m : float
         A cell is active (flooded, seen by the cameras) where the depth exceeds this (0.05 m).
     spinup_updates : int
-        Flood updates run before the drones appear (0).
+        Flood updates run before the drones appear (0; an integer >= 0).
     flow_solver : str
         "numba" (default): :class:`~surveillance_env._overland.NumbaOverlandFlow`, a compiled
         copy of Landlab's scheme with identical results; "landlab": Landlab's own
@@ -74,7 +108,7 @@ class FloodParams:
     h_init_m: float = 1e-5
     alpha: float = 0.7
     theta: float = 0.8
-    gravity_mps2: float = scipy.constants.g
+    flow_gravity_mps2: float = scipy.constants.g
     dam_depth_m: float = 5.0
     dam_size_cells: int = 2
     detection_depth_m: float = 0.05
@@ -83,40 +117,20 @@ class FloodParams:
     terrain: TerrainParams = field(default_factory=TerrainParams)
 
     def __post_init__(self) -> None:
-        if isinstance(self.terrain, dict):
-            known = {f.name for f in dataclasses.fields(TerrainParams)}
-            unknown = sorted(set(self.terrain) - known)
-            if unknown:
-                raise ValueError(
-                    f"unknown terrain parameter(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
-                )
-            object.__setattr__(self, "terrain", TerrainParams(**self.terrain))
-        if not isinstance(self.terrain, TerrainParams):
-            raise ValueError(f"terrain must be a TerrainParams or a dict, got {type(self.terrain).__name__}")
-        for name in ("n_cells", "update_every", "episode_steps", "dam_size_cells"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        v = self.spinup_updates
-        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
-            raise ValueError(f"spinup_updates must be an integer >= 0, got {v!r}")
-        if self.n_cells < 3:
-            raise ValueError(f"n_cells must be at least 3 (an interior for the water), got {self.n_cells}")
+        validate_fields(self, {
+            "n_cells": integer(3), "cell_size_m": positive(), "update_every": integer(1),
+            "episode_steps": integer(1), "flow_dt_s": positive(MAX_FLOW_DT_S, note=" (MAX_FLOW_DT_S)"),
+            "mannings_n": positive(), "steep_slopes": boolean(), "h_init_m": non_negative(),
+            "alpha": real(0.0, 1.0, low_open=True), "theta": real(0.0, 1.0),
+            "flow_gravity_mps2": positive(), "dam_depth_m": positive(), "dam_size_cells": integer(1),
+            "detection_depth_m": non_negative(), "spinup_updates": integer(0),
+            "flow_solver": choice(FLOW_SOLVERS), "terrain": _terrain_params,
+        })
         if self.dam_size_cells > self.n_cells - 2:
-            raise ValueError("dam_size_cells must fit inside the boundary ring (at most n_cells - 2)")
-        for name in ("cell_size_m", "flow_dt_s", "mannings_n", "alpha", "gravity_mps2", "dam_depth_m"):
-            v = getattr(self, name)
-            if isinstance(v, bool):
-                raise ValueError(f"{name} must be a number, got {v!r}")
-            require_positive(v, name)
-        require_non_negative(self.h_init_m, "h_init_m")
-        require_non_negative(self.detection_depth_m, "detection_depth_m")
-        if not isinstance(self.theta, (int, float)) or isinstance(self.theta, bool) or not 0 <= self.theta <= 1:
-            raise ValueError(f"theta must be in [0, 1], got {self.theta!r}")
-        if not isinstance(self.steep_slopes, bool):
-            raise ValueError(f"steep_slopes must be a bool, got {self.steep_slopes!r}")
-        if self.flow_solver not in FLOW_SOLVERS:
-            raise ValueError(f"flow_solver must be one of {', '.join(FLOW_SOLVERS)}, got {self.flow_solver!r}")
+            raise ValueError(
+                f"dam_size_cells must fit inside the boundary ring: at most n_cells - 2 = {self.n_cells - 2}, "
+                f"got {self.dam_size_cells}"
+            )
 
 
 class FloodWorld(ActiveCellWorld):
@@ -146,6 +160,7 @@ class FloodWorld(ActiveCellWorld):
     grid : landlab.RasterModelGrid
         Fields ``topographic__elevation`` and ``surface_water__depth`` (m) at nodes.
     terrain : Terrain
+        The eroded terrain, redrawn at every reset; owns :attr:`grid`.
     flow : NumbaOverlandFlow or landlab OverlandFlow
         This episode's flow solver (None before the first reset).
     active : ndarray (n, n) bool
@@ -183,7 +198,7 @@ class FloodWorld(ActiveCellWorld):
     def _make_flow(self) -> Any:
         p = self.params
         kwargs = dict(
-            h_init=p.h_init_m, alpha=p.alpha, mannings_n=p.mannings_n, g=p.gravity_mps2,
+            h_init=p.h_init_m, alpha=p.alpha, mannings_n=p.mannings_n, g=p.flow_gravity_mps2,
             theta=p.theta, steep_slopes=p.steep_slopes,
         )
         if p.flow_solver == "landlab":

@@ -8,6 +8,8 @@ model, and is the "hand-written" baseline row of every table.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +26,14 @@ class HeuristicPolicy:
     proportionally to the bearing (``gain`` bank per bearing, clipped at the
     limit). With nothing in view, hold ``search_bank_fraction`` of the limit
     (a wide search circle). The chosen bank is reached with the two actions
-    (0: +5 deg, 1: -5 deg).
+    (0: +5 deg, 1: -5 deg; a positive bank turns left).
+
+    Two interfaces: :meth:`predict`, Stable-Baselines3's, on batched arrays
+    (``{"image": (B, 1, rings, azimuths), "features": (B, F)}`` -> actions (B,)),
+    as :meth:`SurveillanceEnv.step_swarm` and the VecEnv adapter use them; and
+    calling the policy on PettingZoo's per-agent dict, as
+    :meth:`SurveillanceEnv.reset` and :meth:`SurveillanceEnv.step` return it
+    (``{agent: {"image", "features"}}`` -> ``{agent: action}``).
 
     Parameters
     ----------
@@ -39,11 +48,26 @@ class HeuristicPolicy:
 
     Examples
     --------
+    Batched arrays (nothing in view, wings level: bank up, towards the search circle):
+
     >>> import numpy as np
     >>> pol = HeuristicPolicy()
     >>> obs = {"image": np.zeros((1, 1, 30, 40), np.uint8), "features": np.zeros((1, 1), np.float32)}
     >>> pol.predict(obs)[0]
     array([0])
+
+    A PettingZoo loop:
+
+    >>> from surveillance_env import SurveillanceEnv
+    >>> env = SurveillanceEnv("wildfire", n_drones=2, episode_steps=100)
+    >>> observations, infos = env.reset(seed=0)
+    >>> actions = pol(observations)
+    >>> actions.keys() == observations.keys(), set(actions.values()) <= {0, 1}
+    (True, True)
+    >>> while env.agents:
+    ...     observations, rewards, terminations, truncations, infos = env.step(pol(observations))
+    >>> env.world.steps
+    100
     """
 
     def __init__(
@@ -76,9 +100,33 @@ class HeuristicPolicy:
         bank = np.where(self.ranges_m[ring] < self.orbit_radius_m, self.max_bank_rad, bank)
         return np.where(seen, bank, self.search_bank_fraction * self.max_bank_rad)
 
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """SB3-style: batched Dict observation -> (actions (B,), None)."""
-        images = observation["image"]
+    def __call__(self, observations: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, int]:
+        """PettingZoo form: ``{agent: {"image", "features"}}`` -> ``{agent: action}`` (Python ints)."""
+        agents = list(observations)
+        if not agents:
+            return {}
+        try:
+            batch = {
+                "image": np.stack([observations[a]["image"] for a in agents]),
+                "features": np.stack([np.asarray(observations[a]["features"]).ravel()[:1] for a in agents]),
+            }
+        except (KeyError, TypeError, IndexError):
+            raise ValueError(
+                "expected PettingZoo observations {agent: {'image': ..., 'features': ...}}, "
+                f"got {type(observations).__name__} with keys {agents[:3]}"
+            ) from None
+        actions, _ = self.predict(batch)
+        return dict(zip(agents, actions.tolist()))
+
+    def predict(self, observation: Any, state=None, episode_start=None, deterministic: bool = True):
+        """SB3-style: batched Dict observation -> (actions (B,), None).
+
+        A single drone's observation (image of shape (1, rings, azimuths)) gives a
+        single action; PettingZoo's per-agent dict gives ``({agent: action}, None)``.
+        """
+        if isinstance(observation, Mapping) and "image" not in observation:
+            return self(observation), None
+        images = np.asarray(observation["image"])
         if images.ndim == 3:
             images = images[None]
             single = True

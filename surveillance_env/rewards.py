@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from surveillance_env import _kernels
-from surveillance_env._validation import require_non_negative, require_positive
+from surveillance_env._validation import non_negative, positive, require_positive, validate_fields
 
 REWARD_SCHEMES = ("independent", "team", "team_sum")
 
@@ -26,13 +26,15 @@ class RewardParams:
     Attributes
     ----------
     lambda_distance, lambda_inactive, lambda_bank, lambda_proximity : float
-        lambda1..lambda4: weights of r1 (distance to the nearest active cell),
-        r2 (inactive cells near the drone), r3 (bank angle) and r4 (closeness
-        to the other drones).
+        lambda1..lambda4 (finite, >= 0): weights of r1 (distance to the nearest
+        active cell), r2 (inactive cells near the drone), r3 (bank angle) and
+        r4 (closeness to the other drones).
     distance_scale_m : float
         r1 divides the distance by this (1000 m).
     inactive_radius_cells : float
-        r0: radius, in cells, of the disk counted by r2.
+        r0: radius, in cells, of the disk counted by r2; at most the map's
+        diagonal in cells (checked when a world is built: a larger disk covers
+        the whole map from every cell).
     proximity_scale_m : float
         c: length scale, in m, of r4's exp(-rho / c).
     """
@@ -46,10 +48,12 @@ class RewardParams:
     proximity_scale_m: float = 20.0
 
     def __post_init__(self) -> None:
-        for name in ("lambda_distance", "lambda_inactive", "lambda_bank", "lambda_proximity"):
-            require_non_negative(getattr(self, name), name)
-        for name in ("distance_scale_m", "inactive_radius_cells", "proximity_scale_m"):
-            require_positive(getattr(self, name), name)
+        validate_fields(self, {
+            "lambda_distance": non_negative(), "lambda_inactive": non_negative(),
+            "lambda_bank": non_negative(), "lambda_proximity": non_negative(),
+            "distance_scale_m": positive(), "inactive_radius_cells": positive(),
+            "proximity_scale_m": positive(),
+        })
 
     @property
     def lambdas(self) -> np.ndarray:
@@ -86,6 +90,12 @@ class RewardMaps:
     """
 
     def __init__(self, shape: tuple[int, int], cell_size_m: float, params: RewardParams) -> None:
+        # beyond the diagonal every disk holds the whole map; the bound also keeps the disk's
+        # tables small (a radius of 1e6 cells would not fit in memory)
+        require_positive(
+            params.inactive_radius_cells, "inactive_radius_cells", math.hypot(*shape),
+            note=" (the map's diagonal in cells)",
+        )
         self.shape = shape
         self.cell_size_m = cell_size_m
         self.params = params
@@ -175,7 +185,7 @@ def combine(terms: np.ndarray, scheme: str) -> np.ndarray:
     ``independent``: each drone its own sum of terms; ``team``: every drone the
     mean over drones; ``team_sum``: every drone the sum over drones.
     """
-    own = terms.sum(axis=1)
+    own = np.add.reduce(terms, axis=1)  # terms.sum(axis=1) without its Python layers: once per step
     if scheme == "independent":
         return own
     if scheme == "team":

@@ -128,6 +128,7 @@ class Terrain:
     spacing_m : float
         Node spacing, in m (10).
     params : TerrainParams, optional
+        The surface's parameters (the defaults when left out).
 
     Attributes
     ----------

@@ -39,6 +39,7 @@ class SwarmVecEnv(VecEnv):
     n_envs : int
         E, the number of swarms.
     seed : int, optional
+        Seeds the first :meth:`reset` as :meth:`seed` does (unseeded when left out).
     """
 
     def __init__(

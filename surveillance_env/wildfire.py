@@ -8,7 +8,7 @@ import numpy as np
 from scipy import ndimage
 
 from surveillance_env import _kernels
-from surveillance_env._validation import require_non_negative, require_positive
+from surveillance_env._validation import integer, positive, real, validate_fields
 from surveillance_env.aircraft import AircraftParams
 from surveillance_env.rewards import RewardParams
 from surveillance_env.world import ActiveCellWorld
@@ -30,15 +30,17 @@ class WildfireParams:
         Steps per episode (5000 = 500 s).
     fuel_min, fuel_max : int
         Initial fuel per cell, integers uniform in [fuel_min, fuel_max] (reference code: 15..19;
-        the thesis text says U(15, 20)). One unit burns per update.
+        the thesis text says U(15, 20)); 1 <= fuel_min <= fuel_max <= 32767 (stored as int16).
+        One unit burns per update.
     ignition_weight : float
-        w: a burning cell at distance d (cells) ignites a cell with probability w / d^2.
+        w, in [0, 1): a burning cell at distance d (cells) ignites a cell with probability w / d^2.
     window : int
-        Side of the square neighbourhood (cells, odd) that can ignite a cell (5: d up to 2.83).
+        Side of the square neighbourhood (cells, odd, at most 2 n_cells - 1) that can ignite a
+        cell (5: d up to 2.83).
     ignition_size : int
-        Side of the burning square placed at the centre at the start (3).
+        Side of the burning square placed at the centre at the start (3; at most n_cells).
     spinup_updates : int
-        Fire updates run before the drones appear (20 = 50 s).
+        Fire updates run before the drones appear (20 = 50 s; an integer >= 0).
     """
 
     n_cells: int = 100
@@ -53,20 +55,21 @@ class WildfireParams:
     spinup_updates: int = 20
 
     def __post_init__(self) -> None:
-        for name in ("n_cells", "update_every", "episode_steps", "fuel_min", "fuel_max", "window", "ignition_size"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        require_positive(self.cell_size_m, "cell_size_m")
-        require_non_negative(self.spinup_updates, "spinup_updates")
+        fuel = integer(1, np.iinfo(np.int16).max)
+        validate_fields(self, {
+            "n_cells": integer(1), "cell_size_m": positive(), "update_every": integer(1),
+            "episode_steps": integer(1), "fuel_min": fuel, "fuel_max": fuel,
+            "ignition_weight": real(0.0, 1.0, high_open=True), "window": integer(1),
+            "ignition_size": integer(1), "spinup_updates": integer(0),
+        })
         if self.fuel_max < self.fuel_min:
-            raise ValueError("fuel_max must be >= fuel_min")
-        if self.window % 2 != 1:
-            raise ValueError(f"window must be odd, got {self.window}")
-        if not 0 <= self.ignition_weight < 1:
-            raise ValueError(f"ignition_weight must be in [0, 1), got {self.ignition_weight}")
+            raise ValueError(f"fuel_max ({self.fuel_max}) must be >= fuel_min ({self.fuel_min})")
+        if self.window % 2 != 1 or self.window > 2 * self.n_cells - 1:
+            raise ValueError(
+                f"window must be odd and at most 2 * n_cells - 1 = {2 * self.n_cells - 1}, got {self.window}"
+            )
         if self.ignition_size > self.n_cells:
-            raise ValueError("ignition_size must fit in the grid")
+            raise ValueError(f"ignition_size must be at most n_cells = {self.n_cells}, got {self.ignition_size}")
 
 
 def ignition_log_kernel(window: int, weight: float) -> np.ndarray:

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from surveillance_env import _kernels
-from surveillance_env._validation import require_positive
+from surveillance_env._validation import require_int, require_positive
 from surveillance_env.aircraft import Aircraft, AircraftParams
 from surveillance_env.rewards import RewardMaps, RewardParams
 
@@ -39,17 +39,18 @@ class World:
     headings : ndarray (N,)
         Heading in rad, in [0, 2 pi), counter-clockwise from the x axis.
     banks : ndarray (N,)
-        Bank angle in rad; positive banks turn counter-clockwise.
+        Bank angle in rad; a positive bank turns the drone left (counter-clockwise).
     """
 
     def __init__(self, n_drones: int, size_m: float, aircraft: AircraftParams | None = None) -> None:
-        if not isinstance(n_drones, (int, np.integer)) or isinstance(n_drones, bool) or n_drones < 1:
-            raise ValueError(f"n_drones must be an integer >= 1, got {n_drones!r}")
-        require_positive(size_m, "size_m")
-        self.n_drones = int(n_drones)
-        self.size_m = float(size_m)
+        self.n_drones = require_int(n_drones, "n_drones", 1)
+        self.size_m = require_positive(size_m, "size_m")
         self.aircraft = Aircraft(aircraft)
         p = self.aircraft.params
+        if p.start_high_m > self.size_m:
+            raise ValueError(
+                f"start_high_m must be at most the map's side ({self.size_m:g} m), got {p.start_high_m}"
+            )
         self._turn_coef = p.gravity_mps2 / p.speed_mps * p.dt_s
         self._step_len = p.speed_mps * p.dt_s
         # one (N, 4) array (x, y, heading, bank): what the compiled step reads and writes
@@ -125,14 +126,19 @@ class ActiveCellWorld(World):
     Parameters
     ----------
     n_drones : int
+        N, the swarm's size (>= 1).
     n_cells : int
         The grid has n_cells x n_cells cells.
     cell_size_m : float
+        Side of a cell, in m.
     update_every : int
         Steps between cell updates.
     episode_steps : int
         Steps per episode (the time limit).
-    aircraft, rewards : parameter dataclasses
+    aircraft : AircraftParams, optional
+        The drones (the thesis's by default).
+    rewards : RewardParams, optional
+        Weights and scales of the reward terms (the thesis's by default).
     """
 
     def __init__(
@@ -145,15 +151,13 @@ class ActiveCellWorld(World):
         aircraft: AircraftParams | None = None,
         rewards: RewardParams | None = None,
     ) -> None:
-        for name, v in (("n_cells", n_cells), ("update_every", update_every), ("episode_steps", episode_steps)):
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        require_positive(cell_size_m, "cell_size_m")
+        n_cells = require_int(n_cells, "n_cells", 1)
+        cell_size_m = require_positive(cell_size_m, "cell_size_m")
         super().__init__(n_drones, n_cells * cell_size_m, aircraft)
-        self.n_cells = int(n_cells)
-        self.cell_size_m = float(cell_size_m)
-        self.update_every = int(update_every)
-        self.episode_steps = int(episode_steps)
+        self.n_cells = n_cells
+        self.cell_size_m = cell_size_m
+        self.update_every = require_int(update_every, "update_every", 1)
+        self.episode_steps = require_int(episode_steps, "episode_steps", 1)
         self.reward_params = rewards or RewardParams()
         self.active = np.zeros((self.n_cells, self.n_cells), dtype=bool)
         self.maps = RewardMaps(self.active.shape, self.cell_size_m, self.reward_params)
@@ -171,6 +175,16 @@ class ActiveCellWorld(World):
         self._cells_rng = np.random.default_rng()
         self.feature_size = 1 + 4 * (self.n_drones - 1)
         self._obs_shapes = ((self.n_drones, *ac.image_shape), (self.n_drones, self.feature_size), (self.n_drones, 4))
+
+    @property
+    def active(self) -> np.ndarray:
+        """The boolean map of active cells, (n, n) [row, col]."""
+        return self._active
+
+    @active.setter
+    def active(self, value: np.ndarray) -> None:
+        self._active = np.ascontiguousarray(value, dtype=bool)
+        self._active_u8 = self._active.view(np.uint8)  # what the compiled step reads
 
     # -- to be provided by tasks -------------------------------------------------------------
     def reset_cells(self, rng: np.random.Generator) -> None:
@@ -210,7 +224,7 @@ class ActiveCellWorld(World):
         features = np.empty(s_feat, dtype=np.float32)
         terms = np.empty(s_terms)
         bad = _kernels.step(
-            self.state, actions, self.consts, self.active.view(np.uint8), self.aircraft.ranges_m,
+            self.state, actions, self.consts, self._active_u8, self.aircraft.ranges_m,
             self._azimuths, self.maps.stacked, images, features, terms,
         )
         if bad >= 0:
@@ -230,13 +244,7 @@ class ActiveCellWorld(World):
         features = np.empty(s_feat, dtype=np.float32)
         terms = np.empty(s_terms)
         _kernels.observe(
-            self.state, self.consts, self.active.view(np.uint8), self.aircraft.ranges_m,
+            self.state, self.consts, self._active_u8, self.aircraft.ranges_m,
             self._azimuths, self.maps.stacked, images, features, terms,
         )
         return SwarmObservation(images, features, terms)
-
-    def cell_of(self, positions: np.ndarray) -> np.ndarray:
-        """(row, col) of the cell under each position, shape (N, 2), clipped to the map."""
-        idx = np.floor(np.asarray(positions) / self.cell_size_m).astype(int)
-        idx = np.clip(idx, 0, self.n_cells - 1)
-        return idx[:, ::-1]

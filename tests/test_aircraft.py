@@ -133,3 +133,110 @@ def test_params_are_validated():
         world.advance(np.array([0.5, 0.0]))
     with pytest.raises(ValueError, match="expected 2 actions"):
         world.advance(np.array([0]))
+
+
+def _camera_from_sample_points(ac, position, heading, active, cell, clamp):
+    """The image the camera should see, read straight from Aircraft.sample_points."""
+    pts = ac.sample_points(np.asarray(position), heading) / cell  # in cells, (rings, azimuths, 2)
+    n_rows, n_cols = active.shape
+    col = np.floor(pts[..., 0]).astype(int)
+    row = np.floor(pts[..., 1]).astype(int)
+    on_map = (col >= 0) & (col < n_cols) & (row >= 0) & (row < n_rows)
+    image = active[np.clip(row, 0, n_rows - 1), np.clip(col, 0, n_cols - 1)]
+    if not clamp:
+        image = image & on_map
+    return image.astype(np.uint8), pts, on_map
+
+
+@pytest.mark.parametrize("clamp", [True, False])
+def test_compiled_camera_matches_sample_points(clamp):
+    world = WildfireWorld(1, aircraft=AircraftParams(camera_clamp_to_edge=clamp))
+    world.reset(np.random.default_rng(0))
+    # a salt-and-pepper map: reading any neighbouring cell instead would show
+    world.active = np.random.default_rng(1).random(world.active.shape) < 0.5
+    ac = world.aircraft
+    positions = [(500.0, 500.0), (3.0, 997.0), (0.0, 0.0), (1000.0, 431.7), (12.5, 500.0), (999.9, 0.1)]
+    headings = [0.0, 0.3, math.pi / 2, 2.0, math.pi, 4.4, 2 * math.pi - 1e-3]
+    off_map_samples = 0
+    for position in positions:
+        for heading in headings:
+            world.positions[:] = [position]
+            world.headings[:] = [heading]
+            image = world.observe().images[0, 0]
+            expected, pts, on_map = _camera_from_sample_points(ac, position, heading, world.active, 10.0, clamp)
+            off_map_samples += int((~on_map).sum())
+            # the two compute the points in a different order: they may floor differently only
+            # on a sample that lies on a cell boundary to rounding error
+            on_boundary = (np.abs(pts - np.round(pts)) < 1e-9).any(axis=-1)
+            wrong = image != expected
+            assert not (wrong & ~on_boundary).any(), (position, heading, np.argwhere(wrong & ~on_boundary))
+            assert wrong.sum() <= 2
+    assert off_map_samples > 1000  # the edges were exercised
+
+
+@pytest.mark.parametrize("action, side", [(0, 1.0), (1, -1.0)])
+def test_action_zero_turns_left_and_action_one_right(action, side):
+    # x east, y north, heading counter-clockwise from east: a positive bank (action 0) turns left
+    world = WildfireWorld(1)
+    world.reset(np.random.default_rng(0))
+    world.positions[:] = [[500.0, 500.0]]
+    world.headings[:] = [0.0]  # flying east
+    track, headings = [], []
+    for _ in range(60):
+        world.advance(np.array([action]))
+        track.append(world.positions[0].copy())
+        headings.append(world.headings[0])
+    track = np.array(track)
+    assert side * math.degrees(world.banks[0]) == pytest.approx(50.0)
+    # the heading turns the same way every step: counter-clockwise for action 0
+    turn = np.angle(np.exp(1j * np.diff(np.array([0.0] + headings))))
+    assert np.all(side * turn > 0)
+    # the first quarter of the turn goes north (left of east) for action 0, south for action 1
+    assert side * (track[:15, 1] - 500.0).min() > 0
+    # and every step the velocity rotates counter-clockwise (positive cross product) for action 0
+    v = np.diff(track, axis=0)
+    cross = v[:-1, 0] * v[1:, 1] - v[:-1, 1] * v[1:, 0]
+    assert np.all(side * cross > 0)
+
+
+def _features_plain_loop(state, max_bank, feature_range):
+    """Features straight from SPEC section 3: one Python visit per ordered pair (i, j)."""
+    n = len(state)
+    out = np.zeros((n, 1 + 4 * (n - 1)), dtype=np.float32)
+    for i in range(n):
+        out[i, 0] = state[i, 3] / max_bank
+        col = 1
+        for j in range(n):
+            if j == i:
+                continue
+            dx, dy = state[j, 0] - state[i, 0], state[j, 1] - state[i, 1]
+            bearing = (math.atan2(dy, dx) - state[i, 2]) / (2 * math.pi)
+            reverse = (math.atan2(-dy, -dx) - state[j, 2]) / (2 * math.pi)
+            out[i, col : col + 4] = [
+                math.sqrt(dx * dx + dy * dy) / feature_range,
+                bearing - math.ceil(bearing - 0.5),
+                reverse - math.ceil(reverse - 0.5),
+                state[j, 3] / max_bank,
+            ]
+            col += 4
+    return out
+
+
+@pytest.mark.parametrize("n", [2, 3, 7])
+def test_features_equal_a_plain_loop_over_ordered_pairs_bit_for_bit(n):
+    # the compiled step visits each unordered pair once; it must give exactly what one
+    # visit per ordered pair gives, also for drones on one line (dy = 0: atan2 sees the
+    # sign of the zero) and on top of each other, as when they are pinned to the map's edge
+    world = WildfireWorld(n)
+    world.reset(np.random.default_rng(n))
+    rng = np.random.default_rng(10 + n)
+    for trial in range(20):
+        world.state[:] = np.column_stack(
+            [rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 2 * np.pi, n), rng.uniform(-0.8, 0.8, n)]
+        )
+        if trial % 2:
+            world.state[:, 1] = rng.choice([0.0, 1000.0], n)  # on the bottom / top edge
+        if trial % 4 == 3:
+            world.state[1, :2] = world.state[0, :2]  # two drones at one point
+        expected = _features_plain_loop(world.state, world.aircraft.max_bank_rad, 500.0)
+        np.testing.assert_array_equal(world.observe().features, expected)

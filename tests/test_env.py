@@ -131,9 +131,66 @@ def test_registered_names():
     env = surveillance_env.make("wildfire-5drones-v0")
     assert env.n_drones == 5 and env.task == "wildfire"
     assert surveillance_env.make("flood-v0", n_drones=3).n_drones == 3
-    assert "flood-2drones-v0" in surveillance_env.registered_names()
-    with pytest.raises(ValueError, match="unknown environment"):
-        surveillance_env.make("volcano-v0")
+    assert surveillance_env.make("wildfire-1drone-v0").n_drones == 1
+    assert surveillance_env.make("wildfire-12drones-v0").n_drones == 12  # any N, not only those listed
+    names = surveillance_env.registered_names()
+    assert {"wildfire-v0", "flood-v0", "wildfire-1drone-v0", "flood-1drone-v0", "flood-2drones-v0"} <= set(names)
+    assert not any("-1drones-" in n for n in names)
+    for name in names:  # every listed name builds the task and the number of drones it says
+        task, _, rest = name.partition("-")
+        n = int(rest.split("drone")[0]) if "drone" in rest else 2
+        env = surveillance_env.make(name)
+        assert (env.task, env.n_drones) == (task, n)
+        assert surveillance_env.env_name(task, n if "drone" in rest else None) == name
+    for bad in ("volcano-v0", "wildfire-1drones-v0", "wildfire-2drone-v0", "wildfire-02drones-v0", "wildfire-v1"):
+        # the message lists the valid names
+        with pytest.raises(ValueError, match="unknown environment.*wildfire-1drone-v0.*flood-10drones-v0"):
+            surveillance_env.make(bad)
+    with pytest.raises(ValueError, match="did you mean 'wildfire-1drone-v0'"):
+        surveillance_env.make("wildfire-1drones-v0")
+    with pytest.raises(ValueError, match="already fixes n_drones"):
+        surveillance_env.make("wildfire-2drones-v0", n_drones=3)
+
+
+def test_action_zero_held_circles_left_through_the_dict_api():
+    # SurveillanceEnv's docstring: a positive bank (action 0) turns the drone left, counter-clockwise
+    env = SurveillanceEnv("wildfire", 1)
+    env.reset(seed=0)
+    w = env.world
+    w.positions[:] = [[500.0, 500.0]]
+    w.headings[:] = [0.0]
+    turned, lowest_y = 0.0, np.inf
+    for _ in range(150):
+        before = w.headings[0]
+        env.step({"drone_0": 0})
+        step_turn = np.angle(np.exp(1j * (w.headings[0] - before)))
+        assert step_turn > 0  # counter-clockwise, every step
+        turned += step_turn
+        lowest_y = min(lowest_y, w.positions[0, 1])
+    assert turned > 2 * np.pi  # more than a full circle in 15 s
+    # a left-hand circle flown from heading east stays north of its start line
+    assert lowest_y >= 500.0 - 1e-9
+
+
+def test_heuristic_drives_the_pettingzoo_dict_api_like_the_array_api():
+    policy = HeuristicPolicy()
+    dict_env, array_env = SurveillanceEnv("wildfire", 3), SurveillanceEnv("wildfire", 3)
+    observations, _ = dict_env.reset(seed=4)
+    o = array_env.reset_swarm(4)
+    seen = set()
+    for _ in range(300):
+        actions = policy(observations)
+        assert list(actions) == dict_env.agents and all(type(a) is int for a in actions.values())
+        expected, _ = policy.predict({"image": o.images, "features": o.features})
+        assert list(actions.values()) == expected.tolist()
+        assert policy.predict(observations)[0] == actions
+        observations, rewards, _, _, _ = dict_env.step(actions)
+        o, r, _ = array_env.step_swarm(expected)
+        assert list(rewards.values()) == r.tolist()
+        seen.update(actions.values())
+    assert seen == {0, 1}  # it did steer both ways
+    with pytest.raises(ValueError, match="PettingZoo observations"):
+        policy({"drone_0": np.zeros(3)})
 
 
 @pytest.mark.parametrize("task", TASKS)

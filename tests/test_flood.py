@@ -96,11 +96,16 @@ def test_numba_solver_reproduces_landlab_docstring_example():
     )
 
 
-def _dam_break_pair(seed, n_updates):
-    """Depths after each update of the same eroded-terrain dam break, Landlab vs numba."""
+# The terrains the two solvers are compared on: FloodParams keywords per case (a new
+# terrain generator gets its entry here).
+SOLVER_TERRAINS = {"default": {}}
+
+
+def _dam_break_pair(seed, n_updates, **flood_kw):
+    """Depths and discharges after each update of the same dam break, Landlab vs numba."""
     depths = {}
     for solver in ("landlab", "numba"):
-        w = FloodWorld(1, FloodParams(flow_solver=solver))
+        w = FloodWorld(1, FloodParams(flow_solver=solver, **flood_kw))
         w.reset(np.random.default_rng(seed))
         out = []
         for _ in range(n_updates):
@@ -110,11 +115,16 @@ def _dam_break_pair(seed, n_updates):
     return depths["landlab"], depths["numba"]
 
 
-def test_numba_solver_matches_landlab_on_a_real_dam_break():
-    ref, fast = _dam_break_pair(seed=11, n_updates=12)
+@pytest.mark.parametrize("terrain", list(SOLVER_TERRAINS))
+@pytest.mark.parametrize("seed", [11, 12])
+def test_numba_solver_matches_landlab_over_a_whole_episode(terrain, seed):
+    n_updates = FloodParams().episode_steps // FloodParams().update_every  # 100 updates of 10 s
+    ref, fast = _dam_break_pair(seed, n_updates, **SOLVER_TERRAINS[terrain])
+    assert len(ref) == len(fast) == 100
     worst = max(np.abs(a[0] - b[0]).max() for a, b in zip(ref, fast))
     assert worst < 1e-9  # m
-    assert (ref[-1][0] > 0.05).sum() > 20  # the water did spread
+    flooded = [(h > 0.05).sum() for h, _ in ref]
+    assert flooded[-1] > 20 and len(set(flooded)) > 10  # the water spread, and kept changing
     if platform.machine().lower() in ("x86_64", "amd64"):
         # same operations in the same order, no fused multiply-adds, libm's cbrt: bit for bit
         for (h_ref, q_ref), (h_fast, q_fast) in zip(ref, fast):
@@ -277,3 +287,23 @@ def test_params_accept_a_terrain_dict():
 def test_bad_params_raise(kw):
     with pytest.raises(ValueError):
         FloodParams(**kw)
+
+
+def test_flow_gravity_is_the_flood_solvers_own_parameter():
+    # the drones' gravity_mps2 (turn rate) and the flood's flow_gravity_mps2 are distinct keywords
+    from surveillance_env import SurveillanceEnv
+
+    env = SurveillanceEnv("flood", 1, flow_gravity_mps2=9.0, gravity_mps2=9.5)
+    assert env.world.params.flow_gravity_mps2 == 9.0
+    assert env.world.aircraft.params.gravity_mps2 == 9.5
+    env.reset(seed=0)
+    assert env.world.flow._g == 9.0
+    assert not hasattr(FloodParams(), "gravity_mps2")
+    # and the flow depends on it: the same dam break under a weaker g spreads differently
+    depths = []
+    for g in (9.81, 5.0):
+        w = FloodWorld(1, FloodParams(flow_gravity_mps2=g))
+        w.reset(np.random.default_rng(0))
+        w.update_cells()
+        depths.append(w.depth.copy())
+    assert not np.array_equal(*depths)

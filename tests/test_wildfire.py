@@ -80,7 +80,27 @@ def test_fuel_initialisation_and_start_fire():
     world.reset(np.random.default_rng(5))
     assert world.steps == 0 and world.n_updates == 0
     assert world.active.sum() > 9  # 20 spin-up updates have spread it
-    assert world.burned.sum() >= 0
+    # the start square burned from the first update on with at most 19 units: out after 20
+    assert world.burned[49:52, 49:52].all() and not world.active[49:52, 49:52].any()
+
+
+def test_fuel_burns_exactly_where_and_while_cells_burn():
+    world = WildfireWorld(1, WildfireParams(spinup_updates=0))
+    world.reset(np.random.default_rng(7))
+    burning_updates = np.zeros(world.fuel.shape, dtype=int)
+    for _ in range(45):
+        burning, fuel = world.active.copy(), world.fuel.copy()
+        world.update_cells()
+        # one unit less exactly on the cells that were burning, nowhere else
+        np.testing.assert_array_equal(fuel - world.fuel, burning.astype(fuel.dtype))
+        # burning cells have fuel; a cell that stops burning had run out
+        assert (world.fuel[world.active] > 0).all()
+        assert (world.fuel[burning & ~world.active] == 0).all()
+        burning_updates += burning
+    np.testing.assert_array_equal(world.initial_fuel - world.fuel, burning_updates)
+    # burned out = burned as many updates as it had fuel; the fire has spread well past the start
+    np.testing.assert_array_equal(world.burned, burning_updates == world.initial_fuel)
+    assert world.burned.sum() > 20 and world.active.sum() > 20
 
 
 @pytest.mark.parametrize("every", [25, 7])
