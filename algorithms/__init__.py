@@ -5,8 +5,9 @@ The layout mirrors SB3: :mod:`algorithms.madqn` (parameter-shared Double DQN),
 (the networks), :mod:`algorithms.buffers` (episode replay for the DRQN),
 :mod:`algorithms.units` (swarm steps versus SB3's counters),
 :mod:`algorithms.serialization` (model files that load without unpickling
-code), :mod:`algorithms.export` (ONNX export and an onboard runner) and
-:mod:`algorithms.toy_envs` (small tasks with the swarm's spaces, for tests).
+code), :mod:`algorithms.export` (ONNX export and an onboard runner),
+:mod:`algorithms.callbacks` (a progress bar in swarm steps) and
+:mod:`algorithms.testing.envs` (small tasks with the swarm's spaces, for tests).
 
 ``import algorithms`` stays light: the ONNX and DRQN modules load on first use
 of their names.

@@ -37,9 +37,11 @@ unpickling code.
 Acting keeps one LSTM state per drone: ``predict(obs, state, episode_start)``
 has the signature and return of sb3-contrib's ``RecurrentPPO.predict`` (the state
 is a tuple ``(h, c)`` of arrays of shape ``(n_lstm_layers, n_obs, hidden)``);
-rows of the state are zeroed where ``episode_start`` is true. During ``learn``
-the same happens for every sub-environment; during the random warm-up
-(``learning_starts``) the network is not run and the states stay zero.
+rows of the state are zeroed where ``episode_start`` is true. As for the DQN
+(SB3's convention), ``deterministic=False``, the default, is epsilon-greedy
+with the model's ``exploration_rate`` and ``deterministic=True`` is greedy.
+During ``learn`` the same happens for every sub-environment; during the random
+warm-up (``learning_starts``) the network is not run and the states stay zero.
 """
 
 from __future__ import annotations
@@ -77,7 +79,7 @@ def _flatten_time(obs: PyTorchObs, observation_space: spaces.Space) -> tuple[PyT
             raise ValueError(
                 f"RecurrentQNetwork takes sequences (batch, time, ...): {key or 'observation'} has shape "
                 f"{tuple(value.shape)} for a space of shape {sub_spaces[key].shape} (for one step use step(); "
-                "to export, import algorithms.export_drqn)"
+                "to export, use algorithms.export.export_onnx)"
             )
     first = obs[next(iter(obs))] if isinstance(obs, dict) else obs
     batch, steps = first.shape[:2]
@@ -404,7 +406,11 @@ class DRQN(MultiAgentDQN):
     """Parameter-shared Deep Recurrent Q-Network for a swarm of N drones.
 
     See the module docstring for the network and the update. The interface
-    is :class:`~algorithms.madqn.MultiAgentDQN`'s, with recurrent ``predict``.
+    is :class:`~algorithms.madqn.MultiAgentDQN`'s, with recurrent ``predict``:
+    ``predict(obs, state, episode_start)`` explores with ``exploration_rate``
+    (epsilon-greedy, one coin per drone) unless ``deterministic=True``, which is
+    greedy; a model loaded after training explores with the schedule's final
+    value (``exploration_final_eps``), as the DQN does.
 
     Parameters
     ----------
@@ -426,7 +432,7 @@ class DRQN(MultiAgentDQN):
 
     Examples
     --------
-    >>> from algorithms.memory_env import CueMemorySwarmVecEnv
+    >>> from algorithms.testing.envs import CueMemorySwarmVecEnv
     >>> env = CueMemorySwarmVecEnv(n_envs=2, n_drones=2, episode_length=8, seed=0)
     >>> model = DRQN(env, net="compact", total_swarm_steps=200, learning_starts=100, train_every=20,
     ...              target_update_every=100, batch_size=64, buffer_size=2000, trace_length=8, seed=0)
@@ -434,7 +440,7 @@ class DRQN(MultiAgentDQN):
     8
     >>> _ = model.learn()
     >>> obs = env.reset()
-    >>> actions, state = model.predict(obs, episode_start=np.ones(env.num_envs, dtype=bool))
+    >>> actions, state = model.predict(obs, episode_start=np.ones(env.num_envs, dtype=bool), deterministic=True)
     >>> actions.shape, state[0].shape
     ((4,), (1, 4, 64))
     """
@@ -620,7 +626,7 @@ class DRQN(MultiAgentDQN):
         observation: np.ndarray | dict[str, np.ndarray],
         state: tuple[np.ndarray, ...] | None = None,
         episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
+        deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """Actions and the next LSTM state, one row per drone (sb3-contrib ``RecurrentPPO.predict``).
 
@@ -635,13 +641,21 @@ class DRQN(MultiAgentDQN):
             ``(n,)``, true where this observation starts an episode (SB3's
             ``evaluate_policy`` passes it): those rows' state is zeroed.
         deterministic : bool
-            True: greedy. False: epsilon-greedy with ``exploration_rate``, one
-            coin per row; the state advances either way.
+            False (the default, SB3's convention): epsilon-greedy with
+            ``exploration_rate``, one coin per row. True: greedy. The state
+            advances the same way either way.
+
+        Raises
+        ------
+        ValueError
+            If the observation does not fit the network, e.g. it comes from
+            another swarm size (:meth:`~algorithms.madqn.MultiAgentDQN.check_observation`),
+            or ``state`` does not fit it.
         """
+        self.check_observation(observation)
         actions, new_state = self.policy.predict(observation, state, episode_start)
         if not deterministic and self.exploration_rate > 0.0:
-            explore = self._explore_rng.random(actions.shape) < self.exploration_rate
-            random_actions = self._explore_rng.integers(int(self.action_space.n), size=actions.shape)
+            explore, random_actions = self._explore(actions.shape)
             actions = np.where(explore, random_actions, actions)
         return actions, new_state
 
@@ -652,6 +666,7 @@ class DRQN(MultiAgentDQN):
         episode_start: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """Q-values ``(n, actions)`` of the online network for one step of n drones, and the next state."""
+        self.check_observation(observation)
         obs_tensor, _ = self.policy.obs_to_tensor(observation)
         first = obs_tensor[next(iter(obs_tensor))] if isinstance(obs_tensor, dict) else obs_tensor
         n_obs = first.shape[0]
@@ -664,6 +679,5 @@ class DRQN(MultiAgentDQN):
             q, (h, c) = self.q_net.step(obs_tensor, state_t, starts.to(self.device))
         return q.cpu().numpy(), (h.cpu().numpy(), c.cpu().numpy())
 
-    # ------------------------------------------------------------ save / load
 
 __all__ = ["DRQN", "DRQNConfig", "DRQNPolicy", "LSTM_SIZES", "RecurrentQNetwork"]

@@ -27,13 +27,17 @@ Write a function ``(model, path, *, exporter, opset) -> Path`` that wraps the
 model's network in an ``nn.Module`` whose ``forward`` takes the inputs in the
 order above, calls :func:`export_module`, and decorate it with
 ``@register_exporter(TheAlgorithmClass)``; :func:`export_onnx` then dispatches
-to it. :func:`_export_multi_agent_dqn` below is the example.
+to it. :func:`_export_multi_agent_dqn` below is the example. An exporter kept
+in its own module (as :mod:`algorithms.export_drqn` for the DRQN) is listed in
+:data:`LAZY_EXPORTERS`, and :func:`export_onnx` imports that module the first
+time it meets a model of the class, so nobody has to import it by hand.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
+import importlib
 import io
 import json
 import logging
@@ -214,6 +218,10 @@ def export_module(
 ExportFunction = Callable[..., pathlib.Path]
 _EXPORTERS: dict[type, ExportFunction] = {}
 
+#: ``"module.Class"`` of an algorithm -> the module that registers its exporter, imported by
+#: :func:`export_onnx` on first use (``algorithms.export`` itself need not import every algorithm).
+LAZY_EXPORTERS: dict[str, str] = {"algorithms.drqn.DRQN": "algorithms.export_drqn"}
+
 
 def register_exporter(algorithm_class: type) -> Callable[[ExportFunction], ExportFunction]:
     """Decorator: make ``export_onnx`` use the function for ``algorithm_class`` (and subclasses)."""
@@ -232,7 +240,7 @@ def export_onnx(
 
     Parameters
     ----------
-    model : MultiAgentDQN or another registered algorithm
+    model : MultiAgentDQN, DRQN or another registered algorithm
     path : path
         The ``.onnx`` file.
     exporter : {"auto", "dynamo", "torchscript"}
@@ -244,6 +252,9 @@ def export_onnx(
     pathlib.Path
     """
     for klass in type(model).__mro__:
+        lazy = LAZY_EXPORTERS.get(f"{klass.__module__}.{klass.__qualname__}")
+        if lazy is not None and klass not in _EXPORTERS:
+            importlib.import_module(lazy)  # registers the exporter
         if klass in _EXPORTERS:
             return _EXPORTERS[klass](model, path, exporter=exporter, opset=opset)
     known = ", ".join(k.__name__ for k in _EXPORTERS)
@@ -424,11 +435,8 @@ class OnboardPolicy:
         return np.asarray(action), None
 
 
-# Earlier private names, still imported by algorithms.export_drqn.
-_example_observation = example_observation
-_training_metadata = training_metadata
-
 __all__ = [
+    "LAZY_EXPORTERS",
     "ONNX_OPSET",
     "Q_VALUES",
     "example_observation",

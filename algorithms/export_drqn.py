@@ -1,10 +1,9 @@
 """ONNX export of the DRQN: one decision step with the LSTM state as inputs and outputs.
 
-Importing this module registers the exporter, so that
-:func:`algorithms.export.export_onnx` handles :class:`~algorithms.drqn.DRQN`
-models (the DQN exporter cannot: the DRQN's network needs its state)::
+:func:`algorithms.export.export_onnx` imports this module, which registers the
+exporter, the first time it is given a :class:`~algorithms.drqn.DRQN` model
+(the DQN exporter cannot handle one: the DRQN's network needs its state)::
 
-    import algorithms.export_drqn  # noqa: F401  (registers the DRQN exporter)
     from algorithms.export import OnboardPolicy, export_onnx
 
     export_onnx(drqn_model, "wildfire_drqn.onnx")
@@ -34,11 +33,11 @@ from algorithms.export import (
     ONNX_OPSET,
     Q_VALUES,
     RecurrentState,
-    _example_observation,
-    _training_metadata,
+    example_observation,
     export_module,
     fp32_copy,
     register_exporter,
+    training_metadata,
 )
 from algorithms.policies import FEATURES_KEY, IMAGE_KEY
 
@@ -77,11 +76,11 @@ def export_drqn(
     q_net = fp32_copy(model.q_net)
     assert isinstance(q_net, RecurrentQNetwork)
     states = recurrent_states(q_net)
-    example = _example_observation(model.observation_space)
+    example = example_observation(model.observation_space)
     batch = next(iter(example.values())).shape[0]
     example.update({state.input: state.zeros(batch) for state in states})
     example = {name: th.as_tensor(value) for name, value in example.items()}
-    metadata = _training_metadata(model, "drqn")
+    metadata = training_metadata(model, "drqn")
     metadata.update(
         lstm_hidden_size=q_net.lstm_hidden_size,
         n_lstm_layers=q_net.n_lstm_layers,

@@ -13,23 +13,42 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 from dataclasses import dataclass
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 import stable_baselines3
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from algorithms.policies import SwarmDQNPolicy, check_net, check_precision
-from algorithms.serialization import ModelFileError, read_model_file, space_from_json, space_to_json, write_model_file
+from algorithms.callbacks import SwarmProgressBarCallback
+from algorithms.policies import FEATURES_KEY, IMAGE_KEY, SwarmDQNPolicy, check_net, check_precision
+from algorithms.serialization import (
+    ModelFileError,
+    json_field,
+    read_model_file,
+    space_from_json,
+    space_to_json,
+    write_model_file,
+)
 from algorithms.units import SB3Counters, SwarmShape, timesteps_to_swarm_steps, to_sb3_counters
 
 SelfMultiAgentDQN = TypeVar("SelfMultiAgentDQN", bound="MultiAgentDQN")
+SelfConfig = TypeVar("SelfConfig", bound="SwarmDQNConfig")
+
+# JSON types a saved config field may hold, by the field's annotation.
+_CONFIG_FIELD_KINDS: dict[str, tuple[type, ...]] = {
+    "int": (int,),
+    "float": (float,),
+    "bool": (bool,),
+    "int | None": (int, type(None)),
+}
 
 
 @dataclass(frozen=True)
@@ -120,6 +139,24 @@ class SwarmDQNConfig:
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
 
+    @classmethod
+    def from_json(cls: type[SelfConfig], data: Any, where: str = "config") -> SelfConfig:
+        """Rebuild a config from the ``dataclasses.asdict`` data of a model file.
+
+        Every field must be there, with its JSON type (an integer for an
+        ``int`` field, ...); a ``ValueError`` names the first that is not.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"{where} should be a JSON object, got {type(data).__name__}")
+        unknown = sorted(set(data) - set(cls.field_names()))
+        if unknown:
+            raise ValueError(f"{where} has unknown field(s) {unknown}")
+        values = {
+            f.name: json_field(data, f.name, _CONFIG_FIELD_KINDS.get(str(f.type), (object,)), where)
+            for f in dataclasses.fields(cls)
+        }
+        return cls(**values)
+
     def replace(self, **changes: Any) -> SwarmDQNConfig:
         """A copy with ``changes``; unknown names raise a ``TypeError`` listing the valid ones."""
         unknown = sorted(set(changes) - set(self.field_names()))
@@ -161,6 +198,17 @@ class MultiAgentDQN(DQN):
       ``precision=``); images are not rescaled.
     - ``save``/``load`` write and read a zip of JSON + tensors that loads
       without unpickling code (:mod:`algorithms.serialization`).
+    - ``learn(progress_bar=True)`` counts swarm steps
+      (:class:`~algorithms.callbacks.SwarmProgressBarCallback`), not transitions.
+
+    Acting follows SB3's convention: ``predict(obs)`` (``deterministic=False``,
+    the default) is epsilon-greedy with the model's current
+    ``exploration_rate``, one coin per drone; ``predict(obs,
+    deterministic=True)`` is greedy, which is what evaluation wants. The rate
+    follows the schedule during ``learn`` and is saved with the model, so a
+    model loaded after training explores with the schedule's final value
+    (``exploration_final_eps``, 0.1 in the thesis). Observations of another
+    swarm size than the model was trained for raise a ``ValueError``.
 
     Parameters
     ----------
@@ -184,7 +232,7 @@ class MultiAgentDQN(DQN):
 
     Examples
     --------
-    >>> from algorithms.toy_envs import CorridorSwarmVecEnv
+    >>> from algorithms.testing.envs import CorridorSwarmVecEnv
     >>> env = CorridorSwarmVecEnv(n_envs=1, n_drones=2)
     >>> model = MultiAgentDQN(env, net="compact", total_swarm_steps=200, learning_starts=50,
     ...                       train_every=10, target_update_every=50, batch_size=32, buffer_size=1000, seed=0)
@@ -361,6 +409,50 @@ class MultiAgentDQN(DQN):
             action, _ = self.predict(self._last_obs, deterministic=False)  # type: ignore[arg-type]
         return action, action
 
+    def check_observation(self, observation: Any) -> None:
+        """Raise a ``ValueError`` saying what is wrong if ``observation`` does not fit the network.
+
+        ``observation`` is one drone's ``{"image", "features"}`` or a batch of
+        them (a leading axis on both). Features of another length mean another
+        swarm size: the features of N drones have length 1 + 4(N-1).
+        """
+        space = self.observation_space
+        if not isinstance(space, spaces.Dict):
+            return
+        if not isinstance(observation, dict):
+            raise ValueError(
+                f"observations are dicts with {IMAGE_KEY!r} and {FEATURES_KEY!r}, got {type(observation).__name__}"
+            )
+        missing = sorted({IMAGE_KEY, FEATURES_KEY} - set(observation))
+        if missing:
+            raise ValueError(f"the observation lacks key(s) {missing}; it has {sorted(observation)}")
+        image, features = np.shape(observation[IMAGE_KEY]), np.shape(observation[FEATURES_KEY])
+        image_space, n_features = space[IMAGE_KEY].shape, space[FEATURES_KEY].shape[0]
+        if features[-1:] != (n_features,):
+            got = features[-1] if features else 0
+            trained = f"N={(n_features - 1) // 4 + 1} drones (features of length 1+4(N-1) = {n_features})"
+            if (n_features - 1) % 4:
+                trained = f"features of length {n_features}"
+            seen = f"{(got - 1) // 4 + 1} drones" if got >= 1 and (got - 1) % 4 == 0 else "no whole number of drones"
+            raise ValueError(
+                f"the model was trained for {trained} and got observations for {seen} "
+                f"(features of shape {features})"
+            )
+        if image[-len(image_space) :] != image_space:
+            raise ValueError(f"the model takes images of shape {image_space} (or a batch of them), got {image}")
+        single = len(image) == len(image_space) and len(features) == 1
+        batch = len(image) == len(image_space) + 1 and len(features) == 2 and image[0] == features[0]
+        if not (single or batch):
+            raise ValueError(
+                f"image {image} and features {features} are neither one observation nor a batch of the same size"
+            )
+
+    def _explore(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Epsilon-greedy coins (True: explore), one per row, and the random actions of the rows."""
+        explore = self._explore_rng.random(shape) < self.exploration_rate
+        random_actions = self._explore_rng.integers(int(self.action_space.n), size=shape)
+        return explore, random_actions
+
     def predict(
         self,
         observation: np.ndarray | dict[str, np.ndarray],
@@ -368,17 +460,31 @@ class MultiAgentDQN(DQN):
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Actions for a batch (or one) of observations, epsilon-greedy unless ``deterministic``.
+        """Actions for a batch (or one) of observations (SB3's convention).
 
-        Each row explores on its own coin with probability ``exploration_rate``.
+        Parameters
+        ----------
+        observation : dict of ndarray
+            ``(n, ...)`` rows (one per drone) or a single observation.
+        state, episode_start
+            Unused (the network has no memory); returned / accepted as in SB3.
+        deterministic : bool
+            False (the default): epsilon-greedy with ``exploration_rate``, each
+            row exploring on its own coin. True: greedy.
+
+        Raises
+        ------
+        ValueError
+            If the observation does not fit the network, e.g. it comes from
+            another swarm size (:meth:`check_observation`).
         """
+        self.check_observation(observation)
         if deterministic or self.exploration_rate <= 0.0:
             return self.policy.predict(observation, state, episode_start, deterministic=True)
         first = observation[next(iter(observation))] if isinstance(observation, dict) else np.asarray(observation)
         vectorized = self.policy.is_vectorized_observation(observation)
         shape = (first.shape[0],) if vectorized else ()
-        explore = self._explore_rng.random(shape) < self.exploration_rate
-        random_actions = self._explore_rng.integers(int(self.action_space.n), size=shape)
+        explore, random_actions = self._explore(shape)
         if np.all(explore):
             return random_actions, state
         greedy, state = self.policy.predict(observation, state, episode_start, deterministic=True)
@@ -401,8 +507,11 @@ class MultiAgentDQN(DQN):
             In SB3's unit, transitions (N per swarm step); the default is
             ``config.total_swarm_steps`` converted. The exploration schedule is
             relative to this length.
-        callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
+        callback, log_interval, tb_log_name, reset_num_timesteps
             As in SB3 (``log_interval`` counts drone episodes: N per swarm episode).
+        progress_bar : bool
+            Show a bar over the swarm steps of this call
+            (:class:`~algorithms.callbacks.SwarmProgressBarCallback`).
         """
         if total_timesteps is None:
             total_timesteps = self.counters.total_timesteps
@@ -415,8 +524,19 @@ class MultiAgentDQN(DQN):
             progress_bar=progress_bar,
         )
 
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        # SB3's own bar counts transitions (N per swarm step); ours counts swarm steps.
+        if progress_bar:
+            if isinstance(callback, list):
+                callback = CallbackList(callback)
+            if not isinstance(callback, BaseCallback):
+                callback = ConvertCallback(callback)
+            callback = CallbackList([callback, SwarmProgressBarCallback()])
+        return super()._init_callback(callback, progress_bar=False)
+
     def q_values(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         """Q-values (batch, actions) of the online network for a batch of observations."""
+        self.check_observation(observation)
         obs_tensor, _ = self.policy.obs_to_tensor(observation)
         with th.no_grad():
             return self.q_net(obs_tensor).cpu().numpy()
@@ -478,6 +598,10 @@ class MultiAgentDQN(DQN):
             ``precision``, ``verbose``, ``tensorboard_log``, ``seed`` or fields of
             :class:`SwarmDQNConfig` to change.
 
+        The counters and ``exploration_rate`` are those saved: for a model
+        saved after training, the schedule's final value, with which
+        ``predict(obs)`` explores (``deterministic=True`` for greedy actions).
+
         Raises
         ------
         ModelFileError
@@ -486,27 +610,19 @@ class MultiAgentDQN(DQN):
         """
         header, state_dicts = read_model_file(path, cls.FILE_FORMAT, cls.FILE_FORMAT_VERSION)
         try:
-            config = cls.CONFIG_CLASS(**header["config"])
-            observation_space = space_from_json(header["observation_space"])
-            action_space = space_from_json(header["action_space"])
-            saved_shape = SwarmShape(**header["shape"])
-            state = header["state"]
-            net, precision, policy_kwargs = header["net"], header["precision"], header["policy_kwargs"]
-            policy_state, optimizer_state = state_dicts["policy"], state_dicts["optimizer"]
-        except (KeyError, TypeError, ValueError) as err:
-            raise ModelFileError(
-                f"{str(path)!r} is damaged: incomplete header or members ({type(err).__name__}: {err})"
-            ) from None
+            saved = cls._read_header(header, state_dicts)
+        except ValueError as err:
+            raise ModelFileError(f"{str(path)!r} is damaged: {err}") from None
 
         options = {key: kwargs.pop(key) for key in ("verbose", "tensorboard_log") if key in kwargs}
-        precision = kwargs.pop("precision", precision)
-        seed = kwargs.pop("seed", state.get("seed"))
-        config = config.replace(**kwargs)
+        precision = check_precision(kwargs.pop("precision", saved.precision))
+        seed = kwargs.pop("seed", saved.seed)
+        config = saved.config.replace(**kwargs)
         common = dict(
-            net=net,
+            net=saved.net,
             precision=precision,
-            n_drones=saved_shape.n_drones,
-            policy_kwargs=policy_kwargs,
+            n_drones=saved.shape.n_drones,
+            policy_kwargs=saved.policy_kwargs,
             device=device,
             seed=seed,
             **options,
@@ -514,28 +630,103 @@ class MultiAgentDQN(DQN):
         if env is not None:
             probe = env if isinstance(env, VecEnv) else cls._wrap_env(env)
             try:
-                check_for_correct_spaces(probe, observation_space, action_space)
+                check_for_correct_spaces(probe, saved.observation_space, saved.action_space)
             except ValueError as err:
                 raise ModelFileError(f"{str(path)!r} does not fit this env: {err}") from None
-            model = cls(probe, config, **common)
-        else:
-            model = cls(None, config, _init_setup_model=False, **common)
-            model.observation_space = observation_space
-            model.action_space = action_space
-            model.n_envs = saved_shape.num_envs
-            model._set_shape(saved_shape)
-            model._setup_model()
         try:
-            model.policy.load_state_dict(policy_state)
-            model.policy.optimizer.load_state_dict(optimizer_state)
-        except (RuntimeError, ValueError, KeyError) as err:
+            if env is not None:
+                model = cls(probe, config, **common)
+            else:
+                model = cls(None, config, _init_setup_model=False, **common)
+                model.observation_space = saved.observation_space
+                model.action_space = saved.action_space
+                model.n_envs = saved.shape.num_envs
+                model._set_shape(saved.shape)
+                model._setup_model()
+        except (TypeError, ValueError) as err:
+            raise ModelFileError(f"{str(path)!r} describes a model that cannot be built: {err}") from None
+        try:
+            model.policy.load_state_dict(saved.policy_state)
+            model.policy.optimizer.load_state_dict(saved.optimizer_state)
+            _check_optimizer_state(model.policy.optimizer)
+        except (RuntimeError, ValueError, KeyError, TypeError) as err:
             raise ModelFileError(f"{str(path)!r} does not match its own network description: {err}") from None
-        model.num_timesteps = int(state["num_timesteps"])
-        model._n_updates = int(state["n_updates"])
-        model._n_calls = int(state["n_calls"])
-        model._episode_num = int(state["episode_num"])
-        model.exploration_rate = float(state["exploration_rate"])
+        counters = saved.counters
+        model.num_timesteps = counters["num_timesteps"]
+        model._n_updates = counters["n_updates"]
+        model._n_calls = counters["n_calls"]
+        model._episode_num = counters["episode_num"]
+        model.exploration_rate = float(counters["exploration_rate"])
         return model
+
+    @classmethod
+    def _read_header(cls, header: dict[str, Any], state_dicts: dict[str, Any]) -> _SavedModel:
+        """The checked contents of a model file; a ``ValueError`` names the first bad field."""
+        state = json_field(header, "state", dict)
+        counters: dict[str, Any] = {
+            key: json_field(state, key, int, "state") for key in ("num_timesteps", "n_updates", "n_calls", "episode_num")
+        }
+        negative = [key for key, value in counters.items() if value < 0]
+        if negative:
+            raise ValueError(f"state.{negative[0]} should be >= 0, got {counters[negative[0]]}")
+        counters["exploration_rate"] = json_field(state, "exploration_rate", float, "state")
+        if not 0.0 <= counters["exploration_rate"] <= 1.0:
+            raise ValueError(f"state.exploration_rate should be in [0, 1], got {counters['exploration_rate']}")
+        shape = json_field(header, "shape", dict)
+        net, precision = json_field(header, "net", str), json_field(header, "precision", str)
+        check_net(net)
+        check_precision(precision)
+        observation_space = space_from_json(json_field(header, "observation_space", dict), "observation_space")
+        action_space = space_from_json(json_field(header, "action_space", dict), "action_space")
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"action_space should be Discrete, got {action_space}")
+        for name in ("policy", "optimizer"):
+            if not isinstance(state_dicts.get(name), dict):
+                raise ValueError(f"it has no {name} state ({name}.pth)")
+        return _SavedModel(
+            config=cls.CONFIG_CLASS.from_json(json_field(header, "config", dict)),
+            observation_space=observation_space,
+            action_space=action_space,
+            shape=SwarmShape(json_field(shape, "n_swarms", int, "shape"), json_field(shape, "n_drones", int, "shape")),
+            net=net,
+            precision=precision,
+            policy_kwargs=json_field(header, "policy_kwargs", dict),
+            seed=json_field(state, "seed", (int, type(None)), "state"),
+            counters=counters,
+            policy_state=state_dicts["policy"],
+            optimizer_state=state_dicts["optimizer"],
+        )
+
+
+class _SavedModel(NamedTuple):
+    """What :meth:`MultiAgentDQN.load` reads from a model file."""
+
+    config: SwarmDQNConfig
+    observation_space: spaces.Space
+    action_space: spaces.Discrete
+    shape: SwarmShape
+    net: str
+    precision: str
+    policy_kwargs: dict[str, Any]
+    seed: int | None
+    counters: dict[str, Any]
+    policy_state: dict[str, Any]
+    optimizer_state: dict[str, Any]
+
+
+def _check_optimizer_state(optimizer: th.optim.Optimizer) -> None:
+    """Raise a ``ValueError`` if a per-parameter state tensor (e.g. Adam's moments) has another shape than its parameter.
+
+    ``Optimizer.load_state_dict`` does not check this; the first update would fail instead.
+    """
+    for group in optimizer.param_groups:
+        for param in group["params"]:
+            for key, value in optimizer.state.get(param, {}).items():
+                if isinstance(value, th.Tensor) and value.dim() > 0 and value.shape != param.shape:
+                    raise ValueError(
+                        f"optimizer state {key!r} has shape {tuple(value.shape)} for a parameter of shape "
+                        f"{tuple(param.shape)}"
+                    )
 
 
 __all__ = ["ModelFileError", "MultiAgentDQN", "SwarmDQNConfig"]

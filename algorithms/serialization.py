@@ -14,7 +14,10 @@ this package write instead a zip archive holding
 
 Any problem reading a file (missing, not a zip, another format, a newer
 version, a truncated member) raises :class:`ModelFileError`, a ``ValueError``
-whose message names the file and the problem.
+whose message names the file and the problem. Readers of the header's fields
+check each with :func:`json_field`, so that a missing field or one of the
+wrong type is named in that message too (never a bare ``KeyError`` or
+``TypeError``).
 """
 
 from __future__ import annotations
@@ -34,6 +37,52 @@ HEADER_NAME = "header.json"
 
 class ModelFileError(ValueError):
     """A model file could not be read: it is missing, damaged or of another kind."""
+
+
+_JSON_TYPE_NAMES = {
+    bool: "a boolean",
+    int: "an integer",
+    float: "a number",
+    str: "a string",
+    list: "an array",
+    dict: "an object",
+    type(None): "null",
+}
+
+
+def json_field(data: Any, key: str, kinds: type | tuple[type, ...], where: str = "header") -> Any:
+    """``data[key]``, checked to be one of the JSON types ``kinds``.
+
+    ``bool`` is not taken for ``int`` or ``float`` (JSON's true is not 1),
+    while an integer is taken for ``float``.
+
+    Raises
+    ------
+    ValueError
+        Naming the field ``where.key``, if ``data`` is not an object, lacks
+        ``key``, or holds a value of another type there.
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} should be a JSON object, got {_json_kind(data)}")
+    if key not in data:
+        raise ValueError(f"{where}.{key} is missing")
+    kinds = kinds if isinstance(kinds, tuple) else (kinds,)
+    expected = " or ".join(_JSON_TYPE_NAMES.get(kind, kind.__name__) for kind in kinds)
+    if float in kinds:
+        kinds = (*kinds, int)
+    value = data[key]
+    if (isinstance(value, bool) and bool not in kinds) or not isinstance(value, kinds):
+        shown = json.dumps(value, default=repr)
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        raise ValueError(f"{where}.{key} should be {expected}, got {_json_kind(value)} ({shown})")
+    return value
+
+
+def _json_kind(value: Any) -> str:
+    for kind, name in _JSON_TYPE_NAMES.items():
+        if isinstance(value, kind):
+            return name
+    return type(value).__name__
 
 
 def space_to_json(space: spaces.Space) -> dict[str, Any]:
@@ -59,20 +108,29 @@ def space_to_json(space: spaces.Space) -> dict[str, Any]:
     raise ValueError(f"cannot describe {type(space).__name__} spaces in a model file: {space}")
 
 
-def space_from_json(data: dict[str, Any]) -> spaces.Space:
-    """Inverse of :func:`space_to_json`."""
-    kind = data["type"]
+def space_from_json(data: dict[str, Any], where: str = "space") -> spaces.Space:
+    """Inverse of :func:`space_to_json`; a ``ValueError`` naming the field for a bad description."""
+    kind = json_field(data, "type", str, where)
     if kind == "Box":
-        dtype = np.dtype(data["dtype"])
-        shape = tuple(data["shape"])
-        low = np.broadcast_to(np.asarray(data["low"], dtype=dtype), shape)
-        high = np.broadcast_to(np.asarray(data["high"], dtype=dtype), shape)
-        return spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
+        shape = json_field(data, "shape", list, where)
+        if not all(isinstance(size, int) and not isinstance(size, bool) and size >= 0 for size in shape):
+            raise ValueError(f"{where}.shape should be a list of sizes, got {shape!r}")
+        try:
+            dtype = np.dtype(json_field(data, "dtype", str, where))
+            low = np.broadcast_to(np.asarray(json_field(data, "low", (float, list), where), dtype=dtype), shape)
+            high = np.broadcast_to(np.asarray(json_field(data, "high", (float, list), where), dtype=dtype), shape)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{where} is not a valid Box ({err})") from None
+        return spaces.Box(low=low, high=high, shape=tuple(shape), dtype=dtype)
     if kind == "Discrete":
-        return spaces.Discrete(int(data["n"]), start=int(data["start"]))
+        n, start = json_field(data, "n", int, where), json_field(data, "start", int, where)
+        if n < 1:
+            raise ValueError(f"{where}.n should be >= 1, got {n}")
+        return spaces.Discrete(n, start=start)
     if kind == "Dict":
-        return spaces.Dict({key: space_from_json(sub) for key, sub in data["spaces"].items()})
-    raise ValueError(f"unknown space type {kind!r}")
+        subs = json_field(data, "spaces", dict, where)
+        return spaces.Dict({key: space_from_json(sub, f"{where}.{key}") for key, sub in subs.items()})
+    raise ValueError(f"{where}.type {kind!r} is not a known space type")
 
 
 def _zip_path(path: str | pathlib.Path) -> pathlib.Path:
@@ -182,4 +240,4 @@ def read_model_file(
     return header, state_dicts
 
 
-__all__ = ["ModelFileError", "read_model_file", "space_from_json", "space_to_json", "write_model_file"]
+__all__ = ["ModelFileError", "json_field", "read_model_file", "space_from_json", "space_to_json", "write_model_file"]

@@ -46,7 +46,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
 from algorithms.export import OnboardPolicy, export_onnx  # noqa: E402
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
 from algorithms.policies import NET_NAMES, PRECISIONS, count_parameters  # noqa: E402
-from algorithms.toy_envs import CorridorSwarmVecEnv  # noqa: E402
+from algorithms.testing.envs import CorridorSwarmVecEnv  # noqa: E402
 from benchmarks._report import write_section  # noqa: E402
 
 SECTION = "algorithms"  # markers <!-- algorithms:start --> / <!-- algorithms:end -->

@@ -39,11 +39,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
-import algorithms.export_drqn  # noqa: E402,F401  (registers the DRQN exporter)
 from algorithms.drqn import DRQN  # noqa: E402
 from algorithms.export import OnboardPolicy, export_onnx  # noqa: E402
-from algorithms.memory_env import CueMemorySwarmVecEnv  # noqa: E402
 from algorithms.policies import NET_NAMES, PRECISIONS, count_parameters  # noqa: E402
+from algorithms.testing.envs import CueMemorySwarmVecEnv  # noqa: E402
 from benchmarks._report import write_section  # noqa: E402
 from benchmarks.bench_algorithms import (  # noqa: E402
     THESIS_UPDATES,

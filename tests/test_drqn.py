@@ -1,7 +1,8 @@
-"""DRQN: trace buffer, recurrent network and state, training, save/load, ONNX, learning a memory task."""
+"""DRQN: trace buffer, recurrent network and state, acting, training, save/load, ONNX, learning a memory task."""
 
 from __future__ import annotations
 
+import inspect
 import zipfile
 
 import numpy as np
@@ -12,8 +13,8 @@ from gymnasium import spaces
 from algorithms.buffers import EpisodeReplayBuffer
 from algorithms.drqn import DRQN, DRQNConfig, RecurrentQNetwork
 from algorithms.madqn import MultiAgentDQN
-from algorithms.memory_env import CueMemorySwarmVecEnv
 from algorithms.serialization import ModelFileError
+from algorithms.testing.envs import CueMemorySwarmVecEnv, best_memoryless_return
 
 REAL_IMAGE = (1, 30, 40)
 SMALL_IMAGE = (1, 10, 16)
@@ -21,13 +22,7 @@ TINY = dict(
     total_swarm_steps=200, learning_starts=60, train_every=10, target_update_every=40, batch_size=64, buffer_size=2000
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_model(n_envs: int = 2, n_drones: int = 2, image_shape=SMALL_IMAGE, episode_length: int = 6, **kwargs) -> DRQN:
@@ -35,14 +30,6 @@ def tiny_model(n_envs: int = 2, n_drones: int = 2, image_shape=SMALL_IMAGE, epis
         n_envs=n_envs, n_drones=n_drones, episode_length=episode_length, image_shape=image_shape, seed=0
     )
     return DRQN(env, net=kwargs.pop("net", "compact"), seed=0, **{"trace_length": 4, **TINY, **kwargs})
-
-
-def random_obs(batch: int, image_shape=SMALL_IMAGE, n_features: int = 5, seed: int = 0) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    return {
-        "image": rng.integers(0, 2, (batch, *image_shape)).astype(np.uint8),
-        "features": rng.normal(size=(batch, n_features)).astype(np.float32),
-    }
 
 
 # ---------------------------------------------------------------------- buffer
@@ -233,7 +220,7 @@ def test_thesis_drqn_replaces_the_last_hidden_layer_by_an_lstm_100():
     assert (compact.lstm.input_size, compact.lstm.hidden_size) == (64, 64)
 
 
-def test_sequence_forward_equals_step_by_step_with_resets():
+def test_sequence_forward_equals_step_by_step_with_resets(random_obs):
     model = tiny_model()
     q_net = model.q_net
     batch, steps = 3, 6
@@ -254,10 +241,10 @@ def test_sequence_forward_equals_step_by_step_with_resets():
         q_net({k: v[:, 0] for k, v in seq.items()})
 
 
-def test_predict_keeps_one_state_per_drone_and_resets_on_episode_start():
+def test_predict_keeps_one_state_per_drone_and_resets_on_episode_start(random_obs):
     model = tiny_model()
     obs = random_obs(4, seed=3)
-    actions, state = model.predict(obs)
+    actions, state = model.predict(obs, deterministic=True)
     assert actions.shape == (4,) and [s.shape for s in state] == [(1, 4, 64), (1, 4, 64)]
     q_fresh, _ = model.q_values(obs)
     q_carried, _ = model.q_values(obs, state)
@@ -266,18 +253,18 @@ def test_predict_keeps_one_state_per_drone_and_resets_on_episode_start():
     q_reset, _ = model.q_values(obs, state, starts)
     np.testing.assert_allclose(q_reset[starts], q_fresh[starts], rtol=0, atol=1e-6)
     np.testing.assert_allclose(q_reset[~starts], q_carried[~starts], rtol=0, atol=1e-6)
-    a_reset, s_reset = model.predict(obs, state, starts)
-    _, s_fresh = model.predict(obs)
+    _, s_reset = model.predict(obs, state, starts, deterministic=True)
+    _, s_fresh = model.predict(obs, deterministic=True)
     np.testing.assert_allclose(s_reset[0][:, starts], s_fresh[0][:, starts], atol=1e-6)
     # one observation without batch axis
     single = {key: value[0] for key, value in obs.items()}
-    action, s1 = model.predict(single)
+    action, s1 = model.predict(single, deterministic=True)
     assert np.shape(action) == () and s1[0].shape == (1, 1, 64)
     with pytest.raises(ValueError, match="state must be"):
-        model.predict(obs, (state[0][:, :2], state[1][:, :2]))
+        model.predict(obs, (state[0][:, :2], state[1][:, :2]), deterministic=True)
 
 
-def test_rollouts_reset_the_state_of_drones_whose_episode_restarted():
+def test_rollouts_reset_the_state_of_drones_whose_episode_restarted(random_obs):
     model = tiny_model(learning_starts=0)
     model.learn(total_timesteps=2 * model.n_envs)  # sets up _last_obs, episode starts, the rollout state
     assert model._rollout_state is not None
@@ -287,14 +274,72 @@ def test_rollouts_reset_the_state_of_drones_whose_episode_restarted():
     model._last_episode_starts = np.array([True, False, False, True])
     model.exploration_rate = 0.0
     model._sample_action(learning_starts=0, n_envs=4)
-    _, fresh = model.predict(obs)
-    _, carried = model.predict(obs, tuple(np.full_like(s, 0.5) for s in fresh))
+    _, fresh = model.predict(obs, deterministic=True)
+    _, carried = model.predict(obs, tuple(np.full_like(s, 0.5) for s in fresh), deterministic=True)
     for k, start in enumerate(model._last_episode_starts):
         expected = fresh if start else carried
         np.testing.assert_allclose(model._rollout_state[1][:, k], expected[1][:, k], atol=1e-6)
 
 
-def test_bf16_autocast_runs_and_keeps_q_values_fp32():
+# ---------------------------------------------------------------------- acting
+def _model(kind: str, **kwargs) -> MultiAgentDQN:
+    """A compact DQN or DRQN on the memory task (both take the same observations)."""
+    if kind == "drqn":
+        return tiny_model(**kwargs)
+    env = CueMemorySwarmVecEnv(n_envs=2, n_drones=2, episode_length=6, image_shape=SMALL_IMAGE, seed=0)
+    return MultiAgentDQN(env, net="compact", seed=0, **{**TINY, **kwargs})
+
+
+def _greedy_actions(model: MultiAgentDQN, obs: dict[str, np.ndarray]) -> np.ndarray:
+    q = model.q_values(obs)
+    return (q[0] if isinstance(model, DRQN) else q).argmax(axis=1)  # the DRQN's from a zero state
+
+
+@pytest.mark.parametrize("kind", ["dqn", "drqn"])
+def test_both_algorithms_explore_unless_deterministic_one_coin_per_drone(kind, random_obs):
+    model = _model(kind)
+    assert inspect.signature(type(model).predict).parameters["deterministic"].default is False
+    obs = random_obs(2000)
+    greedy = _greedy_actions(model, obs)
+    model.exploration_rate = 1.0
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], greedy)
+    actions = model.predict(obs)[0]  # every row explores: coin flips, whatever the greedy action
+    assert 0.45 < actions.mean() < 0.55 and 0.45 < np.mean(actions != greedy) < 0.55
+    model.exploration_rate = 0.5
+    assert 0.2 < np.mean(model.predict(obs)[0] != greedy) < 0.3  # half explore, half of those flip
+    model.exploration_rate = 0.0
+    np.testing.assert_array_equal(model.predict(obs)[0], greedy)
+    single = {key: value[0] for key, value in obs.items()}  # one observation, no batch axis
+    model.exploration_rate = 1.0
+    assert model.predict(single)[0].shape == model.predict(single, deterministic=True)[0].shape == ()
+
+
+@pytest.mark.parametrize("kind", ["dqn", "drqn"])
+def test_a_loaded_model_explores_with_the_final_rate(tmp_path, kind, random_obs):
+    model = _model(kind, exploration_final_eps=0.2, learning_starts=30)
+    model.learn()
+    loaded = type(model).load(model.save(tmp_path / kind))
+    assert loaded.exploration_rate == model.exploration_rate == 0.2
+    obs = random_obs(2000)
+    greedy = _greedy_actions(loaded, obs)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], greedy)
+    assert 0.05 < np.mean(loaded.predict(obs)[0] != greedy) < 0.15  # 0.2 explore, half of those flip
+
+
+@pytest.mark.parametrize("kind", ["dqn", "drqn"])
+def test_observations_of_another_swarm_size_are_refused_by_both(kind):
+    model = _model(kind)  # 2 drones
+    three = CueMemorySwarmVecEnv(n_envs=1, n_drones=3, image_shape=SMALL_IMAGE).reset()
+    message = r"trained for N=2 drones \(features of length 1\+4\(N-1\) = 5\) and got observations for 3 drones"
+    with pytest.raises(ValueError, match=message):
+        model.predict(three, deterministic=True)
+    with pytest.raises(ValueError, match=message):
+        model.predict(three, episode_start=np.ones(3, dtype=bool))
+    with pytest.raises(ValueError, match=message):
+        model.q_values(three)
+
+
+def test_bf16_autocast_runs_and_keeps_q_values_fp32(random_obs):
     model = tiny_model(precision="bf16", learning_starts=30)
     model.learn()
     assert model._n_updates > 0
@@ -358,7 +403,7 @@ def test_train_updates_and_clips():
 
 
 # ------------------------------------------------------------------ save / load
-def test_save_load_round_trip_is_exact(tmp_path):
+def test_save_load_round_trip_is_exact(tmp_path, random_obs):
     model = tiny_model(learning_starts=30)
     model.learn()
     path = model.save(tmp_path / "drqn")
@@ -411,9 +456,29 @@ def test_load_rejects_damaged_and_foreign_files(tmp_path):
         MultiAgentDQN.load(path)
 
 
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("trace_length", "8", r"config\.trace_length should be an integer, got a string"),
+        ("burn_in", 1.5, r"config\.burn_in should be an integer or null, got a number"),
+        ("pad_short_episodes", 1, r"config\.pad_short_episodes should be a boolean"),
+        ("burn_in", 4, r"burn_in must be an integer in \[0, trace_length=4\)"),
+        ("lstm_hidden_size", None, None),  # null is valid there: the net's default size
+    ],
+)
+def test_load_names_a_bad_recurrent_config_field(tmp_path, rewrite_model_file, field, value, message):
+    model = tiny_model()
+    good = model.save(tmp_path / "drqn.zip")
+    bad = rewrite_model_file(good, tmp_path / "bad.zip", edit_header=lambda h: h["config"].update({field: value}))
+    if message is None:
+        assert DRQN.load(bad).q_net.lstm_hidden_size == 64
+    else:
+        with pytest.raises(ModelFileError, match=message):
+            DRQN.load(bad)
+
+
 # ------------------------------------------------------------------------ ONNX
-def test_onnx_export_matches_torch_over_a_sequence(tmp_path):
-    import algorithms.export_drqn  # noqa: F401  (registers the DRQN exporter)
+def test_onnx_export_matches_torch_over_a_sequence(tmp_path, random_obs):
     from algorithms.export import OnboardPolicy, export_onnx
 
     n_envs, n_drones = 2, 2
@@ -432,14 +497,15 @@ def test_onnx_export_matches_torch_over_a_sequence(tmp_path):
 
 
 # -------------------------------------------------------------------- learning
-def _greedy_return(model, recurrent: bool, n_episodes: int = 200, episode_length: int = 8) -> float:
-    env = CueMemorySwarmVecEnv(n_envs=4, n_drones=2, episode_length=episode_length, seed=123)
+def _memory_task(seed: int) -> CueMemorySwarmVecEnv:
+    return CueMemorySwarmVecEnv(n_envs=4, n_drones=2, episode_length=8, seed=seed)
+
+
+def _greedy_return(model: DRQN, n_episodes: int = 200, seed: int = 123) -> float:
+    env = _memory_task(seed)
     obs, state, starts, returns = env.reset(), None, np.ones(env.num_envs, dtype=bool), []
     while len(returns) < n_episodes:
-        if recurrent:
-            actions, state = model.predict(obs, state, starts, deterministic=True)
-        else:
-            actions, _ = model.predict(obs, deterministic=True)
+        actions, state = model.predict(obs, state, starts, deterministic=True)
         obs, _, starts, infos = env.step(actions)
         returns += [info["episode"]["r"] for info in infos if "episode" in info]
     return float(np.mean(returns))
@@ -458,14 +524,23 @@ MEMORY_TASK = dict(
 )
 
 
-def test_drqn_learns_a_task_that_needs_memory_and_dqn_does_not():
-    """The cue is seen at step 0 only and must be acted on at step 7: DRQN ~ +1, any memoryless policy ~ 0."""
-    env = CueMemorySwarmVecEnv(n_envs=4, n_drones=2, episode_length=8, seed=1)
-    drqn = DRQN(env, net="compact", trace_length=8, seed=0, **MEMORY_TASK).learn()
-    assert _greedy_return(drqn, recurrent=True) > 0.8
-    dqn_env = CueMemorySwarmVecEnv(n_envs=4, n_drones=2, episode_length=8, seed=1)
-    dqn = MultiAgentDQN(dqn_env, net="compact", seed=0, **MEMORY_TASK).learn()
-    assert abs(_greedy_return(dqn, recurrent=False)) < 0.4
+def test_drqn_learns_a_task_that_no_memoryless_policy_can():
+    """The cue is seen at step 0 only and must be acted on at step 7: the DRQN scores ~ +1.
+
+    The bar is the best memoryless policy, found exhaustively on the
+    evaluation episodes (:func:`~algorithms.testing.envs.best_memoryless_return`):
+    ~0, i.e. nothing at the answering step tells the cue (were the task to
+    leak it, the bound would rise towards 1 and the first assertion fail).
+    No DQN is trained beside the DRQN: its feed-forward network is itself a
+    memoryless policy, so its score stays below that bound by construction,
+    and asserting it would check nothing the bound does not. Clearing the
+    bound by a wide margin is what only a policy that remembers can do.
+    """
+    bound = best_memoryless_return(lambda: _memory_task(seed=123), n_steps=8 * 200)  # 1600 drone episodes
+    assert bound < 0.1
+    drqn = DRQN(_memory_task(seed=1), net="compact", trace_length=8, seed=0, **MEMORY_TASK).learn()
+    score = _greedy_return(drqn)
+    assert score > 0.8 and score > bound + 0.7, f"greedy return {score:.2f}, best memoryless {bound:.2f}"
 
 
 def test_drqn_runs_on_the_wildfire_swarm_vec_env():
@@ -480,5 +555,5 @@ def test_drqn_runs_on_the_wildfire_swarm_vec_env():
     batch = model.replay_buffer.sample(64)
     assert batch.observations["image"].dtype == th.uint8
     assert batch.dones.sum() == 0  # time limits are not terminations
-    actions, state = model.predict(env.reset(), episode_start=np.ones(env.num_envs, dtype=bool))
+    actions, state = model.predict(env.reset(), episode_start=np.ones(env.num_envs, dtype=bool), deterministic=True)
     assert actions.shape == (4,) and state[0].shape == (1, 4, 64)

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import pathlib
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 import torch as th
@@ -9,20 +14,14 @@ from torch import nn
 
 from algorithms.export import OnboardPolicy, RecurrentState, _onnxscript_available, export_module, export_onnx
 from algorithms.madqn import MultiAgentDQN
-from algorithms.toy_envs import CorridorSwarmVecEnv
+from algorithms.testing.envs import CorridorSwarmVecEnv
 
 EXPORTERS = [
     "torchscript",
     pytest.param("dynamo", marks=pytest.mark.skipif(not _onnxscript_available(), reason="needs onnxscript")),
 ]
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def make_model(net: str, precision: str = "fp32", n_drones: int = 2) -> MultiAgentDQN:
@@ -75,6 +74,34 @@ def test_metadata_describes_the_policy(tmp_path):
     assert not policy.is_recurrent
     actions, state = policy.predict(real_obs(5, n_drones=3))
     assert actions.shape == (5,) and state is None
+
+
+def test_drqn_exports_without_importing_its_exporter_first(tmp_path):
+    # A fresh interpreter: in this one another test may have imported algorithms.export_drqn already.
+    script = textwrap.dedent(
+        """
+        import sys
+        from algorithms.drqn import DRQN
+        from algorithms.export import OnboardPolicy, export_onnx
+        from algorithms.testing.envs import CueMemorySwarmVecEnv
+
+        assert "algorithms.export_drqn" not in sys.modules
+        env = CueMemorySwarmVecEnv(n_envs=1, n_drones=2, seed=0)
+        model = DRQN(env, net="compact", seed=0, buffer_size=100, batch_size=16, trace_length=4)
+        policy = OnboardPolicy(export_onnx(model, sys.argv[1], exporter="torchscript"))
+        print(policy.metadata["kind"], policy.is_recurrent)
+        """
+    )
+    root = pathlib.Path(__file__).resolve().parents[1]
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "drqn.onnx")],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["drqn", "True"]
 
 
 def test_unknown_models_and_files_are_refused(tmp_path):

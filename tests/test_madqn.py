@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import time
 import warnings
 import zipfile
@@ -10,11 +11,13 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3 import DQN
+from stable_baselines3.common import base_class as sb3_base_class
 from stable_baselines3.dqn import dqn as sb3_dqn
 
+from algorithms import callbacks
 from algorithms.madqn import MultiAgentDQN, SwarmDQNConfig
-from algorithms.serialization import ModelFileError
-from algorithms.toy_envs import CorridorSwarmVecEnv
+from algorithms.serialization import HEADER_NAME, ModelFileError
+from algorithms.testing.envs import CorridorSwarmVecEnv
 from algorithms.units import SwarmShape, swarm_steps_to_timesteps, timesteps_to_swarm_steps, to_sb3_counters
 
 SMALL_IMAGE = (1, 10, 16)
@@ -22,13 +25,7 @@ TINY = dict(
     total_swarm_steps=400, learning_starts=100, train_every=4, target_update_every=40, batch_size=32, buffer_size=2000
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_model(n_envs: int = 2, n_drones: int = 2, image_shape=SMALL_IMAGE, **kwargs) -> MultiAgentDQN:
@@ -46,14 +43,6 @@ def evaluate(
         obs, _, _, infos = env.step(actions)
         returns += [info["episode"]["r"] for info in infos if "episode" in info]
     return float(np.mean(returns))
-
-
-def sample_obs(batch: int = 64, image_shape=SMALL_IMAGE, n_features: int = 5, seed: int = 0) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    return {
-        "image": rng.integers(0, 2, (batch, *image_shape)).astype(np.uint8),
-        "features": rng.normal(size=(batch, n_features)).astype(np.float32),
-    }
 
 
 # ---------------------------------------------------------------- conversion
@@ -133,6 +122,49 @@ def test_updates_and_target_copies_happen_every_so_many_swarm_steps(monkeypatch)
     assert model.exploration_rate == pytest.approx(0.1)
 
 
+def test_progress_bar_counts_swarm_steps(monkeypatch):
+    bars = []
+
+    class RecordingBar(callbacks.tqdm):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            bars.append(self)
+
+    monkeypatch.setattr(callbacks, "tqdm", RecordingBar)
+    monkeypatch.setattr(sb3_base_class, "ProgressBarCallback", lambda: pytest.fail("SB3's bar counts transitions"))
+    model = tiny_model(n_envs=2, n_drones=2, total_swarm_steps=200)  # 200 swarm steps = 400 transitions
+    model.learn(progress_bar=True)
+    assert len(bars) == 1
+    assert (bars[0].total, bars[0].n, bars[0].unit) == (200, 200, "swarm step")
+    model.learn(total_timesteps=2 * 100, reset_num_timesteps=False, progress_bar=True)  # 100 more swarm steps
+    assert (bars[1].total, bars[1].n, model.swarm_steps) == (100, 100, 300)
+    calls = []
+    model.learn(total_timesteps=2 * 100, callback=lambda _locals, _globals: calls.append(1) is None, progress_bar=True)
+    assert bars[2].total == bars[2].n == 100
+    assert len(calls) == 100 // 2  # the user's callback still runs, once per VecEnv step (2 swarm steps)
+
+
+def test_best_snapshot_callback_keeps_the_weights_of_the_best_score():
+    from algorithms.callbacks import BestSnapshotCallback
+
+    model = tiny_model(n_envs=2, n_drones=2, total_swarm_steps=600, learning_starts=20)
+    scores, states = iter([1.0, 5.0, 2.0, 4.0, 3.0, 0.0]), []
+
+    def score(m):
+        states.append({k: v.clone() for k, v in m.policy.state_dict().items()})
+        return next(scores)
+
+    selection = BestSnapshotCallback(score, every_swarm_steps=100)
+    model.learn(callback=selection)
+    assert [s for s, _ in selection.history] == [100, 200, 300, 400, 500, 600]
+    assert (selection.best_swarm_steps, selection.best_score) == (200, 5.0)
+    assert not all(th.equal(states[1][k], states[-1][k]) for k in states[1])  # training went on after the best
+    model.policy.load_state_dict(selection.best_state)
+    assert all(th.equal(v, states[1][k]) for k, v in model.policy.state_dict().items())
+    with pytest.raises(ValueError, match="every_swarm_steps"):
+        BestSnapshotCallback(score, every_swarm_steps=0)
+
+
 def test_unknown_hyperparameters_are_rejected_with_the_valid_names():
     with pytest.raises(TypeError, match="valid fields: total_swarm_steps"):
         tiny_model(train_freq=4)
@@ -141,14 +173,14 @@ def test_unknown_hyperparameters_are_rejected_with_the_valid_names():
 
 
 # ---------------------------------------------------------------- algorithm
-def test_double_dqn_target_uses_online_argmax_and_target_value():
+def test_double_dqn_target_uses_online_argmax_and_target_value(random_obs):
     model = tiny_model()
     for network, bias in ((model.q_net, [0.0, 1.0]), (model.q_net_target, [5.0, 2.0])):
         out = network.q_net[-1]
         with th.no_grad():
             out.weight.zero_()
             out.bias.copy_(th.tensor(bias))
-    obs, _ = model.policy.obs_to_tensor(sample_obs(3))
+    obs, _ = model.policy.obs_to_tensor(random_obs(3))
     rewards = th.tensor([[1.0], [1.0], [-1.0]])
     dones = th.tensor([[0.0], [1.0], [0.0]])
     targets = model.td_targets(rewards, dones, obs, 0.5)
@@ -158,43 +190,29 @@ def test_double_dqn_target_uses_online_argmax_and_target_value():
     assert th.allclose(model.td_targets(rewards, dones, obs, 0.5)[0], th.tensor([1.0 + 0.5 * 5.0]))
 
 
-def test_each_drone_explores_on_its_own_coin():
-    model = tiny_model()
-    obs = sample_obs(2000)
-    greedy, _ = model.predict(obs, deterministic=True)
-    model.exploration_rate = 0.5
-    actions, _ = model.predict(obs)
-    changed = np.mean(actions != greedy)
-    assert 0.2 < changed < 0.3  # half explore, half of those pick the other action
-    model.exploration_rate = 0.0
-    assert np.array_equal(model.predict(obs)[0], greedy)
-    single = {key: value[0] for key, value in obs.items()}
-    assert model.predict(single, deterministic=True)[0].shape == ()
-
-
-def test_same_seed_same_training():
+def test_same_seed_same_training(random_obs):
     # One after the other: SB3 seeds the global numpy/torch generators at construction
     # (its replay buffer samples with numpy's global generator).
     a = tiny_model().learn()
     b = tiny_model().learn()
-    obs = sample_obs()
+    obs = random_obs(64)
     assert np.array_equal(a.q_values(obs), b.q_values(obs))
 
 
-def test_bf16_training_runs():
+def test_bf16_training_runs(random_obs):
     model = tiny_model(precision="bf16", total_swarm_steps=200)
     model.learn()
     assert model._n_updates > 0
-    assert np.isfinite(model.q_values(sample_obs())).all()
+    assert np.isfinite(model.q_values(random_obs(64))).all()
 
 
 # ---------------------------------------------------------------- save/load
-def test_save_load_round_trip_gives_identical_q_values(tmp_path):
+def test_save_load_round_trip_gives_identical_q_values(tmp_path, random_obs):
     model = tiny_model()
     model.learn()
     path = model.save(tmp_path / "model")
     assert path.suffix == ".zip"
-    obs = sample_obs()
+    obs = random_obs(64)
     for env in (None, CorridorSwarmVecEnv(n_envs=2, n_drones=2, image_shape=SMALL_IMAGE)):
         loaded = MultiAgentDQN.load(tmp_path / "model", env=env)
         assert np.array_equal(loaded.q_values(obs), model.q_values(obs))
@@ -218,11 +236,11 @@ def test_loaded_model_continues_training_on_a_new_env_shape(tmp_path):
     assert loaded.swarm_steps >= model.swarm_steps + 60
 
 
-def test_load_can_change_the_precision(tmp_path):
+def test_load_can_change_the_precision(tmp_path, random_obs):
     model = tiny_model()
     model.save(tmp_path / "model")
     loaded = MultiAgentDQN.load(tmp_path / "model", precision="bf16")
-    obs = sample_obs()
+    obs = random_obs(64)
     assert loaded.precision == "bf16"
     np.testing.assert_allclose(loaded.q_values(obs), model.q_values(obs), atol=0.05)
 
@@ -262,6 +280,123 @@ def test_bad_files_give_a_readable_error(tmp_path):
     assert issubclass(ModelFileError, ValueError)
 
 
+def _tensor_file(src, member, change):
+    with zipfile.ZipFile(src) as archive:
+        state = th.load(io.BytesIO(archive.read(member)), weights_only=True)
+    change(state)
+    buffer = io.BytesIO()
+    th.save(state, buffer)
+    return buffer.getvalue()
+
+
+def _set(path, value):
+    """A header edit: set (or with value None, delete) the field at ``path``."""
+
+    def edit(header):
+        *parents, last = path.split(".")
+        for key in parents:
+            header = header[key]
+        if value is None:
+            del header[last]
+        else:
+            header[last] = value
+
+    return edit
+
+
+def _first_weight(state):
+    return next(key for key in state if key.endswith("weight"))
+
+
+TAMPERED_HEADERS = {
+    "missing counter": (_set("state.num_timesteps", None), r"state\.num_timesteps is missing"),
+    "missing config": (_set("config", None), r"header\.config is missing"),
+    "missing config field": (_set("config.gamma", None), r"config\.gamma is missing"),
+    "unknown config field": (_set("config.gama", 0.9), r"config has unknown field\(s\) \['gama'\]"),
+    "string for an integer": (_set("config.batch_size", "32"), r"config\.batch_size should be an integer, got a string"),
+    "string for a number": (_set("state.exploration_rate", "low"), r"state\.exploration_rate should be a number"),
+    "true for an integer": (_set("shape.n_drones", True), r"shape\.n_drones should be an integer, got a boolean"),
+    "array for an object": (_set("shape", [2, 2]), r"header\.shape should be an object, got an array"),
+    "string for a seed": (_set("state.seed", "0"), r"state\.seed should be an integer or null"),
+    "bad space shape": (
+        _set("observation_space.spaces.features.shape", "five"),
+        r"observation_space\.features\.shape should be an array",
+    ),
+    "unknown space type": (_set("action_space.type", "Tuple"), r"action_space\.type 'Tuple' is not a known"),
+    "unknown net": (_set("net", "resnet"), r"net must be one of"),
+    "out of range": (_set("config.gamma", 2.0), r"gamma must be in \[0, 1\]"),
+    "negative counter": (_set("state.n_updates", -1), r"state\.n_updates should be >= 0"),
+    "policy_kwargs not an object": (_set("policy_kwargs", ["lr"]), r"header\.policy_kwargs should be an object"),
+    "features of another swarm": (
+        _set("observation_space.spaces.features.shape", [9]),
+        r"does not match its own network description",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", TAMPERED_HEADERS)
+def test_tampered_headers_raise_model_file_errors_naming_the_field(tmp_path, rewrite_model_file, case):
+    edit, message = TAMPERED_HEADERS[case]
+    good = tiny_model().save(tmp_path / "good.zip")
+    with pytest.raises(ModelFileError, match=message):
+        MultiAgentDQN.load(rewrite_model_file(good, tmp_path / "bad.zip", edit_header=edit))
+
+
+def _moment_of_wrong_shape(state):
+    state["state"][0]["exp_avg"] = th.zeros(7)
+
+
+TAMPERED_MEMBERS = {
+    "header not JSON": (HEADER_NAME, b"{not json", r"header\.json cannot be read"),
+    "header JSON, not an object": (HEADER_NAME, b"[1, 2]", r"not a JSON object"),
+    "no policy weights": ("policy.pth", None, r"no policy state \(policy\.pth\)"),
+    "a weight of the wrong shape": (
+        "policy.pth",
+        lambda s: s.update({_first_weight(s): th.zeros(3, 3)}),
+        r"(?s)does not match its own network description.*size mismatch",
+    ),
+    "a weight that is not a tensor": (
+        "policy.pth",
+        lambda s: s.update({_first_weight(s): [1.0, 2.0]}),
+        r"does not match its own network description",
+    ),
+    "an optimizer moment of the wrong shape": (
+        "optimizer.pth",
+        _moment_of_wrong_shape,
+        r"optimizer state 'exp_avg' has shape \(7,\)",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", TAMPERED_MEMBERS)
+def test_tampered_members_raise_model_file_errors(tmp_path, rewrite_model_file, case):
+    member, content, message = TAMPERED_MEMBERS[case]
+    model = tiny_model()
+    model.learn(total_timesteps=2 * (100 + 8))  # a few updates: Adam has moments to save
+    good = model.save(tmp_path / "good.zip")
+    if callable(content):
+        content = _tensor_file(good, member, content)
+    with pytest.raises(ModelFileError, match=message):
+        MultiAgentDQN.load(rewrite_model_file(good, tmp_path / "bad.zip", members={member: content}))
+
+
+def test_observations_of_another_swarm_size_are_refused_clearly():
+    model = tiny_model(n_drones=2)
+    three = CorridorSwarmVecEnv(n_envs=1, n_drones=3, image_shape=SMALL_IMAGE).reset()
+    message = r"trained for N=2 drones \(features of length 1\+4\(N-1\) = 5\) and got observations for 3 drones"
+    for call in (lambda: model.predict(three, deterministic=True), lambda: model.predict(three), lambda: model.q_values(three)):
+        with pytest.raises(ValueError, match=message):
+            call()
+    one = {key: value[0] for key, value in three.items()}
+    with pytest.raises(ValueError, match="got observations for 3 drones"):
+        model.predict(one, deterministic=True)
+    wrong_image = {"image": np.zeros((2, 1, 30, 40), np.uint8), "features": np.zeros((2, 5), np.float32)}
+    with pytest.raises(ValueError, match=r"takes images of shape \(1, 10, 16\)"):
+        model.predict(wrong_image)
+    with pytest.raises(ValueError, match="lacks key"):
+        model.predict({"image": wrong_image["image"]})
+
+
 # ---------------------------------------------------------------- the real env
 def test_trains_saves_and_reloads_on_the_swarm_vec_env(tmp_path):
     surveillance_env = pytest.importorskip("surveillance_env")
@@ -277,42 +412,37 @@ def test_trains_saves_and_reloads_on_the_swarm_vec_env(tmp_path):
 
 
 # ---------------------------------------------------------------- learning
+CORRIDOR_TASK = dict(
+    total_swarm_steps=6000,
+    learning_starts=500,
+    train_every=4,
+    target_update_every=200,
+    batch_size=64,
+    buffer_size=20_000,
+    exploration_fraction=0.3,
+    exploration_final_eps=0.02,
+    learning_rate=1e-3,
+    gamma=0.9,
+)
+
+
 def test_learns_the_corridor_task_through_dict_observations():
     start = time.perf_counter()
-    model = tiny_model(
-        total_swarm_steps=6000,
-        learning_starts=500,
-        train_every=4,
-        target_update_every=200,
-        batch_size=64,
-        buffer_size=20_000,
-        exploration_fraction=0.3,
-        exploration_final_eps=0.02,
-        learning_rate=1e-3,
-        gamma=0.9,
-    )
-    random_score = -0.9  # measured for a random walk, about -1.0
+    model = tiny_model(**CORRIDOR_TASK)
+    corridor = CorridorSwarmVecEnv(image_shape=SMALL_IMAGE)
+    optimal, random_walk = corridor.optimal_return(), corridor.random_policy_return()
     assert evaluate(model) < 0.5
     model.learn()
     score = evaluate(model)
-    # optimal is 0.75 on average; turning the wrong way once costs 0.2
-    assert score > 0.6, f"mean return {score:.2f} after {time.perf_counter() - start:.0f} s (random: {random_score})"
+    # turning the wrong way once costs 0.2
+    assert score > optimal - 0.15, (
+        f"mean return {score:.2f} after {time.perf_counter() - start:.0f} s "
+        f"(optimal: {optimal:.2f}, random walk: {random_walk:.2f})"
+    )
 
 
 @pytest.mark.slow
 def test_learns_with_the_full_size_image():
-    model = tiny_model(
-        image_shape=(1, 30, 40),
-        total_swarm_steps=6000,
-        learning_starts=500,
-        train_every=4,
-        target_update_every=200,
-        batch_size=64,
-        buffer_size=20_000,
-        exploration_fraction=0.3,
-        exploration_final_eps=0.02,
-        learning_rate=1e-3,
-        gamma=0.9,
-    )
+    model = tiny_model(image_shape=(1, 30, 40), **CORRIDOR_TASK)
     model.learn()
-    assert evaluate(model, image_shape=(1, 30, 40)) > 0.6
+    assert evaluate(model, image_shape=(1, 30, 40)) > CorridorSwarmVecEnv().optimal_return() - 0.15

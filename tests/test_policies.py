@@ -18,19 +18,16 @@ from algorithms.policies import (
     head_sizes,
 )
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+
+REAL_IMAGE = (1, 30, 40)
 
 
 def swarm_space(n_drones: int = 2, image_high: int = 1) -> spaces.Dict:
     return spaces.Dict(
         {
-            "image": spaces.Box(0, image_high, (1, 30, 40), np.uint8),
+            "image": spaces.Box(0, image_high, REAL_IMAGE, np.uint8),
             "features": spaces.Box(-np.inf, np.inf, (1 + 4 * (n_drones - 1),), np.float32),
         }
     )
@@ -40,14 +37,6 @@ def make_policy(net: str = "thesis", precision: str = "fp32", n_drones: int = 2,
     return SwarmDQNPolicy(
         swarm_space(n_drones, **kwargs), spaces.Discrete(2), lambda _: 1e-3, net=net, precision=precision
     )
-
-
-def random_obs(space: spaces.Dict, batch: int, seed: int = 0) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    return {
-        "image": rng.integers(0, 2, (batch, *space["image"].shape)).astype(np.uint8),
-        "features": rng.normal(size=(batch, *space["features"].shape)).astype(np.float32),
-    }
 
 
 def layers(module: nn.Module, kind: type[nn.Module]) -> list[nn.Module]:
@@ -133,10 +122,10 @@ def test_a_one_in_the_image_is_one_at_the_network_input(image_high):
 
 
 @pytest.mark.parametrize("net", NET_NAMES)
-def test_bf16_is_close_to_fp32_and_returns_fp32(net):
+def test_bf16_is_close_to_fp32_and_returns_fp32(net, random_obs):
     fp32, bf16 = make_policy(net, "fp32"), make_policy(net, "bf16")
     bf16.load_state_dict(fp32.state_dict())
-    obs_np = random_obs(swarm_space(), 32)
+    obs_np = random_obs(32, REAL_IMAGE)
     obs, _ = fp32.obs_to_tensor(obs_np)
     with th.no_grad():
         q32, q16 = fp32.q_net(obs), bf16.q_net(obs)
@@ -148,9 +137,9 @@ def test_bf16_is_close_to_fp32_and_returns_fp32(net):
     assert bf16.predict(obs_np, deterministic=True)[0].shape == (32,)
 
 
-def test_bf16_trains_with_fp32_weights():
+def test_bf16_trains_with_fp32_weights(random_obs):
     policy = make_policy("compact", "bf16")
-    obs, _ = policy.obs_to_tensor(random_obs(swarm_space(), 16))
+    obs, _ = policy.obs_to_tensor(random_obs(16, REAL_IMAGE))
     loss = policy.q_net(obs).pow(2).mean()
     loss.backward()
     grads = [p.grad for p in policy.q_net.parameters()]
