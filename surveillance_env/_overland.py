@@ -144,9 +144,13 @@ def _node_depths(h, q_right, q_left, q_up, q_down, core, dx, dy, inv_area, rainf
 
 @_jit
 def _floor_depths(h, h_init, h_floor):
+    """The steep-slopes floor; returns the depth it added, summed over the nodes (m)."""
+    added = 0.0
     for k in range(h.size):
         if h[k] < h_init:
+            added += h_floor - h[k]
             h[k] = h_floor
+    return added
 
 
 @_jit
@@ -165,7 +169,7 @@ def _run(
     length, mannings, core, active_nodes, n_rows, n_cols, dx, dy, h_init, alpha, g,
     theta, rainfall, steep_slopes,
 ):
-    """Advance the flow by ``duration`` s in place; returns (elapsed s, internal steps).
+    """Advance the flow by ``duration`` s in place; returns (elapsed s, internal steps, floor depth m).
 
     Links are numbered as in Landlab's raster: each row of nodes has its
     n_cols - 1 horizontal links, then (below the top row) the n_cols vertical
@@ -183,6 +187,7 @@ def _run(
     h73_init = h_init * h_init * np.cbrt(h_init)
     n_steps = 0
     elapsed = 0.0
+    floor_added = 0.0
     while elapsed < duration:
         remaining = duration - elapsed
         h_max = _max_depth(h, active_nodes)
@@ -245,8 +250,8 @@ def _run(
                 q[f - nc + 1:f - nc + 1 + m], core[a:a + m], dx, dy, inv_area, rainfall, dt,
             )
         if steep_slopes:
-            _floor_depths(h, h_init, h_floor)
-    return elapsed, n_steps
+            floor_added += _floor_depths(h, h_init, h_floor)
+    return elapsed, n_steps, floor_added
 
 
 class NumbaOverlandFlow:
@@ -283,6 +288,13 @@ class NumbaOverlandFlow:
     ----------
     n_internal_steps : int
         Internal (adaptive) time steps taken since construction.
+    floor_volume_m3 : float
+        Water the steep-slopes floor has added since construction, m^3 (negative where
+        it removed some): it sets depths below ``h_init`` to ``h_init / 1000``, so a
+        node that an internal step drained below zero gains water and one left between
+        the two loses some. It is the scheme's only source or sink of water besides
+        open boundaries and rain: with closed edges and no rain the total depth
+        changes by exactly this amount, to rounding.
     """
 
     def __init__(
@@ -334,6 +346,7 @@ class NumbaOverlandFlow:
         self._h73 = np.zeros(n_links)
         self._q_pad = np.zeros(n_links + 2 * (2 * grid.shape[1] - 1))
         self.n_internal_steps = 0
+        self.floor_volume_m3 = 0.0
 
     def _topology(self, grid) -> None:
         n_links = grid.number_of_links
@@ -395,7 +408,7 @@ class NumbaOverlandFlow:
             if a.dtype != np.float64 or not a.flags.c_contiguous:
                 raise TypeError("the flow fields must be contiguous float64 arrays")
         z, h, q, slope = fields
-        elapsed, n_steps = _run(
+        elapsed, n_steps, floor_added = _run(
             float(dt), z, h, q, self._q_pad, self._h_link, slope, self._h_key, self._h73,
             self._links, self._active_link, self._parallel, self._length, self._mannings,
             self._core, self._active_nodes, grid.shape[0], grid.shape[1], float(grid.dx),
@@ -403,4 +416,5 @@ class NumbaOverlandFlow:
             self._steep_slopes,
         )
         self.n_internal_steps += n_steps
+        self.floor_volume_m3 += floor_added * float(grid.dx) * float(grid.dy)
         return elapsed

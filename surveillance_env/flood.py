@@ -20,7 +20,7 @@ from surveillance_env._validation import (
 )
 from surveillance_env.aircraft import AircraftParams
 from surveillance_env.rewards import RewardParams
-from surveillance_env.terrain import Terrain, TerrainParams
+from surveillance_env.terrain import Terrain, TerrainParams, ThesisTerrainParams, terrain_params
 from surveillance_env.world import ActiveCellWorld
 
 FLOW_SOLVERS = ("numba", "landlab")
@@ -31,20 +31,6 @@ FLOW_SOLVERS = ("numba", "landlab")
 #: flow_dt_s: 600 s costs ~60 times the default 10 s; 1e6 s would stall every update
 #: for minutes.
 MAX_FLOW_DT_S = 600.0
-
-
-def _terrain_params(value: Any, name: str) -> TerrainParams:
-    if isinstance(value, dict):
-        known = {f.name for f in dataclasses.fields(TerrainParams)}
-        unknown = sorted(set(value) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown {name} parameter(s) {', '.join(unknown)}; accepted: {', '.join(sorted(known))}"
-            )
-        return TerrainParams(**value)
-    if not isinstance(value, TerrainParams):
-        raise ValueError(f"{name} must be a TerrainParams or a dict, got {type(value).__name__}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -94,8 +80,10 @@ class FloodParams:
         "numba" (default): :class:`~surveillance_env._overland.NumbaOverlandFlow`, a compiled
         copy of Landlab's scheme with identical results; "landlab": Landlab's own
         ``OverlandFlow`` (the reference, ~4x slower).
-    terrain : TerrainParams
-        The random terrain (a dict of its fields is accepted too).
+    terrain : ThesisTerrainParams or ValleyTerrainParams
+        The random terrain: the thesis's generator (default; ridged noise, closed edges)
+        or ``"valleys"`` (this package's earlier one, open edges). A generator name or a
+        dict of fields (with ``"kind"``) is accepted too (:func:`~surveillance_env.terrain.terrain_params`).
     """
 
     n_cells: int = 100
@@ -114,7 +102,7 @@ class FloodParams:
     detection_depth_m: float = 0.05
     spinup_updates: int = 0
     flow_solver: str = "numba"
-    terrain: TerrainParams = field(default_factory=TerrainParams)
+    terrain: TerrainParams = field(default_factory=ThesisTerrainParams)
 
     def __post_init__(self) -> None:
         validate_fields(self, {
@@ -124,7 +112,7 @@ class FloodParams:
             "alpha": real(0.0, 1.0, low_open=True), "theta": real(0.0, 1.0),
             "flow_gravity_mps2": positive(), "dam_depth_m": positive(), "dam_size_cells": integer(1),
             "detection_depth_m": non_negative(), "spinup_updates": integer(0),
-            "flow_solver": choice(FLOW_SOLVERS), "terrain": _terrain_params,
+            "flow_solver": choice(FLOW_SOLVERS), "terrain": terrain_params,
         })
         if self.dam_size_cells > self.n_cells - 2:
             raise ValueError(
@@ -136,14 +124,24 @@ class FloodParams:
 class FloodWorld(ActiveCellWorld):
     """A dam break flooding a random eroded terrain; active cells are the flooded ones.
 
-    Each episode draws a new terrain (:class:`~surveillance_env.terrain.Terrain`:
-    a band-limited Brownian surface eroded for 50 years with Landlab's
-    ``FlowAccumulator`` + ``FastscapeEroder``), empties the grid of water, and
-    pours ``dam_depth_m`` of water on the central ``dam_size_cells`` x
-    ``dam_size_cells`` cells. Every ``update_every`` steps the water flows for
-    ``flow_dt_s`` seconds with Landlab's ``OverlandFlow`` scheme (de Almeida et
-    al. 2012, ``steep_slopes=True``); water leaving through the open edges is
-    lost. A cell is active when its depth exceeds ``detection_depth_m``.
+    Each episode draws a new terrain (:class:`~surveillance_env.terrain.Terrain`;
+    by default the thesis's generator: ridged fractal noise of 200 m relief,
+    closed edges, eroded with Landlab's ``FlowAccumulator`` + ``FastscapeEroder``),
+    empties the grid of water, and pours ``dam_depth_m`` of water on the central
+    ``dam_size_cells`` x ``dam_size_cells`` cells. Every ``update_every`` steps
+    the water flows for ``flow_dt_s`` seconds with Landlab's ``OverlandFlow``
+    scheme (de Almeida et al. 2012, ``steep_slopes=True``). A cell is active
+    when its depth exceeds ``detection_depth_m``.
+
+    On the thesis's terrain the floods do what the thesis describes (7.2): the
+    water runs down the valleys of the flat lowlands, some floods stay local and
+    some reach 300 m or more from the dam, some split into separate flooded
+    zones, and some thin out below the detection depth everywhere before the
+    episode ends (r1 then uses the map diagonal). With its closed edges no water
+    leaves the map: the volume changes only where the steep-slopes floor resets
+    a depth below ``h_init`` (:attr:`~surveillance_env._overland.NumbaOverlandFlow.floor_volume_m3`,
+    ~0.1 % of the water per episode on the seeds tried). On the ``"valleys"`` terrain
+    the edges are open and water leaving through them is lost.
 
     The world reuses one Landlab grid, but every field the terrain and the flow
     read is rewritten at each reset and the flow solver is rebuilt (Landlab's
@@ -152,8 +150,8 @@ class FloodWorld(ActiveCellWorld):
     with the same generator.
 
     Cell (row, col) is Landlab node (row, col): node spacing = cell size, row 0
-    at y = 0. The nodes of the outer ring are open boundaries (fixed depth
-    h_init, never active).
+    at y = 0. The nodes of the outer ring are boundaries (closed on the thesis's
+    terrain, open with fixed depth h_init on ``"valleys"``), never active.
 
     Attributes
     ----------

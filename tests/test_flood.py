@@ -13,7 +13,13 @@ from landlab.components import OverlandFlow  # noqa: E402
 
 from surveillance_env._overland import NumbaOverlandFlow  # noqa: E402
 from surveillance_env.flood import FloodParams, FloodWorld  # noqa: E402
-from surveillance_env.terrain import Terrain, TerrainParams  # noqa: E402
+from surveillance_env.terrain import (  # noqa: E402
+    TERRAINS,
+    Terrain,
+    ThesisTerrainParams,
+    ValleyTerrainParams,
+    terrain_params,
+)
 
 CELL_AREA_M2 = 100.0
 
@@ -35,9 +41,9 @@ def _channel_stats(terrain):
 # -- terrain ---------------------------------------------------------------------------------
 
 
-def test_terrain_relief_and_valley_network_over_seeds():
-    terrain = Terrain((100, 100), 10.0)
-    flat_noise = Terrain((100, 100), 10.0, TerrainParams(erosion_steps=0))
+def test_valley_terrain_relief_and_valley_network_over_seeds():
+    terrain = Terrain((100, 100), 10.0, "valleys")
+    flat_noise = Terrain((100, 100), 10.0, ValleyTerrainParams(erosion_steps=0))
     reliefs = []
     for seed in range(20):
         z = terrain.generate(np.random.default_rng(seed))
@@ -58,17 +64,162 @@ def test_terrain_relief_and_valley_network_over_seeds():
     assert np.ptp(reliefs) > 0  # every seed its own surface
 
 
-def test_terrain_boundaries_are_open_and_fixed():
-    terrain = Terrain((100, 100), 10.0)
+def test_valley_terrain_boundaries_are_open_and_fixed():
+    terrain = Terrain((100, 100), 10.0, "valleys")
     grid = terrain.grid
     assert np.all(grid.status_at_node[grid.boundary_nodes] == grid.BC_NODE_IS_FIXED_VALUE)
     z0 = terrain.generate(np.random.default_rng(3)).copy()
     # the core was uplifted 50 yr x 0.1 m/yr minus erosion; the boundary ring is the raw noise
-    noise = Terrain((100, 100), 10.0, TerrainParams(erosion_steps=0)).generate(np.random.default_rng(3))
+    noise = Terrain((100, 100), 10.0, ValleyTerrainParams(erosion_steps=0)).generate(np.random.default_rng(3))
     ring = np.ones((100, 100), bool)
     ring[1:-1, 1:-1] = False
     np.testing.assert_array_equal(z0[ring], noise[ring])
     assert np.all(z0[1:-1, 1:-1] <= noise[1:-1, 1:-1] + 5.0 + 1e-9)
+
+
+def _lowland_share(z):
+    """Share of the nodes within 5 % of the relief above the lowest point."""
+    return float((z < z.min() + 0.05 * (z.max() - z.min())).mean())
+
+
+def test_thesis_terrain_is_the_default_with_closed_edges():
+    assert isinstance(FloodParams().terrain, ThesisTerrainParams)
+    terrain = Terrain((100, 100), 10.0)
+    grid = terrain.grid
+    assert isinstance(terrain.params, ThesisTerrainParams)
+    assert np.all(grid.status_at_node[grid.boundary_nodes] == grid.BC_NODE_IS_CLOSED)
+    assert grid.number_of_core_nodes == 98 * 98
+    world = FloodWorld(1)
+    world.reset(np.random.default_rng(0))
+    assert world.flow.n_internal_steps == 0 and world.terrain.params.closed_edges
+
+
+def test_thesis_terrain_statistics_over_seeds():
+    # ridged noise x 200 m, squared: sharp ridges over broad flat lowlands (the 2019 generator)
+    terrain = Terrain((100, 100), 10.0)
+    reliefs, lowland = [], []
+    for seed in range(20):
+        z = terrain.generate(np.random.default_rng(seed))
+        reliefs.append(z.max() - z.min())
+        lowland.append(_lowland_share(z))
+    reliefs, lowland = np.array(reliefs), np.array(lowland)
+    # measured over seeds 0..39: relief 177-200 m, lowland share 0.58-0.96
+    assert np.all((reliefs > 150) & (reliefs <= 200.5)), reliefs
+    assert np.all(lowland > 0.5) and np.median(lowland) > 0.8, lowland
+    assert np.ptp(reliefs) > 0
+    # the valleys terrain is another landscape: ~20 m relief, a lowland share far below
+    valleys = Terrain((100, 100), 10.0, "valleys").generate(np.random.default_rng(0))
+    assert valleys.max() - valleys.min() < 30 and _lowland_share(valleys) < 0.3
+
+
+@pytest.mark.parametrize("kind", list(TERRAINS))
+def test_compiled_erosion_equals_landlab_components(kind):
+    for seed in (0, 1):
+        surfaces = []
+        for solver in ("numba", "landlab"):
+            terrain = Terrain((100, 100), 10.0, {"kind": kind, "erosion_solver": solver})
+            surfaces.append(terrain.generate(np.random.default_rng(seed)).copy())
+            surfaces.append(terrain.grid.at_node["drainage_area"].copy())
+        if platform.machine().lower() in ("x86_64", "amd64"):
+            np.testing.assert_array_equal(surfaces[0], surfaces[2])
+            np.testing.assert_array_equal(surfaces[1], surfaces[3])
+        else:
+            np.testing.assert_allclose(surfaces[0], surfaces[2], rtol=1e-12, atol=1e-9)
+
+
+def test_thesis_terrain_is_the_same_in_another_process():
+    import hashlib
+    import subprocess
+    import sys
+
+    code = (
+        "import hashlib, numpy as np; from surveillance_env.terrain import Terrain; "
+        "print(hashlib.sha256(Terrain((100, 100), 10.0).generate(np.random.default_rng(7)).tobytes()).hexdigest())"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()[-1]
+    here = hashlib.sha256(Terrain((100, 100), 10.0).generate(np.random.default_rng(7)).tobytes()).hexdigest()
+    assert out == here
+
+
+def test_terrain_params_from_names_dicts_and_objects():
+    assert isinstance(terrain_params("valleys"), ValleyTerrainParams)
+    assert terrain_params({"kind": "valleys", "k_sp": 0.02}).k_sp == 0.02
+    assert terrain_params({"octaves": 5}).octaves == 5
+    p = ThesisTerrainParams(erosion_steps=3)
+    assert terrain_params(p) is p
+    assert FloodParams(terrain="valleys").terrain == ValleyTerrainParams()
+    with pytest.raises(ValueError, match="unknown terrain generator 'hills'"):
+        terrain_params("hills")
+    with pytest.raises(ValueError, match="min_frequency.*'thesis' terrain"):
+        terrain_params({"min_frequency": 0.1})
+    with pytest.raises(ValueError, match="octaves"):
+        ThesisTerrainParams(octaves=0)
+
+
+def _flood_episode(world, seed):
+    """(flooded cells after each update, max zones of >= 5 cells at one time, farthest flooded cell from the dam, m)."""
+    world.reset(np.random.default_rng(seed))
+    n = world.n_cells
+    rows, cols = np.mgrid[0:n, 0:n]
+    centre = (n - 1) / 2
+    flooded, zones, reach = [], 0, 0.0
+    for _ in range(world.params.episode_steps // world.params.update_every):
+        world.update_cells()
+        active = world.active
+        flooded.append(int(active.sum()))
+        labels, count = ndimage.label(active)
+        sizes = np.bincount(labels.ravel())[1:]
+        zones = max(zones, int((sizes >= 5).sum()))
+        if active.any():
+            reach = max(reach, world.cell_size_m * float(np.hypot(rows[active] - centre, cols[active] - centre).max()))
+    return flooded, zones, reach
+
+
+def test_thesis_floods_spread_split_and_vanish_over_seeds():
+    # Thesis 7.2: "some floods are local, some reach far from the origin, some disappear
+    # quickly and some divide into several affected zones". Measured over seeds 0..39:
+    # 8 vanish, 7 reach >= 300 m, 31 split into >= 2 zones of >= 5 cells, 14 stay within 200 m.
+    world = FloodWorld(1)
+    vanished = far = split = local = 0
+    for seed in range(40):
+        flooded, zones, reach = _flood_episode(world, seed)
+        vanished += flooded[-1] == 0
+        far += reach >= 300
+        split += zones >= 2
+        local += reach < 200
+        assert max(flooded) > 4  # every flood spreads beyond the dam's 4 cells
+    assert vanished >= 3 and far >= 3 and split >= 10 and local >= 5, (vanished, far, split, local)
+    # a vanished flood leaves no active cell: r1 falls back to the map diagonal (SPEC section 4)
+    for seed in range(40):
+        if _flood_episode(world, seed)[0][-1] == 0:
+            break
+    assert not world.active.any()
+    world.maps.update(world.active)  # as a step with a cell update does
+    r1 = world.observe().reward_terms[:, 0]
+    diagonal_km = np.hypot(world.n_cells, world.n_cells) * world.cell_size_m / 1000.0
+    np.testing.assert_allclose(r1, -1.0 * diagonal_km)  # lambda1 = 1
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_closed_edges_conserve_water_over_an_episode(seed):
+    world = FloodWorld(1)
+    world.reset(np.random.default_rng(seed))
+    depth = world.grid.at_node["surface_water__depth"]
+    before = depth.sum() * CELL_AREA_M2
+    for _ in range(100):
+        world.update_cells()
+    after = depth.sum() * CELL_AREA_M2
+    # the only source or sink is the steep-slopes floor of the scheme, which the solver counts
+    assert after - before == pytest.approx(world.flow.floor_volume_m3, abs=1e-9 * before)
+    assert abs(world.flow.floor_volume_m3) < 0.02 * before
+    # with open edges water leaves the map: the same balance does not hold there
+    open_world = FloodWorld(1, FloodParams(terrain="valleys"))
+    open_world.reset(np.random.default_rng(seed))
+    depth = open_world.grid.at_node["surface_water__depth"]
+    before = depth.sum() * CELL_AREA_M2
+    for _ in range(100):
+        open_world.update_cells()
+    assert abs(depth.sum() * CELL_AREA_M2 - before - open_world.flow.floor_volume_m3) > 1e-6 * before
 
 
 # -- the flow solver -------------------------------------------------------------------------
@@ -98,7 +249,7 @@ def test_numba_solver_reproduces_landlab_docstring_example():
 
 # The terrains the two solvers are compared on: FloodParams keywords per case (a new
 # terrain generator gets its entry here).
-SOLVER_TERRAINS = {"default": {}}
+SOLVER_TERRAINS = {"thesis": {}, "valleys": {"terrain": "valleys"}}
 
 
 def _dam_break_pair(seed, n_updates, **flood_kw):
@@ -124,7 +275,7 @@ def test_numba_solver_matches_landlab_over_a_whole_episode(terrain, seed):
     worst = max(np.abs(a[0] - b[0]).max() for a, b in zip(ref, fast))
     assert worst < 1e-9  # m
     flooded = [(h > 0.05).sum() for h, _ in ref]
-    assert flooded[-1] > 20 and len(set(flooded)) > 10  # the water spread, and kept changing
+    assert max(flooded) > 20 and len(set(flooded)) > 10  # the water spread, and kept changing
     if platform.machine().lower() in ("x86_64", "amd64"):
         # same operations in the same order, no fused multiply-adds, libm's cbrt: bit for bit
         for (h_ref, q_ref), (h_fast, q_fast) in zip(ref, fast):
@@ -269,7 +420,7 @@ def test_different_seeds_give_different_floods(world):
 
 def test_params_accept_a_terrain_dict():
     p = FloodParams(terrain={"k_sp": 0.02})
-    assert isinstance(p.terrain, TerrainParams) and p.terrain.k_sp == 0.02
+    assert isinstance(p.terrain, ThesisTerrainParams) and p.terrain.k_sp == 0.02
 
 
 @pytest.mark.parametrize(
