@@ -45,7 +45,9 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
 
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
 from benchmarks._report import machine, write_section  # noqa: E402
+from experiments.lockstep import RandomPolicy  # noqa: E402
 from surveillance_env import HeuristicPolicy, SurveillanceEnv, SwarmVecEnv  # noqa: E402
+from surveillance_env.rollout import rollout  # noqa: E402
 
 SECTION = "bf16"  # markers <!-- bf16:start --> / <!-- bf16:end -->
 TASK = "wildfire"
@@ -82,31 +84,19 @@ class EpisodeMetrics(BaseCallback):
         return True
 
 
-def greedy_metrics(act, seeds=HELD_OUT_SEEDS) -> np.ndarray:
-    """Episode metric per seed of ``act(seed)``, a function of one episode: obs dict -> actions."""
-    env = SurveillanceEnv(TASK, n_drones=N_DRONES, episode_steps=EPISODE_STEPS)
-    out = []
-    for seed in seeds:
-        obs = env.reset_swarm(seed)
-        policy = act(seed)
-        total, done = 0.0, False
-        while not done:
-            obs, _, done = env.step_swarm(policy({"image": obs.images, "features": obs.features}))
-            total += float(obs.reward_terms.sum())
-        out.append(total)
-    env.close()
-    return np.asarray(out)
+def greedy_metrics(policy, seeds=HELD_OUT_SEEDS) -> np.ndarray:
+    """Episode metric per seed of ``policy`` (lockstep, SB3 ``predict`` flown greedily, or a function), all seeds in lockstep."""
+    envs = [SurveillanceEnv(TASK, n_drones=N_DRONES, episode_steps=EPISODE_STEPS) for _ in seeds]
+    metrics = rollout(envs, policy, list(seeds)).metrics
+    for env in envs:
+        env.close()
+    return metrics
 
 
 def baselines() -> dict[str, float]:
-    def random_policy(seed: int):
-        rng = np.random.default_rng(seed)
-        return lambda obs: rng.integers(2, size=N_DRONES)
-
-    heuristic = HeuristicPolicy()
     return {
-        "random": float(greedy_metrics(random_policy).mean()),
-        "heuristic": float(greedy_metrics(lambda seed: lambda obs: heuristic.predict(obs)[0]).mean()),
+        "random": float(greedy_metrics(RandomPolicy(seed=0)).mean()),
+        "heuristic": float(greedy_metrics(HeuristicPolicy()).mean()),
     }
 
 
@@ -117,7 +107,7 @@ def train_once(seed: int, precision: str, budget: dict[str, Any]) -> dict[str, A
     start = time.perf_counter()
     model.learn(callback=log)
     seconds = time.perf_counter() - start
-    final = greedy_metrics(lambda s: lambda obs: model.predict(obs, deterministic=True)[0]).mean()
+    final = greedy_metrics(model).mean()
     env.close()
     return {"final": float(final), "episodes": log.episodes, "seconds": seconds, "updates": model._n_updates}
 

@@ -2,7 +2,7 @@
 
 ``python -m experiments --help`` lists the commands. The modules, one step each:
 :mod:`experiments.config` (one config per experiment, presets ``thesis`` and
-``quick``), :mod:`experiments.train`, :mod:`experiments.policies` (trained
+``quick``), :mod:`experiments.train`, :mod:`experiments.lockstep` (trained
 models and the two baselines behind one lockstep interface),
 :mod:`experiments.validate` (100 fixed seeds, batched), :mod:`experiments.tables`
 (Welch tests over the per-episode CSVs), :mod:`experiments.figures`,

@@ -21,6 +21,7 @@ from experiments.config import (  # noqa: E402
     add_config_options,
     config_from_args,
     get_config,
+    option_names,
 )
 
 DESCRIPTION = """\
@@ -43,8 +44,11 @@ commands:
               figures, printing the Welch tests (~10 min on 2 CPU cores); --retrain trains first
 
 experiments: {experiments}
-presets: thesis (the thesis's hyperparameters and network; a GPU job), quick (compact network,
-~20 min per training run on 2 CPU cores)
+presets: thesis (the thesis's hyperparameters and network; a GPU job), quick (compact network;
+the committed quick runs took 13-16 min of CPU time each, 47-53 min on 2 shared CPU cores)
+
+folders: results/ and thesis_figures/ of the repository by default, from any working directory
+(--results, --out, --figures for others); reading a folder or file that does not exist is an error
 """.format(experiments=", ".join(EXPERIMENTS))
 
 
@@ -72,9 +76,13 @@ def _add_validation_options(p: argparse.ArgumentParser) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     from experiments.train import train
 
-    cfg = config_from_args(args)
+    try:
+        cfg = config_from_args(args)
+    except (TypeError, ValueError) as err:
+        print(f"python -m experiments train: error: {err}", file=sys.stderr)
+        return 2
     if args.print_config:
-        for k, v in cfg.to_dict().items():
+        for k, v in cfg.flat().items():
             print(f"{k} = {v!r}")
         return 0
     out = Path(args.out) if args.out else paths.run_dir(cfg.name, cfg.preset, args.seed, args.results)
@@ -84,7 +92,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from experiments.policies import ModelPolicy, baseline, load_model
+    from experiments.lockstep import ModelPolicy, baseline, load_model
     from experiments.validate import run_validation
 
     if args.policy in paths.BASELINES:
@@ -99,7 +107,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
         task = cfg.task
         model = Path(args.model) if args.model else paths.model_path(args.policy, args.preset, args.train_seed, args.results)
         name = paths.policy_name(args.policy, args.preset)
-        policy = ModelPolicy(load_model(model, args.device), name, chunk_rows=args.chunk_rows, source=model.as_posix())
+        paths.require(model, "model file")
+        policy = ModelPolicy(load_model(model, args.device), name, chunk_rows=args.chunk_rows, source=paths.for_record(model))
         n_drones, extra = policy.n_drones, {"experiment": args.policy, "preset": args.preset}
     out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results)
     df = run_validation(policy, task, out, _seeds(args), n_drones, _env_params(args), progress=not args.no_progress, extra=extra)
@@ -114,7 +123,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else paths.tables_dir(args.results)
     made = tables.make_tables(args.results, args.preset, out, names=args.tables)
-    write_config(out, run_record("compare", preset=args.preset, results=Path(args.results).as_posix(),
+    write_config(out, run_record("compare", preset=args.preset, results=paths.for_record(args.results),
                                  tables=[r.spec.name for r in made]))
     for result in made:
         print(tables.to_markdown(result))
@@ -137,8 +146,7 @@ def cmd_figures(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from experiments.reproduce import reproduce
 
-    overrides = {k: getattr(args, k) for k in get_config(next(iter(EXPERIMENTS)), args.preset).field_names()
-                 if k not in ("name", "preset") and hasattr(args, k)}
+    overrides = {k: getattr(args, k) for k in option_names() if hasattr(args, k)}
     reproduce(args.preset, args.retrain, args.results, args.figures, _seeds(args), args.jobs, overrides,
               _env_params(args), progress=not args.no_progress, model_device=args.model_device)
     return 0
@@ -150,7 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def common(p: argparse.ArgumentParser, preset: bool = True) -> None:
-        p.add_argument("--results", default=paths.RESULTS.as_posix(), help="results folder (default: results)")
+        p.add_argument("--results", default=paths.RESULTS.as_posix(),
+                       help="results folder (default: the repository's results/, whatever the working directory)")
         if preset:
             p.add_argument("--preset", choices=PRESETS, default="quick", help="which preset's models (default: quick)")
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -191,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("figures", help="draw the thesis's figures as PNG",
                        description="Draw Figs 5.1-5.3 and 7.1-7.4 into thesis_figures/.")
-    p.add_argument("--out", default=paths.FIGURES.as_posix(), help="output folder (default: thesis_figures)")
+    p.add_argument("--out", default=paths.FIGURES.as_posix(), help="output folder (default: the repository's thesis_figures/)")
     p.add_argument("--only", nargs="+", metavar="FIG", help="only these figures (5.1 5.2 5.3 7.1 7.2 7.3 7.4)")
     p.add_argument("--episode-steps", type=int, help="shorten the episodes flown (smoke tests only)")
     common(p)
@@ -201,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Regenerate every table and figure from the trained networks in results/ "
                                    "(re-running the validation); --retrain trains them from scratch first.")
     p.add_argument("--retrain", action="store_true", help="train every experiment (seed 0) before validating")
-    p.add_argument("--figures", default=paths.FIGURES.as_posix(), help="figures folder (default: thesis_figures)")
+    p.add_argument("--figures", default=paths.FIGURES.as_posix(), help="figures folder (default: the repository's thesis_figures/)")
     p.add_argument("--jobs", type=int, default=2, help="validation worker processes (default 2)")
     p.add_argument("--model-device", default="cpu", help="torch device for validating the models (default cpu)")
     p.add_argument("--seeds", help="validation seeds as START:STOP or a comma list (default 10000:10100)")
@@ -214,7 +223,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except paths.MissingResultsError as err:
+        print(f"python -m experiments {args.command}: error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

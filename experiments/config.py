@@ -1,11 +1,15 @@
 """One configuration object per experiment, with a ``thesis`` and a ``quick`` preset.
 
-An :class:`ExperimentConfig` holds every hyperparameter of one training run:
-the task and swarm, the algorithm and its network, and the schedule in
-**swarm steps** (one decision of the whole swarm, 0.1 s of flight;
-:mod:`algorithms.units` converts them to SB3's counters). The command line
-(``python -m experiments train EXP --preset P``) starts from a preset and
-offers one option per field (:func:`add_config_options`).
+An :class:`ExperimentConfig` holds every setting of one training run: the
+task and swarm, the network and where it runs, and the algorithm's own
+config, :attr:`ExperimentConfig.algo` (:class:`algorithms.SwarmDQNConfig` for
+DQN, :class:`algorithms.drqn.DRQNConfig` for DRQN, whose defaults are the
+thesis's), with the schedule in **swarm steps** (one decision of the whole
+swarm, 0.1 s of flight; :mod:`algorithms.units` converts them to SB3's
+counters). Settings are named flat everywhere (``cfg.replace(batch_size=64)``,
+``--batch-size 64``), whichever of the two objects holds them. The command
+line (``python -m experiments train EXP --preset P``) starts from a preset
+and offers one option per field of both dataclasses (:func:`add_config_options`).
 
 ============================  ========  ============  ===========  ==========================
 experiment                    task      algorithm     reward       thesis item
@@ -27,10 +31,13 @@ Presets
 ``quick``
     The compact network and a budget sized by measurement for 2 CPU cores:
     8 swarms in lockstep, 400k swarm steps, batches of 256 every 32 swarm
-    steps (12500 updates), epsilon 1 -> 0.1 over the first half. About 8
-    minutes per run on an idle core (projected from :data:`QUICK_TIMING`),
-    several times that when other jobs share the cores; a 120k-step probe of
-    it already beat the random policy clearly.
+    steps (12188 updates after the first 10000 swarm steps), epsilon
+    1 -> 0.1 over the first half. The four committed quick runs
+    (``results/training/*/quick_seed0/config.json``, which record their
+    timings) took 751-957 s of CPU time each (12.5-16 min) and 2811-3204 s
+    of wall time (47-53 min) on 2 CPU cores shared with other jobs, at
+    0.20-0.23 s per update; a 120k-step probe of the preset already beat
+    the random policy clearly.
 
 Seeds
 -----
@@ -43,10 +50,12 @@ generators. Validation uses the fixed seeds :data:`VALIDATION_SEEDS`
 Examples
 --------
 >>> cfg = get_config("wildfire_dqn_team", "thesis")
->>> cfg.reward_scheme, cfg.batch_size, cfg.net
-('team', 2000, 'thesis')
->>> get_config("flood_dqn", "quick").replace(total_swarm_steps=1000).total_swarm_steps
+>>> cfg.reward_scheme, cfg.algorithm, cfg.algo.batch_size, cfg.net
+('team', 'dqn', 2000, 'thesis')
+>>> get_config("flood_dqn", "quick").replace(total_swarm_steps=1000).algo.total_swarm_steps
 1000
+>>> get_config("wildfire_drqn", "quick").algo.trace_length
+8
 """
 
 from __future__ import annotations
@@ -55,7 +64,7 @@ import argparse
 import dataclasses
 import types
 import typing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 #: The 100 validation seeds, shared by every model and baseline (SPEC section 8).
@@ -65,20 +74,19 @@ TASKS = ("wildfire", "flood")
 ALGORITHMS = ("dqn", "drqn")
 PRESETS = ("thesis", "quick")
 
-#: Measurements behind the quick preset: 2 CPU cores shared with other jobs, torch 2.13 CPU with
-#: one thread, compact network, 2 drones. "idle" numbers were taken with the machine otherwise
-#: quiet, "loaded" ones with a load average of ~4 on the 2 cores (wall-clock seconds).
-#: Projection for one quick run (12500 updates + 400k swarm steps of acting): ~8 min idle. Quoted by the docs and reports; the code does not use them.
-QUICK_TIMING: dict[str, float] = {
-    "env_swarm_steps_per_s": 55_000.0,  # one wildfire SurveillanceEnv, step_swarm only (results/benchmarks.md)
-    "predict_ms_rows_16": 1.5,  # compact net, greedy, 16 drone rows (8 envs x 2 drones), idle
-    "update_s_batch_256_idle": 0.033,  # one MultiAgentDQN gradient step, batch 256
-    "update_s_batch_2000_idle": 0.76,  # the thesis batch with the compact net
-    "update_s_batch_256_loaded": 0.103,  # measured inside learn(), 60k-step wildfire run
-    "drqn_update_s_batch_256_loaded": 0.091,  # 32 traces of 8 (+1) steps
-    "acting_ms_per_swarm_step_loaded": 0.29,  # learn() minus updates, wildfire (flood: 0.28)
-    "learn_swarm_steps_per_s_loaded": 337.0,  # learn() overall, wildfire, 60k steps, 1563 updates
-}
+def _algorithm_configs() -> dict[str, type]:
+    from algorithms.drqn import DRQNConfig
+    from algorithms.madqn import SwarmDQNConfig
+
+    return {"dqn": SwarmDQNConfig, "drqn": DRQNConfig}
+
+
+def _default_algo() -> Any:
+    return _algorithm_configs()["dqn"]()
+
+
+#: The fields of ExperimentConfig that no option changes (the positional argument and --preset set them).
+_FIXED = ("name", "preset")
 
 
 @dataclass(frozen=True)
@@ -101,8 +109,6 @@ class ExperimentConfig:
     episode_steps : int or None
         Episode length in steps; None keeps the task's (5000 wildfire, 10000
         flood). Only the smoke tests shorten it.
-    algorithm : {"dqn", "drqn"}
-        :class:`algorithms.MultiAgentDQN` or :class:`algorithms.DRQN`.
     net : {"thesis", "compact"}
         Q-network (:mod:`algorithms.policies`).
     precision : {"fp32", "bf16"}
@@ -114,13 +120,10 @@ class ExperimentConfig:
     torch_threads : int
         Intra-op threads of torch (1: best on a shared 2-core machine; more
         threads were 10x slower there).
-    total_swarm_steps, batch_size, train_every, gradient_steps, target_update_every,
-    learning_starts, buffer_size, exploration_fraction, exploration_initial_eps,
-    exploration_final_eps, learning_rate, gamma, max_grad_norm
-        As :class:`algorithms.SwarmDQNConfig` (periods in swarm steps, sizes in
-        transitions).
-    trace_length, burn_in, lstm_hidden_size, n_lstm_layers
-        DRQN only, as :class:`algorithms.drqn.DRQNConfig`.
+    algo : SwarmDQNConfig or DRQNConfig
+        The algorithm and its hyperparameters (schedule in swarm steps, sizes
+        in transitions; see those classes); its class says which algorithm
+        (:attr:`algorithm`).
     """
 
     name: str = "custom"
@@ -130,66 +133,86 @@ class ExperimentConfig:
     n_drones: int = 2  # thesis: two drones in every experiment
     reward_scheme: str = "independent"
     episode_steps: int | None = None  # task default: 5000 (wildfire), 10000 (flood)
-    # -- algorithm and network (SPEC section 7) ------------------------------------------
-    algorithm: str = "dqn"
+    # -- network and where it runs (SPEC section 7) --------------------------------------
     net: str = "thesis"  # reference code's network, ~0.73 M parameters
     precision: str = "fp32"
     device: str = "auto"
     n_envs: int = 1  # the thesis stepped one environment
     torch_threads: int = 1  # measured: 2 threads on 2 shared cores ran 10-20x slower
-    # -- schedule, in swarm steps / transitions (SPEC section 7, thesis values) ----------
-    total_swarm_steps: int = 3_000_000
-    batch_size: int = 2000
-    train_every: int = 100
-    gradient_steps: int = 1
-    target_update_every: int = 1000
-    learning_starts: int = 10_000
-    buffer_size: int = 100_000
-    exploration_fraction: float = 0.7
-    exploration_initial_eps: float = 1.0
-    exploration_final_eps: float = 0.1
-    learning_rate: float = 5e-4
-    gamma: float = 0.99
-    max_grad_norm: float = 10.0  # Stable Baselines' default, kept by the thesis
-    # -- DRQN (SPEC section 7) -----------------------------------------------------------
-    trace_length: int = 8  # thesis: traces of 8 and 20 steps
-    burn_in: int | None = None  # None: the first half of each trace (thesis)
-    lstm_hidden_size: int | None = None  # None: LSTM(100) for the thesis net, 64 compact
-    n_lstm_layers: int = 1
+    # -- the algorithm: its own config, thesis defaults (algorithms.madqn / algorithms.drqn)
+    algo: Any = field(default_factory=_default_algo)
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {self.task!r}")
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {self.algorithm!r}")
         for name in ("n_drones", "n_envs", "torch_threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if self.episode_steps is not None and (not isinstance(self.episode_steps, int) or self.episode_steps < 1):
             raise ValueError(f"episode_steps must be a positive integer or None, got {self.episode_steps!r}")
-        # The algorithm's own config checks the rest, with its own messages.
-        self.algorithm_config()
+        base = _algorithm_configs()["dqn"]
+        if not isinstance(self.algo, base):
+            raise TypeError(f"algo must be a {base.__name__} or DRQNConfig, got {type(self.algo).__name__}")
+
+    # -- names -----------------------------------------------------------------------------
+    @property
+    def algorithm(self) -> str:
+        """``"dqn"`` or ``"drqn"``: which algorithm :attr:`algo` configures."""
+        return "drqn" if isinstance(self.algo, _algorithm_configs()["drqn"]) else "dqn"
+
+    @classmethod
+    def own_names(cls) -> tuple[str, ...]:
+        """The settings this class holds itself (not the algorithm's)."""
+        return tuple(f.name for f in dataclasses.fields(cls) if f.name != "algo")
+
+    def setting_names(self) -> tuple[str, ...]:
+        """Every setting of this config, flat: own fields, ``algorithm``, then the fields of :attr:`algo`."""
+        return (*self.own_names(), "algorithm", *(f.name for f in dataclasses.fields(self.algo)))
 
     # -- derived objects -----------------------------------------------------------------
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
-
     def replace(self, **changes: Any) -> ExperimentConfig:
-        """A copy with ``changes``; unknown names raise a ``TypeError`` that lists the valid ones."""
-        unknown = sorted(set(changes) - set(self.field_names()))
-        if unknown:
-            raise TypeError(f"unknown experiment setting(s) {unknown}; valid: {', '.join(self.field_names())}")
-        return dataclasses.replace(self, **changes)
+        """A copy with ``changes``, named flat (``batch_size=64``, ``algorithm="drqn"``, ``net="compact"``).
+
+        ``algorithm`` switches the class of :attr:`algo`, keeping the fields both
+        have; an ``algo`` object replaces it whole. Unknown names raise a
+        ``TypeError`` that lists the valid ones.
+        """
+        changes = dict(changes)
+        algo = changes.pop("algo", self.algo)
+        if "algorithm" in changes:
+            configs = _algorithm_configs()
+            wanted = changes.pop("algorithm")
+            if wanted not in configs:
+                raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {wanted!r}")
+            if type(algo) is not configs[wanted]:
+                keep = {f.name for f in dataclasses.fields(configs[wanted])}
+                algo = configs[wanted](**{k: v for k, v in dataclasses.asdict(algo).items() if k in keep})
+        own = {k: changes.pop(k) for k in list(changes) if k in self.own_names()}
+        if changes:
+            algo_names = {f.name for f in dataclasses.fields(algo)}
+            unknown = sorted(set(changes) - algo_names)
+            if unknown:
+                drqn_only = sorted(set(unknown) & {f.name for f in dataclasses.fields(_algorithm_configs()["drqn"])})
+                hint = f" ({', '.join(drqn_only)}: DRQN only, and this config trains {self.algorithm.upper()})" if drqn_only else ""
+                valid = ", ".join(n for n in self.setting_names() if n not in _FIXED)
+                raise TypeError(f"unknown experiment setting(s) {unknown}{hint}; valid: {valid}")
+            algo = dataclasses.replace(algo, **changes)
+        return dataclasses.replace(self, **own, algo=algo)
+
+    def flat(self) -> dict[str, Any]:
+        """Every setting by its flat name (:meth:`setting_names`)."""
+        return {**{k: getattr(self, k) for k in self.own_names()}, "algorithm": self.algorithm,
+                **dataclasses.asdict(self.algo)}
 
     def changes_from_preset(self) -> dict[str, Any]:
-        """Fields that differ from the named preset (all fields if the experiment is not registered)."""
+        """Settings (flat names) that differ from the named preset (all of them if the experiment is not registered)."""
         try:
             base = get_config(self.name, self.preset)
         except ValueError:
-            return self.to_dict()
-        return {k: v for k, v in self.to_dict().items() if getattr(base, k) != v}
+            return self.flat()
+        ref = base.flat()
+        return {k: v for k, v in self.flat().items() if k not in ref or ref[k] != v}
 
     @property
     def label(self) -> str:
@@ -200,32 +223,49 @@ class ExperimentConfig:
         """Keyword parameters of :class:`surveillance_env.SurveillanceEnv` beyond task, N and scheme."""
         return {} if self.episode_steps is None else {"episode_steps": self.episode_steps}
 
-    def algorithm_config(self) -> Any:
-        """The :class:`algorithms.SwarmDQNConfig` (or ``DRQNConfig``) these settings make."""
-        if self.algorithm == "drqn":
-            from algorithms.drqn import DRQNConfig as config_class
-        else:
-            from algorithms.madqn import SwarmDQNConfig as config_class
-        names = {f.name for f in dataclasses.fields(config_class)}
-        return config_class(**{k: v for k, v in dataclasses.asdict(self).items() if k in names})
-
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The own fields, ``algorithm``, and ``algo`` as a dict (what a run's ``config.json`` holds)."""
+        return {**{k: getattr(self, k) for k in self.own_names()}, "algorithm": self.algorithm,
+                "algo": dataclasses.asdict(self.algo)}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ExperimentConfig:
-        """Inverse of :meth:`to_dict` (e.g. from a run's ``config.json``)."""
-        unknown = sorted(set(data) - set(cls.field_names()))
+        """Inverse of :meth:`to_dict`; also reads the flat configs of earlier runs.
+
+        Before the algorithm's config was composed, runs stored every setting in
+        one flat dict, and DQN runs carried the DRQN fields too (unused): those
+        are dropped for DQN. Settings the old format lacked keep their defaults.
+        """
+        data = dict(data)
+        algorithm = data.pop("algorithm", "dqn")
+        configs = _algorithm_configs()
+        if algorithm not in configs:
+            raise ValueError(f"unknown algorithm {algorithm!r} in the stored config")
+        own = {k: data.pop(k) for k in list(data) if k in cls.own_names()}
+        if "algo" in data:
+            algo_data = data.pop("algo")
+        else:  # the flat format
+            algo_data = {k: data.pop(k) for k in list(data) if k in {f.name for f in dataclasses.fields(configs["drqn"])}}
+            if algorithm == "dqn":
+                dqn_names = {f.name for f in dataclasses.fields(configs["dqn"])}
+                algo_data = {k: v for k, v in algo_data.items() if k in dqn_names}
+        if data:
+            raise ValueError(f"unknown experiment setting(s) {sorted(data)} in the stored config")
+        unknown = sorted(set(algo_data) - {f.name for f in dataclasses.fields(configs[algorithm])})
         if unknown:
-            raise ValueError(f"unknown experiment setting(s) {unknown} in the stored config")
-        return cls(**data)
+            raise ValueError(f"unknown {algorithm} setting(s) {unknown} in the stored config")
+        return cls(**own, algo=configs[algorithm](**algo_data))
 
 
-def _thesis(name: str, **fields: Any) -> ExperimentConfig:
-    return ExperimentConfig(name=name, preset="thesis", **fields)
+def _config(name: str, preset: str, algorithm: str = "dqn", **settings: Any) -> ExperimentConfig:
+    return ExperimentConfig(name=name, preset=preset, algo=_algorithm_configs()[algorithm]()).replace(**settings)
 
 
-def _quick(name: str, **fields: Any) -> ExperimentConfig:
+def _thesis(name: str, **settings: Any) -> ExperimentConfig:
+    return _config(name, "thesis", **settings)
+
+
+def _quick(name: str, **settings: Any) -> ExperimentConfig:
     """The quick preset of an experiment: the thesis's settings with this budget on top."""
     budget: dict[str, Any] = dict(
         net="compact",  # ~23x fewer multiply-adds than the thesis net (algorithms.policies)
@@ -235,7 +275,7 @@ def _quick(name: str, **fields: Any) -> ExperimentConfig:
         n_envs=8,
         total_swarm_steps=400_000,  # 80 wildfire episodes (10 rounds of 8), 2/15 of the thesis run
         batch_size=256,  # 0.033 s per update on an idle core vs 0.76 s at 2000 (measured, compact net)
-        train_every=32,  # 12500 updates; replay ratio 4 (thesis: 10)
+        train_every=32,  # 12188 updates after learning_starts; replay ratio 4 (thesis: 10)
         target_update_every=1024,  # thesis 1000, rounded to whole VecEnv steps of 8 swarms
         learning_starts=10_000,  # thesis
         buffer_size=100_000,  # thesis: the last 50k swarm steps of 2 drones
@@ -243,12 +283,12 @@ def _quick(name: str, **fields: Any) -> ExperimentConfig:
         # beat the random policy by ~600 (validation metric -2930 vs -3540 on 6 seeds)
         exploration_fraction=0.5,
     )
-    budget.update(fields.pop("quick", {}))
-    return ExperimentConfig(name=name, preset="quick", **fields, **budget)
+    budget.update(settings.pop("quick", {}))
+    return _config(name, "quick", **settings, **budget)
 
 
-def _experiment(name: str, quick: dict[str, Any] | None = None, **fields: Any) -> dict[str, ExperimentConfig]:
-    return {"thesis": _thesis(name, **fields), "quick": _quick(name, quick=quick or {}, **fields)}
+def _experiment(name: str, quick: dict[str, Any] | None = None, **settings: Any) -> dict[str, ExperimentConfig]:
+    return {"thesis": _thesis(name, **settings), "quick": _quick(name, quick=quick or {}, **settings)}
 
 
 #: experiment name -> preset name -> config.
@@ -288,10 +328,7 @@ def check_training_seed(cfg: ExperimentConfig, seed: int) -> None:
         )
 
 
-# -- command-line options generated from the dataclass ------------------------------------
-_FIXED = ("name", "preset")  # chosen by the positional argument and --preset
-
-
+# -- command-line options generated from the dataclasses ----------------------------------
 def _parse_bool(text: str) -> bool:
     low = text.lower()
     if low in ("1", "true", "yes", "on"):
@@ -319,35 +356,50 @@ def _parser_for(hint: Any):
     return hint
 
 
-def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """Add ``--field-name VALUE`` for every field of :class:`ExperimentConfig` (default: the preset's)."""
+def _options() -> list[tuple[str, Any, str]]:
+    """(name, parser, help) of every option: ExperimentConfig's own fields, ``algorithm``, DRQNConfig's fields."""
+    configs = _algorithm_configs()
+    out: list[tuple[str, Any, str]] = []
     hints = typing.get_type_hints(ExperimentConfig)
-    group = parser.add_argument_group("experiment settings (default: the preset's value)")
     for f in dataclasses.fields(ExperimentConfig):
-        if f.name in _FIXED:
-            continue
+        if f.name not in _FIXED and f.name != "algo":
+            out.append((f.name, _parser_for(hints[f.name]), f"thesis default: {f.default!r}"))
+    out.append(("algorithm", str, f"one of {', '.join(ALGORITHMS)} (default: the experiment's)"))
+    dqn_names = {f.name for f in dataclasses.fields(configs["dqn"])}
+    hints = typing.get_type_hints(configs["drqn"])  # DRQNConfig: the DQN's fields and the recurrent ones
+    for f in dataclasses.fields(configs["drqn"]):
+        only = "" if f.name in dqn_names else "DRQN only; "
+        out.append((f.name, _parser_for(hints[f.name]), f"{only}thesis default: {f.default!r}"))
+    return out
+
+
+def option_names() -> tuple[str, ...]:
+    """The settings :func:`add_config_options` offers (flat names, see :meth:`ExperimentConfig.replace`)."""
+    return tuple(name for name, _, _ in _options())
+
+
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--setting-name VALUE`` for every setting, from the dataclasses' fields (default: the preset's)."""
+    group = parser.add_argument_group("experiment settings (default: the preset's value)")
+    for name, parse, text in _options():
         group.add_argument(
-            "--" + f.name.replace("_", "-"),
-            dest=f.name,
-            type=_parser_for(hints[f.name]),
+            "--" + name.replace("_", "-"),
+            dest=name,
+            type=parse,
             default=argparse.SUPPRESS,
-            metavar=f.name.upper(),
-            help=f"thesis default: {f.default!r}",
+            metavar=name.upper(),
+            help=text,
         )
 
 
 def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
     """The preset named by ``args`` with the options that were given on top."""
     cfg = get_config(args.experiment, args.preset)
-    changes = {
-        name: getattr(args, name)
-        for name in cfg.field_names()
-        if name not in _FIXED and hasattr(args, name)
-    }
+    changes = {name: getattr(args, name) for name in option_names() if hasattr(args, name)}
     return cfg.replace(**changes) if changes else cfg
 
 
 __all__ = [
-    "ALGORITHMS", "EXPERIMENTS", "ExperimentConfig", "PRESETS", "QUICK_TIMING", "TASKS", "VALIDATION_SEEDS",
-    "add_config_options", "check_training_seed", "config_from_args", "get_config",
+    "ALGORITHMS", "EXPERIMENTS", "ExperimentConfig", "PRESETS", "TASKS", "VALIDATION_SEEDS",
+    "add_config_options", "check_training_seed", "config_from_args", "get_config", "option_names",
 ]

@@ -31,7 +31,7 @@ import pandas as pd
 
 from experiments import paths
 from experiments.config import VALIDATION_SEEDS
-from experiments.policies import HeuristicLockstep, LockstepPolicy, ModelPolicy, load_model
+from experiments.lockstep import HeuristicLockstep, LockstepPolicy, ModelPolicy, load_model
 
 DPI = 130
 # visible over green, grey, orange (fire) and blue (water)
@@ -113,6 +113,39 @@ def _maps(world: Any) -> dict[str, np.ndarray]:
     return out
 
 
+class MapSnapshots:
+    """A rollout hook: the first environment's maps (:func:`_maps`) at the chosen steps."""
+
+    def __init__(self, steps: Sequence[int]) -> None:
+        self.steps = {int(s) for s in steps}
+        self.maps: dict[int, dict[str, np.ndarray]] = {}
+
+    def __call__(self, step: int, envs: Sequence[Any], last: bool) -> None:
+        if step in self.steps:
+            self.maps[step] = _maps(envs[0].world)
+
+
+class Trajectories:
+    """A rollout hook: every drone position of the first environment, every step."""
+
+    def __init__(self, steps: int, n_drones: int) -> None:
+        self.positions = np.full((steps + 1, n_drones, 2), np.nan)
+
+    def __call__(self, step: int, envs: Sequence[Any], last: bool) -> None:
+        self.positions[step] = envs[0].world.positions
+
+
+def _hold_bank(observation: dict[str, np.ndarray]) -> np.ndarray:
+    """Action 0 for every drone (Figs 5.1 and 5.2 show the maps only)."""
+    return np.zeros(len(observation["image"]), dtype=np.int64)
+
+
+def _env(task: str, n_drones: int, env_params: dict[str, Any] | None) -> Any:
+    from surveillance_env import SurveillanceEnv
+
+    return SurveillanceEnv(task, n_drones=n_drones, **(env_params or {}))
+
+
 def fly_episode(
     policy: LockstepPolicy,
     task: str,
@@ -122,59 +155,42 @@ def fly_episode(
     env_params: dict[str, Any] | None = None,
 ) -> Episode:
     """Fly one greedy episode of ``policy``, keeping every position and the maps at ``snapshot_steps``."""
-    from surveillance_env import SurveillanceEnv
+    from surveillance_env.rollout import rollout
 
-    env = SurveillanceEnv(task, n_drones=n_drones, **(env_params or {}))
-    obs = env.reset_swarm(seed)
+    env = _env(task, n_drones, env_params)
     world = env.world
-    steps = world.episode_steps
-    positions = np.empty((steps + 1, env.n_drones, 2))
-    positions[0] = world.positions
-    wanted = {int(s) for s in snapshot_steps if 0 <= s <= steps}
-    snapshots = {0: _maps(world)} if 0 in wanted else {}
+    track = Trajectories(world.episode_steps, env.n_drones)
+    snaps = MapSnapshots(snapshot_steps)
+    result = rollout([env], policy, [seed], hooks=[track, snaps])
     elevation = np.array(world.elevation, copy=True) if hasattr(world, "elevation") else None
-    policy.start([seed], env.n_drones)
-    metric = 0.0
-    t = 0
-    for t in range(1, steps + 1):
-        actions = policy.act({"image": obs.images, "features": obs.features})
-        obs, _, truncated = env.step_swarm(actions)
-        metric += float(obs.reward_terms.sum())
-        positions[t] = world.positions
-        if t in wanted:
-            snapshots[t] = _maps(world)
-        if truncated:
-            break
-    return Episode(task, seed, policy.name, positions[: t + 1], snapshots, metric,
+    return Episode(task, seed, policy.name, track.positions[: result.steps + 1], snaps.maps, float(result.metrics[0]),
                    world.aircraft.params.dt_s, world.size_m, elevation)
 
 
-def _policy_for(experiment: str, preset: str, results: Path) -> tuple[LockstepPolicy, str]:
-    path = paths.model_path(experiment, preset, 0, results)
+def _policy_for(experiment: str, preset: str, results: Path, seed: int = 0) -> tuple[LockstepPolicy, str]:
+    """The trained model of ``experiment`` (training seed ``seed``), or the hand-written controller; and who it is."""
+    path = paths.model_path(experiment, preset, seed, results)
     if path.is_file():
-        return ModelPolicy(load_model(path), paths.policy_name(experiment, preset)), f"trained DQN ({preset} preset)"
-    return HeuristicLockstep(), f"hand-written controller (no trained model at {path.as_posix()})"
+        policy = ModelPolicy(load_model(path), paths.policy_name(experiment, preset))
+        kind = "DRQN" if policy.recurrent else "DQN"
+        return policy, f"the trained {kind} {experiment} ({preset} preset, training seed {seed})"
+    return HeuristicLockstep(), f"the hand-written controller (no trained model at {path.as_posix()})"
 
 
 # -- Fig 5.1 ---------------------------------------------------------------------------------
 def fig_wildfire_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Sequence[float] = (0, 100, 250, 500),
                            env_params: dict[str, Any] | None = None) -> Path:
     """Fig 5.1: burning cells (top) and remaining fuel (bottom) at a few times of one wildfire."""
-    from surveillance_env import SurveillanceEnv
+    from surveillance_env.rollout import rollout
 
     plt = _plt()
-    env = SurveillanceEnv("wildfire", n_drones=1, **(env_params or {}))
-    env.reset_swarm(seed)
+    env = _env("wildfire", 1, env_params)
     world = env.world
     dt = world.aircraft.params.dt_s
     steps = sorted({min(int(round(t / dt)), world.episode_steps) for t in times_s})
-    snaps = {}
-    if 0 in steps:
-        snaps[0] = _maps(world)
-    for t in range(1, max(steps) + 1):
-        env.step_swarm(np.zeros(1, dtype=np.int64))
-        if t in steps:
-            snaps[t] = _maps(world)
+    keep = MapSnapshots(steps)
+    rollout([env], _hold_bank, [seed], max_steps=max(steps), hooks=[keep])
+    snaps = keep.maps
     fig, axes = plt.subplots(2, len(steps), figsize=(3.1 * len(steps) + 1.0, 6.6), squeeze=False, constrained_layout=True)
     size = world.size_m
     extent = (0, size, 0, size)
@@ -199,21 +215,16 @@ def fig_wildfire_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: 
 def fig_flood_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Sequence[float] = (0, 200, 500, 1000),
                         env_params: dict[str, Any] | None = None) -> Path:
     """Fig 5.2: the eroded terrain (relief, valleys) and the flood depth at a few times."""
-    from surveillance_env import SurveillanceEnv
+    from surveillance_env.rollout import rollout
 
     plt = _plt()
-    env = SurveillanceEnv("flood", n_drones=1, **(env_params or {}))
-    env.reset_swarm(seed)
+    env = _env("flood", 1, env_params)
     world = env.world
     dt = world.aircraft.params.dt_s
     steps = sorted({min(int(round(t / dt)), world.episode_steps) for t in times_s})
-    depths = {}
-    if 0 in steps:
-        depths[0] = np.array(world.depth, copy=True)
-    for t in range(1, max(steps) + 1):
-        env.step_swarm(np.zeros(1, dtype=np.int64))
-        if t in steps:
-            depths[t] = np.array(world.depth, copy=True)
+    keep = MapSnapshots(steps)
+    rollout([env], _hold_bank, [seed], max_steps=max(steps), hooks=[keep])
+    depths = {step: m["depth"] for step, m in keep.maps.items()}
     elevation = np.asarray(world.elevation)
     size = world.size_m
     extent = (0, size, 0, size)
@@ -279,25 +290,29 @@ def _contours(ax: Any, elevation: np.ndarray, size_m: float, n: int = 8) -> None
 # -- Fig 5.3 ---------------------------------------------------------------------------------
 def fig_observation(out: Path, seed: int = VALIDATION_SEEDS[0], warmup_s: float = 120.0,
                     env_params: dict[str, Any] | None = None) -> Path:
-    """Fig 5.3: the polar sample points of one drone's camera over the map, and the image they make."""
-    from surveillance_env import SurveillanceEnv
+    """Fig 5.3: the polar sample points of one drone's camera over the map, and the image they make.
+
+    The map panel shows the whole map and every sample point, also those beyond
+    the map's edge (they read the nearest edge cell); the legend sits under it.
+    """
+    from matplotlib.patches import Rectangle
+
+    from surveillance_env.rollout import rollout
 
     plt = _plt()
-    env = SurveillanceEnv("wildfire", n_drones=1, **(env_params or {}))
-    obs = env.reset_swarm(seed)
-    pol = HeuristicLockstep()
-    pol.start([seed], 1)
+    env = _env("wildfire", 1, env_params)
     world = env.world
-    for _ in range(min(int(warmup_s / world.aircraft.params.dt_s), world.episode_steps - 1)):
-        obs, _, _ = env.step_swarm(pol.act({"image": obs.images, "features": obs.features}))
+    warmup = min(int(warmup_s / world.aircraft.params.dt_s), world.episode_steps - 1)
+    result = rollout([env], HeuristicLockstep(), [seed], max_steps=warmup)
     ac = world.aircraft
     pos, heading = world.positions[0].copy(), float(world.headings[0])
     points = ac.sample_points(pos, heading)  # (rings, azimuths, 2)
-    image = obs.images[0, 0].astype(bool)
+    image = result.observation["image"][0, 0].astype(bool)
     size = world.size_m
-    fig, (ax, axi) = plt.subplots(1, 2, figsize=(12.0, 5.4), gridspec_kw={"width_ratios": [1.0, 1.15]}, constrained_layout=True)
+    fig, (ax, axi) = plt.subplots(1, 2, figsize=(12.0, 6.4), gridspec_kw={"width_ratios": [1.0, 1.15]}, constrained_layout=True)
     ax.imshow(wildfire_rgb(world.fuel, world.initial_fuel, world.active), origin="lower",
               extent=(0, size, 0, size), interpolation="nearest")
+    ax.add_patch(Rectangle((0, 0), size, size, fill=False, ec="k", lw=1.0))
     flat, hit = points.reshape(-1, 2), image.reshape(-1)
     ax.scatter(flat[~hit, 0], flat[~hit, 1], s=2, c="#202020", alpha=0.7, label="sample reads 0")
     ax.scatter(flat[hit, 0], flat[hit, 1], s=6, c="#ffd600", edgecolors="k", linewidths=0.2, label="sample reads 1 (fire)")
@@ -308,15 +323,17 @@ def fig_observation(out: Path, seed: int = VALIDATION_SEEDS[0], warmup_s: float 
     ax.annotate("", xy=(pos[0] + arrow * math.cos(heading), pos[1] + arrow * math.sin(heading)), xytext=tuple(pos),
                 arrowprops=dict(arrowstyle="-|>", color="#e040fb", lw=2.2, mutation_scale=16))
     ax.plot([pos[0]], [pos[1]], "o", ms=7, color="#e040fb", mec="w", ls="none", label="drone, arrow: heading")
-    pad = ac.ranges_m[-1] * 1.08
-    ax.set_xlim(pos[0] - pad, pos[0] + pad)
-    ax.set_ylim(pos[1] - pad, pos[1] + pad)
+    margin = 0.03 * size
+    lo = np.minimum(flat.min(axis=0), 0.0) - margin
+    hi = np.maximum(flat.max(axis=0), size) + margin
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(f"{ac.params.camera_n_ranges} range rings x {ac.params.camera_n_azimuths} azimuths over the map "
-                 f"(the map's edge is at 0 and {size:.0f} m)", fontsize=10)
-    ax.legend(fontsize=7.5, loc="lower left", framealpha=0.9)
+                 f"(black frame: the map's edge)", fontsize=10)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, frameon=False)
     n_az = ac.params.camera_n_azimuths
     axi.imshow(image, origin="lower", cmap="Greys", vmin=0, vmax=1, aspect="auto", interpolation="nearest",
                extent=(-0.5, n_az - 0.5, -0.5, len(ac.ranges_m) - 0.5))
@@ -390,7 +407,8 @@ def fig_training_rewards(out: Path, results: Path, preset: str = "quick", seed: 
         else:
             ax.plot(log.episode, log.mean_drone_return, "-", lw=0.8, color=colour, marker=".", ms=3,
                     label=f"{task}: mean return of the drones")
-            ax.legend(fontsize=8.5, loc="lower right")
+            # under the axes: inside, any corner can hide a point of a noisy curve
+            ax.legend(fontsize=8.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
         ax.set_xlabel("training episode (in order of ending)")
         ax.set_ylabel("episode return per drone (unfiltered)")
         ax.set_title(f"{task} ({'5000' if task == 'wildfire' else '10000'}-step episodes)", fontsize=10)
@@ -464,8 +482,8 @@ def fig_episode(out: Path, results: Path, task: str, experiment: str, preset: st
     n = ep.positions.shape[1]
     fig.legend(handles[:n] + extra, labels[:n] + [h.get_label() for h in extra], fontsize=8.5,
                loc="outside lower center", ncol=len(extra) + n, frameon=False)
-    fig.suptitle(f"Fig {number}  {task.capitalize()} validation episode (seed {seed}), episode metric {ep.metric:.0f}\n"
-                 f"flown by the {who}", fontsize=10.5)
+    fig.suptitle(f"Fig {number}  {task.capitalize()} validation episode (episode seed {seed}), episode metric {ep.metric:.0f}\n"
+                 f"flown by {who}", fontsize=10.5)
     return _save(fig, out)
 
 
@@ -495,6 +513,8 @@ def make_figures(
     unknown = sorted(set(names) - set(FIGURES))
     if unknown:
         raise ValueError(f"unknown figure(s) {unknown}; choose from {', '.join(FIGURES)}")
+    if any(n.startswith("7.") for n in names):  # they read the training runs
+        paths.require(results, "results folder")
     makers = {
         "5.1": lambda p: fig_wildfire_evolution(p, env_params=env_params),
         "5.2": lambda p: fig_flood_evolution(p, env_params=env_params),

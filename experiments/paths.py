@@ -11,14 +11,31 @@
 
 ``<policy>`` is ``<experiment>__<preset>`` for a trained model, ``random`` or
 ``heuristic`` for the baselines.
+
+The default folders are those of the repository this package was loaded from
+(:data:`REPOSITORY`), whatever the working directory; every command takes
+``--results`` for another one. Commands that read results (compare, figures,
+reproduce, validating a trained model) stop with a :class:`MissingResultsError`
+naming the folder or file they lack, instead of writing tables from nothing.
+
+Examples
+--------
+>>> (RESULTS.parent == REPOSITORY, RESULTS.name, FIGURES.name)
+(True, 'results', 'thesis_figures')
+>>> require(REPOSITORY / "no_such_folder", "results folder")  # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+experiments.paths.MissingResultsError: results folder .../no_such_folder does not exist ...
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-RESULTS = Path("results")
-FIGURES = Path("thesis_figures")
+#: The repository (or install prefix) holding the ``experiments`` package.
+REPOSITORY = Path(__file__).resolve().parents[1]
+RESULTS = REPOSITORY / "results"
+FIGURES = REPOSITORY / "thesis_figures"
 
 MODEL_NAME = "model.zip"
 TRAINING_LOG = "training_log.csv"
@@ -57,7 +74,32 @@ def tables_dir(results: str | Path = RESULTS) -> Path:
     return Path(results) / "tables"
 
 
+class MissingResultsError(FileNotFoundError):
+    """A results folder or file that a command reads does not exist."""
+
+
+def require(path: str | Path, what: str) -> Path:
+    """``path`` if it exists; else a :class:`MissingResultsError` that says what is missing and where."""
+    path = Path(path)
+    if not path.exists():
+        raise MissingResultsError(
+            f"{what} {path.resolve().as_posix()} does not exist (working directory {Path.cwd().as_posix()}); "
+            f"give the results folder with --results (default: {RESULTS.as_posix()})"
+        )
+    return path
+
+
+def for_record(path: str | Path) -> str:
+    """``path`` relative to the repository when inside it (as runs record their inputs), else absolute."""
+    path = Path(path).resolve()
+    try:
+        return path.relative_to(REPOSITORY).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
 __all__ = [
-    "BASELINES", "EPISODES_CSV", "FIGURES", "MODEL_NAME", "RESULTS", "TRAINING_LOG", "model_path", "policy_name",
-    "run_dir", "tables_dir", "training_log", "validation_csv", "validation_dir",
+    "BASELINES", "EPISODES_CSV", "FIGURES", "MODEL_NAME", "MissingResultsError", "REPOSITORY", "RESULTS",
+    "TRAINING_LOG", "for_record", "model_path", "policy_name", "require", "run_dir", "tables_dir", "training_log",
+    "validation_csv", "validation_dir",
 ]

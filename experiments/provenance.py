@@ -1,10 +1,14 @@
 """What made a result: the ``config.json`` written next to every run's outputs.
 
 Each command writes, beside what it produced, a JSON record of its settings,
-its seed, the package version, the git commit of the source tree and the
-versions of the main libraries (CleanRL keeps the same next to its runs).
-The commit is read from the ``.git`` folder directly, so no ``git`` program
-is needed; it is ``None`` outside a repository.
+its seed, the package version, the git commit of the source tree, whether the
+tree had uncommitted changes, and the versions of the main libraries (CleanRL
+keeps the same next to its runs). The commit is read from the ``.git`` folder
+directly, so no ``git`` program is needed; it is ``None`` outside a
+repository. ``git_dirty`` comes from ``git status --porcelain``: True when a
+tracked file is modified or an untracked file is not ignored, outside the
+output folders ``results/`` and ``thesis_figures/`` (a run's own outputs do not
+make its code dirty); ``None`` without a repository or a ``git`` program.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import platform
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -68,6 +73,25 @@ def git_commit(start: str | Path | None = None) -> str | None:
     return None  # a branch without commits yet
 
 
+#: Folders of a repository whose changes do not count as uncommitted code (the commands write there).
+OUTPUT_FOLDERS = ("results", "thesis_figures")
+
+
+def git_dirty(start: str | Path | None = None) -> bool | None:
+    """Whether the repository holding ``start`` (default: this package) has uncommitted changes (module docstring)."""
+    folder = Path(start or Path(__file__).parent).resolve()
+    if _git_dir(folder) is None:
+        return None
+    # ":(top)": pathspecs from the top of the working tree, wherever ``start`` is in it
+    pathspec = [":(top)", *(f":(top,exclude){name}" for name in OUTPUT_FOLDERS)]
+    try:
+        status = subprocess.run(["git", "status", "--porcelain", "--", *pathspec], cwd=folder, capture_output=True,
+                                text=True, timeout=30, check=True)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return bool(status.stdout.strip())
+
+
 def library_versions() -> dict[str, str]:
     versions = {"python": platform.python_version()}
     for module in ("numpy", "scipy", "torch", "stable_baselines3", "gymnasium", "pettingzoo", "landlab"):
@@ -96,6 +120,7 @@ def run_record(command: str, **fields: Any) -> dict[str, Any]:
         **_jsonable(fields),
         "package_version": package_version(),
         "git_commit": git_commit(),
+        "git_dirty": git_dirty(),
         "versions": library_versions(),
         "written": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
@@ -128,4 +153,4 @@ def relative(path: str | Path, root: str | Path | None = None) -> str:
         return path.as_posix()
 
 
-__all__ = ["CONFIG_NAME", "git_commit", "package_version", "read_config", "relative", "run_record", "write_config"]
+__all__ = ["CONFIG_NAME", "OUTPUT_FOLDERS", "git_commit", "git_dirty", "package_version", "read_config", "relative", "run_record", "write_config"]

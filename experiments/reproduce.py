@@ -5,8 +5,11 @@
 baselines on the 100 validation seeds, then writes the tables
 (:mod:`experiments.tables`), prints their Welch tests and draws the figures
 (:mod:`experiments.figures`). With ``retrain=True`` it first trains every
-experiment from scratch with the preset (about 20 minutes each for
-``quick`` on 2 CPU cores; ``thesis`` is a GPU job).
+experiment from scratch with the preset (``quick``: the committed runs took
+751-957 s of CPU time each, 47-53 min of wall time on 2 shared CPU cores, see
+their ``config.json``; ``thesis`` is a GPU job). Without ``retrain`` the results
+folder and at least one trained model must exist
+(:class:`~experiments.paths.MissingResultsError` otherwise).
 
 The validations are independent, so they run in ``jobs`` worker processes
 (longest first); each is deterministic, so the result does not depend on
@@ -82,11 +85,11 @@ def validation_jobs(
 def run_job(job: ValidationJob, results: str, seeds: Sequence[int], env_params: dict[str, Any], progress: bool,
             device: str = "cpu") -> str:
     """Run one validation (in a worker process) and write its folder; returns a one-line summary."""
-    from experiments.policies import ModelPolicy, baseline, load_model
+    from experiments.lockstep import ModelPolicy, baseline, load_model
     from experiments.validate import run_validation
 
     if job.model is not None:
-        policy = ModelPolicy(load_model(job.model, device), job.policy, source=job.model)
+        policy = ModelPolicy(load_model(job.model, device), job.policy, source=paths.for_record(job.model))
         extra = {"experiment": job.experiment, "preset": job.preset}
     else:
         assert job.baseline is not None
@@ -142,6 +145,8 @@ def reproduce(
 
     t_start = time.perf_counter()
     results = Path(results)
+    if not retrain:
+        paths.require(results, "results folder")
     tasks = [t for t in TASKS if task_available(t)]
     for t in TASKS:
         if t not in tasks:
@@ -154,13 +159,18 @@ def reproduce(
             cfg: ExperimentConfig = get_config(name, preset)
             if cfg.task not in tasks:
                 continue
-            if overrides:
-                cfg = cfg.replace(**overrides)
+            if overrides:  # the settings this experiment has (e.g. DRQN's only for the DRQN)
+                cfg = cfg.replace(**{k: v for k, v in overrides.items() if k in cfg.setting_names()})
             log(f"training {name} ({cfg.label}) ...")
             train(cfg, 0, paths.run_dir(name, preset, 0, results), progress=progress)
             trained.append(name)
 
     todo, notes = validation_jobs(preset, results, tasks=tasks)
+    if not any(job.model for job in todo):
+        raise paths.MissingResultsError(
+            f"no trained model of the {preset} preset under {paths.require(results / 'training', 'training folder').as_posix()} "
+            f"({'; '.join(notes)}): train them first (--retrain) or give the results folder with --results"
+        )
     for n in notes:
         log(n)
     env_params = dict(env_params or {})

@@ -256,7 +256,12 @@ def make_tables(
     out: str | Path | None = None,
     names: Sequence[str] | None = None,
 ) -> list[TableResult]:
-    """Compute and write every table (or ``names``) from ``results``; returns them."""
+    """Compute and write every table (or ``names``) from ``results``; returns them.
+
+    Raises :class:`~experiments.paths.MissingResultsError` when ``results`` has
+    no ``validation/`` folder (a table of nothing would look like a result).
+    """
+    paths.require(Path(paths.require(results, "results folder")) / "validation", "validation folder")
     out = paths.tables_dir(results) if out is None else Path(out)
     made = []
     for name in names or TABLES:

@@ -162,7 +162,7 @@ def make_model(cfg: ExperimentConfig, env: Any, seed: int, tensorboard_log: str 
         from algorithms.madqn import MultiAgentDQN as model_class
     return model_class(
         env,
-        cfg.algorithm_config(),
+        cfg.algo,
         net=cfg.net,
         precision=cfg.precision,
         device=cfg.device,
@@ -218,7 +218,7 @@ def train(
     episodes = EpisodeLogCallback(out / paths.TRAINING_LOG, cfg.n_drones, tb_dir / "episodes" if tb_dir else None)
     callbacks: list[BaseCallback] = [episodes]
     if progress:
-        callbacks.append(ProgressBarCallback(cfg.total_swarm_steps, cfg.n_drones, episodes, f"training {cfg.name} ({cfg.preset})"))
+        callbacks.append(ProgressBarCallback(cfg.algo.total_swarm_steps, cfg.n_drones, episodes, f"training {cfg.name} ({cfg.preset})"))
     t0, c0 = time.perf_counter(), time.process_time()
     model.learn(callback=CallbackList(callbacks), tb_log_name=cfg.name, log_interval=cfg.n_envs * cfg.n_drones)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -3,8 +3,9 @@
 Every model and baseline of a task is flown on the same seeds under the same
 conditions (the task's default environment, N drones, greedy actions,
 epsilon 0). All episodes of a task have the same length, so the episodes are
-stepped together: at every step one policy call returns the actions of all
-drones of all episodes (:mod:`experiments.policies`), which keeps 100 wildfire
+stepped together (:func:`surveillance_env.rollout.rollout`): at every step one
+policy call returns the actions of all drones of all episodes
+(:mod:`experiments.lockstep`), which keeps 100 wildfire
 episodes of 5000 steps with the compact network to a couple of minutes on 2
 CPU cores.
 
@@ -16,12 +17,12 @@ seeds run together (tested).
 
 Examples
 --------
->>> from experiments.policies import HeuristicLockstep
+>>> from experiments.lockstep import HeuristicLockstep
 >>> df = validate_policy(HeuristicLockstep(), "wildfire", seeds=[10_000, 10_001],
 ...                      env_params={"episode_steps": 20}, progress=False)
 >>> list(df.columns)
 ['seed', 'metric', 'r1', 'r2', 'r3', 'r4', 'steps']
->>> bool(np.allclose(df.metric, df[["r1", "r2", "r3", "r4"]].sum(axis=1)))
+>>> bool(((df.metric - df[["r1", "r2", "r3", "r4"]].sum(axis=1)).abs() < 1e-9).all())
 True
 """
 
@@ -32,19 +33,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from experiments import paths
 from experiments.config import VALIDATION_SEEDS
-from experiments.policies import LockstepPolicy
+from experiments.lockstep import ValidatedPolicy
 from experiments.provenance import run_record, write_config
 
 COLUMNS = ["seed", "metric", "r1", "r2", "r3", "r4", "steps"]
 
 
 def validate_policy(
-    policy: LockstepPolicy,
+    policy: ValidatedPolicy,
     task: str,
     seeds: Sequence[int] = VALIDATION_SEEDS,
     n_drones: int = 2,
@@ -56,7 +56,8 @@ def validate_policy(
 
     Parameters
     ----------
-    policy : LockstepPolicy
+    policy : ValidatedPolicy
+        A lockstep policy (:mod:`experiments.lockstep`).
     task : {"wildfire", "flood"}
     seeds : sequence of int
         Episode seeds (default: the 100 validation seeds).
@@ -71,6 +72,7 @@ def validate_policy(
         Show a tqdm bar over the steps.
     """
     from surveillance_env import SurveillanceEnv
+    from surveillance_env.rollout import ProgressBar, rollout
 
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -80,50 +82,29 @@ def validate_policy(
         raise ValueError(f"episodes_per_batch must be >= 1, got {episodes_per_batch}")
     params = dict(env_params or {})
     rows: list[dict[str, Any]] = []
-    bar = None
-    for lo in range(0, len(seeds), batch):
-        group = seeds[lo : lo + batch]
-        envs = [SurveillanceEnv(task, n_drones=n_drones, reward_scheme="independent", **params) for _ in group]
-        n = envs[0].n_drones
-        first = [env.reset_swarm(seed) for env, seed in zip(envs, group)]
-        images = np.concatenate([o.images for o in first])
-        features = np.concatenate([o.features for o in first])
-        terms = np.zeros((len(group), 4))
-        steps = envs[0].world.episode_steps
-        if bar is None and progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=steps * len(seeds), desc=f"validating {policy.name} on {task}", unit="step", unit_scale=True)
-        policy.start(group, n)
-        flown = 0
-        for _ in range(steps):
-            actions = policy.act({"image": images, "features": features})
-            done = False
-            for e, env in enumerate(envs):
-                sl = slice(e * n, (e + 1) * n)
-                o, _, truncated = env.step_swarm(actions[sl])
-                images[sl] = o.images
-                features[sl] = o.features
-                terms[e] += o.reward_terms.sum(axis=0)
-                done = truncated
-            flown += 1
-            if bar is not None:
-                bar.update(len(group))
-            if done:
-                break
-        for e, seed in enumerate(group):
-            rows.append(
-                {
-                    "seed": seed,
-                    "metric": float(terms[e].sum()),
-                    **{f"r{k + 1}": float(terms[e, k]) for k in range(4)},
-                    "steps": flown,
-                }
-            )
-        for env in envs:
-            env.close()
-    if bar is not None:
-        bar.close()
+    bar: ProgressBar | None = None
+    try:
+        for lo in range(0, len(seeds), batch):
+            group = seeds[lo : lo + batch]
+            envs = [SurveillanceEnv(task, n_drones=n_drones, reward_scheme="independent", **params) for _ in group]
+            if bar is None and progress:
+                bar = ProgressBar(envs[0].world.episode_steps * len(seeds), f"validating {policy.name} on {task}",
+                                  unit_scale=True)
+            result = rollout(envs, policy, group, hooks=[bar] if bar is not None else [])
+            for seed, terms, metric in zip(group, result.reward_terms, result.metrics):
+                rows.append(
+                    {
+                        "seed": seed,
+                        "metric": float(metric),
+                        **{f"r{k + 1}": float(terms[k]) for k in range(4)},
+                        "steps": result.steps,
+                    }
+                )
+            for env in envs:
+                env.close()
+    finally:
+        if bar is not None:
+            bar.close()
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
@@ -137,7 +118,7 @@ def seeds_text(seeds: Sequence[int]) -> str:
 def write_validation(
     df: pd.DataFrame,
     folder: str | Path,
-    policy: LockstepPolicy,
+    policy: ValidatedPolicy,
     task: str,
     n_drones: int,
     env_params: dict[str, Any],
@@ -173,7 +154,7 @@ def read_episodes(path: str | Path) -> pd.DataFrame:
 
 
 def run_validation(
-    policy: LockstepPolicy,
+    policy: ValidatedPolicy,
     task: str,
     folder: str | Path,
     seeds: Sequence[int] = VALIDATION_SEEDS,

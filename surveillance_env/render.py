@@ -1,14 +1,50 @@
-"""Pictures of a swarm over its map: frames, a live window, and episode GIFs."""
+"""Pictures of a swarm over its map: frames, a live window, and episode GIFs.
+
+A frame shows the map (wildfire: fuel in green, burning cells orange, burned-out
+cells dark grey; flood: terrain, water in blue, detected water dark blue), the
+drones (triangles pointing along their heading) and their recent tracks, with a
+legend of the colours under the map.
+
+Rendering and recording an episode
+----------------------------------
+* One picture: ``SurveillanceEnv(..., render_mode="rgb_array").render()`` (or
+  :func:`frame`) gives an (H, W, 3) uint8 array; ``render_mode="human"`` draws
+  in a matplotlib window instead (:func:`show`).
+* A whole episode: :func:`record_episode` flies it with any policy (a trained
+  model, :class:`~surveillance_env.HeuristicPolicy`, a lockstep policy or a
+  function ``observation -> actions``) and writes a GIF (MP4 if the path ends
+  in ``.mp4``; that needs ``imageio-ffmpeg``)::
+
+      from surveillance_env import HeuristicPolicy, SurveillanceEnv
+      from surveillance_env.render import record_episode
+
+      env = SurveillanceEnv("wildfire", n_drones=3)
+      record_episode(env, HeuristicPolicy(), "wildfire.gif", seed=0, frame_every=50, fps=10)
+
+* From the shell: ``python -m surveillance_env.demo`` (:mod:`surveillance_env.demo`)
+  records the hand-written controller over a wildfire and a flood.
+* Custom recordings: :func:`~surveillance_env.rollout.rollout` with a
+  :class:`FrameRecorder` hook (and any others), then :func:`write_animation`.
+
+GIF frame delays are written in milliseconds through Pillow, as GIF stores
+them: ``fps=10`` gives 100 ms per frame (:func:`frame_delay_ms`).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from surveillance_env.rollout import ProgressBar, rollout
+
 _DRONE_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#e377c2", "#8c564b")
+_BURNING = "#ff4500"
+_BURNED = "#3b3b3b"
+_DETECTED_WATER = "#08306b"
+_FUEL_MAX_SHOWN = 25  # top of the fuel colour scale (fuel is 15..19 at the start)
 
 
 def _draw(env, ax) -> None:
@@ -28,14 +64,14 @@ def _draw(env, ax) -> None:
         # Landlab keeps a micro-film of water everywhere: draw only water that is really there
         depth = np.ma.masked_less(world.depth, 0.01)
         ax.imshow(depth, origin="lower", extent=extent, cmap="Blues", vmin=0, vmax=0.5, alpha=0.6, interpolation="nearest")
-        active_colour = "#08306b"
+        active_colour = _DETECTED_WATER
     else:
         fuel = getattr(world, "fuel", None)
         if fuel is not None:
-            ax.imshow(fuel, origin="lower", extent=extent, cmap="Greens", vmin=0, vmax=25, interpolation="nearest")
+            ax.imshow(fuel, origin="lower", extent=extent, cmap="Greens", vmin=0, vmax=_FUEL_MAX_SHOWN, interpolation="nearest")
             burned = np.ma.masked_where(fuel > 0, np.ones_like(fuel))
-            ax.imshow(burned, origin="lower", extent=extent, cmap=ListedColormap(["#3b3b3b"]), interpolation="nearest")
-        active_colour = "#ff4500"
+            ax.imshow(burned, origin="lower", extent=extent, cmap=ListedColormap([_BURNED]), interpolation="nearest")
+        active_colour = _BURNING
     active = np.ma.masked_where(~world.active, np.ones(world.active.shape))
     ax.imshow(active, origin="lower", extent=extent, cmap=ListedColormap([active_colour]), alpha=0.9, interpolation="nearest")
     tracks = env.tracks()
@@ -50,8 +86,29 @@ def _draw(env, ax) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     t = world.steps * world.aircraft.params.dt_s
-    what = "burning cells" if env.task == "wildfire" else "water deeper than the detection threshold"
-    ax.set_title(f"{env.task}, t = {t:.0f} s, {world.n_drones} drones\n(dark: {what})", fontsize=10)
+    ax.set_title(f"{env.task}, t = {t:.0f} s, {world.n_drones} drones", fontsize=10)
+    ax.legend(handles=_legend_handles(env), loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
+              fontsize=7.5, frameon=False, handlelength=1.4, columnspacing=1.2)
+
+
+def _legend_handles(env) -> list:
+    """Colour patches of what a frame shows (the colours :func:`_draw` uses)."""
+    import matplotlib
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    if env.task == "wildfire":
+        fuel = matplotlib.colormaps["Greens"](17 / _FUEL_MAX_SHOWN)
+        handles = [Patch(color=_BURNING, label="burning"), Patch(color=_BURNED, label="burned out (no fuel left)"),
+                   Patch(color=fuel, label="fuel left (darker: more)")]
+    else:
+        water = matplotlib.colormaps["Blues"](0.5)
+        handles = [Patch(color=_DETECTED_WATER, alpha=0.9, label="water above the detection depth"),
+                   Patch(color=water, alpha=0.6, label="shallower water (> 1 cm)"),
+                   Patch(color=matplotlib.colormaps["gist_earth"](0.7), label="terrain (lighter: higher)")]
+    handles.append(Line2D([], [], color="0.3", marker=(3, 0, -90), ms=7, mec="k", lw=1.0,
+                          label="drone (heading) and recent track"))
+    return handles
 
 
 def frame(env, dpi: int = 80, size_in: float = 5.0) -> np.ndarray:
@@ -84,6 +141,57 @@ def show(env, fig=None):
     return fig
 
 
+def frame_delay_ms(fps: float) -> int:
+    """The GIF frame delay for ``fps``: 1000 / fps ms, rounded to GIF's unit of 10 ms (at least 10)."""
+    if not fps > 0:
+        raise ValueError(f"fps must be > 0, got {fps!r}")
+    return 10 * max(1, round(100 / fps))
+
+
+def write_animation(frames: Sequence[np.ndarray], path: str | Path, fps: float = 10) -> Path:
+    """Write (H, W, 3) uint8 ``frames`` as a looping GIF, or as MP4 when ``path`` ends in ``.mp4``.
+
+    The GIF goes through Pillow, whose ``duration`` is in milliseconds
+    (:func:`frame_delay_ms`); MP4 needs the ``imageio-ffmpeg`` package.
+    Returns the path written.
+    """
+    if not frames:
+        raise ValueError("no frames to write")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".mp4":
+        import imageio.v2 as imageio
+
+        imageio.mimsave(path, list(frames), fps=fps)
+        return path
+    from PIL import Image
+
+    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=frame_delay_ms(fps), loop=0)
+    return path
+
+
+class FrameRecorder:
+    """A :func:`~surveillance_env.rollout.rollout` hook that keeps frames of one environment.
+
+    A frame (:func:`frame`) after the reset, every ``every`` steps, and after the
+    rollout's last step; they pile up in :attr:`frames`.
+    """
+
+    def __init__(self, every: int = 25, env_index: int = 0, dpi: int = 80, size_in: float = 5.0) -> None:
+        if every < 1:
+            raise ValueError(f"every must be >= 1, got {every}")
+        self.every = int(every)
+        self.env_index = int(env_index)
+        self.dpi = dpi
+        self.size_in = size_in
+        self.frames: list[np.ndarray] = []
+
+    def __call__(self, step: int, envs: Sequence[Any], last: bool) -> None:
+        if step % self.every == 0 or last:
+            self.frames.append(frame(envs[self.env_index], dpi=self.dpi, size_in=self.size_in))
+
+
 def record_episode(
     env,
     policy: Any,
@@ -91,51 +199,52 @@ def record_episode(
     seed: int | None = None,
     max_steps: int | None = None,
     frame_every: int = 25,
-    fps: int = 10,
+    fps: float = 10,
     progress: bool = True,
 ) -> Path:
-    """Fly one episode with ``policy`` and write it as a GIF (or MP4 if ``path`` ends so).
+    """Fly one episode of ``env`` with ``policy`` and write it as a GIF (or MP4 if ``path`` ends so).
 
-    ``policy`` is anything with SB3's ``predict(obs, state, episode_start,
-    deterministic)`` over a batch of the swarm's drones (a trained model, or
-    :class:`~surveillance_env.heuristic.HeuristicPolicy`), or a callable
-    ``obs_batch -> actions``. Returns the path written.
+    Parameters
+    ----------
+    env : SurveillanceEnv
+        Reset with ``seed``; left at the episode's last step (for a last :func:`frame`).
+    policy
+        A lockstep policy (``start``/``act``), anything with SB3's ``predict``
+        (a trained model, :class:`~surveillance_env.HeuristicPolicy`; flown greedily)
+        or a function ``observation -> actions`` over the swarm's drones
+        (:func:`~surveillance_env.rollout.as_lockstep`).
+    path : path
+        Where the animation goes (folders are made).
+    seed : int, optional
+        Episode seed.
+    max_steps : int, optional
+        Stop early (default: the whole episode).
+    frame_every : int
+        Steps between frames (10 steps are 1 s of flight); the last step is always a frame.
+    fps : float
+        Frames per second of the animation.
+    progress : bool
+        Show a tqdm bar.
+
+    Returns
+    -------
+    Path
+        ``path``.
     """
-    import imageio.v2 as imageio
-
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    act = _as_callable(policy)
-    obs = env.reset_swarm(seed)
-    steps = env.world.episode_steps if max_steps is None else min(max_steps, env.world.episode_steps)
-    frames = [frame(env)]
-    state = None
-    episode_start = np.ones(env.n_drones, dtype=bool)
-    it = range(steps)
+    recorder = FrameRecorder(frame_every)
+    hooks: list[Any] = [recorder]
+    bar = None
     if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(it, desc=f"recording {path.name}", unit="step", leave=False, mininterval=2.0)
-    for t in it:
-        actions, state = act({"image": obs.images, "features": obs.features}, state, episode_start)
-        episode_start[:] = False
-        obs, _, truncated = env.step_swarm(np.asarray(actions))
-        if (t + 1) % frame_every == 0 or truncated:
-            frames.append(frame(env))
-        if truncated:
-            break
-    if path.suffix.lower() == ".mp4":
-        imageio.mimsave(path, frames, fps=fps)
-    else:
-        imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
-    return path
+        total = env.world.episode_steps if max_steps is None else min(max_steps, env.world.episode_steps)
+        bar = ProgressBar(total, f"recording {path.name}", leave=False, mininterval=2.0)
+        hooks.append(bar)
+    try:
+        rollout([env], policy, [seed], max_steps=max_steps, hooks=hooks)
+    finally:
+        if bar is not None:
+            bar.close()
+    return write_animation(recorder.frames, path, fps)
 
 
-def _as_callable(policy: Any) -> Callable:
-    if hasattr(policy, "predict"):
-        def act(obs, state, episode_start):
-            return policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
-        return act
-    if callable(policy):
-        return lambda obs, state, episode_start: (policy(obs), None)
-    raise TypeError("policy must have a predict() method or be callable")
+__all__ = ["FrameRecorder", "frame", "frame_delay_ms", "record_episode", "show", "write_animation"]

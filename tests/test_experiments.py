@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +19,13 @@ from experiments.__main__ import main
 from experiments.config import (
     EXPERIMENTS,
     VALIDATION_SEEDS,
+    ExperimentConfig,
     add_config_options,
     check_training_seed,
     config_from_args,
     get_config,
 )
-from experiments.policies import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
+from experiments.lockstep import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
 from experiments.tables import TABLES, build_table, make_tables, to_markdown, welch_test
 from experiments.validate import read_episodes, validate_policy, write_validation
 
@@ -44,20 +48,21 @@ def flood_available() -> bool:
 def test_thesis_presets_are_the_thesis_hyperparameters():
     for name in EXPERIMENTS:
         cfg = get_config(name, "thesis")
-        assert (cfg.total_swarm_steps, cfg.batch_size, cfg.train_every, cfg.target_update_every) == (3_000_000, 2000, 100, 1000)
-        assert (cfg.learning_starts, cfg.buffer_size, cfg.exploration_fraction) == (10_000, 100_000, 0.7)
-        assert (cfg.exploration_initial_eps, cfg.exploration_final_eps, cfg.learning_rate, cfg.gamma) == (1.0, 0.1, 5e-4, 0.99)
-        assert (cfg.net, cfg.device, cfg.n_envs, cfg.n_drones, cfg.max_grad_norm) == ("thesis", "auto", 1, 2, 10.0)
+        a = cfg.algo
+        assert (a.total_swarm_steps, a.batch_size, a.train_every, a.target_update_every) == (3_000_000, 2000, 100, 1000)
+        assert (a.learning_starts, a.buffer_size, a.exploration_fraction) == (10_000, 100_000, 0.7)
+        assert (a.exploration_initial_eps, a.exploration_final_eps, a.learning_rate, a.gamma) == (1.0, 0.1, 5e-4, 0.99)
+        assert (cfg.net, cfg.device, cfg.n_envs, cfg.n_drones, a.max_grad_norm) == ("thesis", "auto", 1, 2, 10.0)
         assert not cfg.changes_from_preset() and cfg.label == "thesis"
     assert get_config("wildfire_dqn_team", "thesis").reward_scheme == "team"
-    assert get_config("wildfire_drqn", "thesis").algorithm_config().trace_length == 8
+    assert get_config("wildfire_drqn", "thesis").algo.trace_length == 8
     assert get_config("flood_dqn", "thesis").task == "flood"
 
 
 def test_quick_presets_use_the_compact_net_and_a_smaller_budget():
     for name in EXPERIMENTS:
         q, t = get_config(name, "quick"), get_config(name, "thesis")
-        assert q.net == "compact" and q.total_swarm_steps < t.total_swarm_steps
+        assert q.net == "compact" and q.algo.total_swarm_steps < t.algo.total_swarm_steps
         assert q.label == "quick" and not q.changes_from_preset()
         assert (q.task, q.reward_scheme, q.algorithm) == (t.task, t.reward_scheme, t.algorithm)
     with pytest.raises(TypeError, match="unknown experiment setting"):
@@ -79,9 +84,59 @@ def test_command_line_options_come_from_the_config():
     add_config_options(ap)
     args = ap.parse_args(["wildfire_drqn", "--batch-size", "64", "--burn-in", "none", "--lstm-hidden-size", "32"])
     cfg = config_from_args(args)
-    assert (cfg.batch_size, cfg.burn_in, cfg.lstm_hidden_size) == (64, None, 32)
+    assert (cfg.algo.batch_size, cfg.algo.burn_in, cfg.algo.lstm_hidden_size) == (64, None, 32)
     assert cfg.label == "quick*" and set(cfg.changes_from_preset()) == {"batch_size", "lstm_hidden_size"}
     assert config_from_args(ap.parse_args(["flood_dqn"])) == get_config("flood_dqn", "quick")
+
+
+def test_the_algorithm_config_is_composed_not_repeated():
+    from algorithms.drqn import DRQNConfig
+    from algorithms.madqn import SwarmDQNConfig
+
+    dqn, drqn = get_config("wildfire_dqn_independent", "quick"), get_config("wildfire_drqn", "quick")
+    assert type(dqn.algo) is SwarmDQNConfig and type(drqn.algo) is DRQNConfig
+    assert (dqn.algorithm, drqn.algorithm) == ("dqn", "drqn")
+    # no algorithm setting is a field of the experiment config itself
+    assert not set(ExperimentConfig.own_names()) & {f.name for f in dataclasses.fields(DRQNConfig)}
+    # flat names reach the object that holds them
+    cfg = dqn.replace(batch_size=64, net="thesis", tau=0.5)
+    assert (cfg.algo.batch_size, cfg.net, cfg.algo.tau, cfg.algo.gamma) == (64, "thesis", 0.5, dqn.algo.gamma)
+    assert cfg.changes_from_preset() == {"batch_size": 64, "net": "thesis", "tau": 0.5}
+    with pytest.raises(TypeError, match="trace_length: DRQN only"):
+        dqn.replace(trace_length=20)
+    with pytest.raises(ValueError, match="batch_size must be a positive integer"):  # the algorithm's own check
+        dqn.replace(batch_size=0)
+    # switching the algorithm keeps the shared settings and adds the recurrent ones' defaults
+    switched = dqn.replace(algorithm="drqn", trace_length=20)
+    assert type(switched.algo) is DRQNConfig and switched.algo.trace_length == 20
+    assert switched.algo.batch_size == dqn.algo.batch_size and switched.algo.burn_in is None
+    assert switched.replace(algorithm="dqn").algo == dqn.algo
+
+
+def test_configs_round_trip_and_old_flat_configs_still_load():
+    for name in EXPERIMENTS:
+        for preset in ("thesis", "quick"):
+            cfg = get_config(name, preset)
+            assert ExperimentConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    # the flat layout of earlier runs: every setting at the top, DQN runs with unused DRQN fields
+    old = {**{k: v for k, v in get_config("flood_dqn", "quick").flat().items() if k not in ("tau", "double_q")},
+           "trace_length": 8, "burn_in": None, "lstm_hidden_size": None, "n_lstm_layers": 1}
+    assert ExperimentConfig.from_dict(old) == get_config("flood_dqn", "quick")
+    with pytest.raises(ValueError, match="unknown experiment setting"):
+        ExperimentConfig.from_dict({**old, "batchsize": 3})
+    committed = sorted((REPO / "results" / "training").glob("*/quick_seed0/config.json"))
+    for path in committed:  # the committed runs, written with the flat layout
+        record = json.loads(path.read_text())
+        assert "algo" not in record["config"]
+        assert ExperimentConfig.from_dict(record["config"]) == get_config(record["experiment"], "quick")
+
+
+def test_dqn_experiments_refuse_drqn_options_on_the_command_line(capsys):
+    assert main(["train", "wildfire_dqn_independent", "--trace-length", "20", "--print-config"]) == 2
+    assert "DRQN only" in capsys.readouterr().err
+    assert main(["train", "wildfire_drqn", "--trace-length", "20", "--double-q", "false", "--print-config"]) == 0
+    out = capsys.readouterr().out
+    assert "trace_length = 20" in out and "double_q = False" in out and "algorithm = 'drqn'" in out
 
 
 # -- tables ----------------------------------------------------------------------------------
@@ -190,7 +245,7 @@ def test_model_validation_is_bit_for_bit_reproducible(tmp_path, algorithm):
 
 
 def _committed(task: str, policy: str) -> Path:
-    return paths.validation_csv(task, policy, REPO / paths.RESULTS)
+    return paths.validation_csv(task, policy, REPO / "results")
 
 
 @pytest.mark.parametrize("baseline", ["heuristic", "random"])
@@ -209,7 +264,7 @@ def test_committed_baseline_validation_is_reproduced_exactly(baseline):
 @pytest.mark.parametrize("experiment", list(EXPERIMENTS))
 def test_committed_model_validation_is_reproduced_exactly(experiment):
     cfg = get_config(experiment, "quick")
-    model = paths.model_path(experiment, "quick", 0, REPO / paths.RESULTS)
+    model = paths.model_path(experiment, "quick", 0, REPO / "results")
     csv = _committed(cfg.task, paths.policy_name(experiment, "quick"))
     if not (model.is_file() and csv.is_file()):
         pytest.skip(f"no committed quick model and validation of {experiment}")
@@ -245,7 +300,9 @@ def test_smoke_train_validate_compare_figures(tmp_path):
     run = paths.run_dir("wildfire_dqn_independent", "quick", 0, results)
     record = json.loads((run / "config.json").read_text())
     assert record["status"] == "finished" and record["seed"] == 0 and record["package_version"]
-    assert "git_commit" in record and record["config"]["total_swarm_steps"] == 240
+    assert "git_commit" in record and record["config"]["algo"]["total_swarm_steps"] == 240
+    assert record["git_dirty"] in (True, False)  # this test runs inside the repository
+    assert ExperimentConfig.from_dict(record["config"]).algo.total_swarm_steps == 240
     assert record["changed_from_preset"]["episode_steps"] == 40
     log = pd.read_csv(run / paths.TRAINING_LOG)
     assert list(log.columns[:4]) == ["episode", "swarm_steps", "mean_drone_return", "episode_metric"]
@@ -275,7 +332,7 @@ def test_smoke_train_validate_compare_figures(tmp_path):
 def test_smoke_train_drqn(tmp_path):
     out = tmp_path / "drqn"
     assert main(["train", "wildfire_drqn", *TINY, "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
-    from experiments.policies import model_kind
+    from experiments.lockstep import model_kind
 
     assert model_kind(out / paths.MODEL_NAME) == "drqn"
 
@@ -293,3 +350,138 @@ def test_smoke_reproduce_with_retrain(tmp_path, capsys):
     assert {"fig_5_1_wildfire.png", "fig_7_1_training.png", "fig_7_2_wildfire_episode.png"} <= pngs
     if flood_available():
         assert {"fig_5_2_flood.png", "fig_7_4_flood_episode.png"} <= pngs and "table_flood.md" in tables
+
+
+# -- folders and provenance ------------------------------------------------------------------
+def _run_elsewhere(cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    """``python *args`` from ``cwd`` (outside the repository), finding the package by PYTHONPATH."""
+    import os
+
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_default_folders_are_the_repositorys_whatever_the_working_directory(tmp_path):
+    assert paths.RESULTS == REPO / "results" and paths.FIGURES == REPO / "thesis_figures"
+    code = ("from experiments import paths; from experiments.reproduce import validation_jobs; "
+            "jobs, notes = validation_jobs('quick'); "
+            "print(paths.RESULTS.as_posix()); print(sorted(j.experiment for j in jobs if j.model))")
+    out = _run_elsewhere(tmp_path, "-c", code)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == (REPO / "results").as_posix()
+    committed = sorted(p.parent.parent.name for p in (REPO / "results" / "training").glob("*/quick_seed0/model.zip"))
+    assert lines[1] == str(committed)  # from another folder the committed models are still found
+
+
+@pytest.mark.parametrize("command", ["compare", "reproduce", "figures"])
+def test_commands_fail_clearly_on_a_missing_results_folder(tmp_path, monkeypatch, capsys, command):
+    monkeypatch.chdir(tmp_path)  # outside the repository
+    missing = tmp_path / "no_results"
+    extra = ["--out", "figs", "--only", "7.1"] if command == "figures" else ["--figures", "figs"] if command == "reproduce" else []
+    assert main([command, "--results", "no_results", "--no-progress", *extra]) == 2
+    assert f"results folder {missing.as_posix()} does not exist" in capsys.readouterr().err
+    assert not missing.exists() and not (tmp_path / "figs").exists()  # nothing written
+
+
+def test_reproduce_refuses_a_results_folder_without_models(tmp_path):
+    results = tmp_path / "results"
+    (results / "training").mkdir(parents=True)
+    with pytest.raises(paths.MissingResultsError, match="no trained model of the quick preset"):
+        from experiments.reproduce import reproduce
+
+        reproduce("quick", results=results, figures_out=tmp_path / "figs", progress=False, log=lambda *_: None)
+    assert not paths.tables_dir(results).exists()  # no baseline-only tables
+
+
+def test_validating_a_missing_model_names_the_file(tmp_path, capsys):
+    assert main(["validate", "flood_dqn", "--results", str(tmp_path), "--no-progress"]) == 2
+    assert "model file" in capsys.readouterr().err
+
+
+def test_git_dirty_flag(tmp_path):
+    import shutil
+
+    from experiments.provenance import git_dirty, run_record
+
+    assert run_record("test")["git_dirty"] in (True, False)
+    assert git_dirty(tmp_path) is None  # not a repository
+    if shutil.which("git") is None:
+        pytest.skip("no git program")
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / "pkg").mkdir()
+    assert git_dirty(tmp_path / "pkg") is False  # empty repository, asked from a subfolder
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "episodes.csv").write_text("seed\n")
+    assert git_dirty(tmp_path / "pkg") is False  # a run's own outputs are not code changes
+    (tmp_path / "pkg" / "module.py").write_text("x = 1\n")
+    assert git_dirty(tmp_path / "pkg") is True
+
+
+# -- figures ---------------------------------------------------------------------------------
+def test_fly_episode_keeps_positions_and_the_rollouts_metric():
+    from experiments.figures import fly_episode
+    from surveillance_env import SurveillanceEnv
+    from surveillance_env.rollout import rollout
+
+    ep = fly_episode(HeuristicLockstep(), "wildfire", 10_000, snapshot_steps=[0, 25, 40], env_params={"episode_steps": 40})
+    assert ep.positions.shape == (41, 2, 2) and not np.isnan(ep.positions).any()
+    assert sorted(ep.snapshots) == [0, 25, 40]
+    assert not np.array_equal(ep.snapshots[0]["fuel"], ep.snapshots[40]["fuel"])  # the fire burned on
+    env = SurveillanceEnv("wildfire", 2, episode_steps=40)
+    again = rollout([env], HeuristicLockstep(), [10_000])
+    assert ep.metric == again.metrics[0]
+    np.testing.assert_array_equal(ep.positions[-1], env.world.positions)
+
+
+def test_episode_figure_names_its_model(tmp_path, monkeypatch):
+    from experiments import figures
+
+    titles = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: titles.append(fig._suptitle.get_text()) or path)
+    model = _tiny_model()
+    target = paths.model_path("wildfire_dqn_independent", "quick", 0, tmp_path)
+    target.parent.mkdir(parents=True)
+    model.save(target)
+    figures.fig_episode(tmp_path / "f.png", tmp_path, "wildfire", "wildfire_dqn_independent", "quick",
+                        env_params={"episode_steps": 30})
+    assert "wildfire_dqn_independent (quick preset, training seed 0)" in titles[0] and "seed 10000" in titles[0]
+    figures.fig_episode(tmp_path / "f.png", tmp_path / "elsewhere", "wildfire", "wildfire_dqn_team", "quick",
+                        env_params={"episode_steps": 30})
+    assert "hand-written controller" in titles[1]
+
+
+def test_observation_figure_shows_the_whole_map_and_keeps_the_legend_off_it(tmp_path, monkeypatch):
+    from experiments import figures
+
+    kept = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: kept.append(fig) or path)
+    figures.fig_observation(tmp_path / "f.png", warmup_s=2.0, env_params={"episode_steps": 100})
+    fig = kept[0]
+    ax = fig.axes[0]
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    assert x0 < 0 and y0 < 0 and x1 > 1000 and y1 > 1000  # the map's edges are inside the axes
+    fig.canvas.draw()
+    legend = ax.get_legend().get_window_extent()
+    assert legend.y1 <= ax.get_window_extent().y0  # under the axes, not over the map
+
+
+def test_training_reward_legends_stay_off_the_data(tmp_path, monkeypatch):
+    from experiments import figures
+
+    kept = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: kept.append(fig) or path)
+    for exp in ("wildfire_dqn_independent", "flood_dqn"):
+        log = paths.training_log(exp, "quick", 0, tmp_path)
+        log.parent.mkdir(parents=True)
+        # returns spread over the whole panel, corners included
+        returns = np.r_[-100.0, -5000.0, np.linspace(-5000, -100, 38), -100.0, -5000.0]
+        pd.DataFrame({"episode": np.arange(1, 43), "swarm_steps": 5000 * np.arange(1, 43), "mean_drone_return": returns,
+                      "episode_metric": 2 * returns}).to_csv(log, index=False)
+    figures.fig_training_rewards(tmp_path / "f.png", tmp_path)
+    fig = kept[0]
+    fig.canvas.draw()
+    for ax in fig.axes:
+        legend, box = ax.get_legend().get_window_extent(), ax.get_window_extent()
+        assert legend.y1 <= box.y0 or legend.x0 >= box.x1 or legend.x1 <= box.x0 or legend.y0 >= box.y1

@@ -1,0 +1,309 @@
+"""Lockstep adapters: the policies that validation compares, behind one interface.
+
+Validation, the figures and the GIFs fly many episodes together
+(:func:`surveillance_env.rollout.rollout`) and ask the policy, once per step,
+for the actions of every drone of every episode (the lockstep interface
+:class:`~surveillance_env.rollout.LockstepPolicy`: ``start(seeds, n_drones)``,
+``act(observation)``; re-exported here). The networks themselves live in
+:mod:`algorithms.policies`. Three adapters are offered:
+
+:class:`ModelPolicy`
+    A trained :class:`algorithms.MultiAgentDQN` or :class:`algorithms.DRQN`,
+    greedy. Its network always sees batches of exactly ``chunk_rows`` drones
+    (the last batch padded), because a CPU convolution or matrix product may
+    round a row differently depending on how many rows come with it: with a
+    fixed batch shape every drone's Q-values depend on its own observation
+    only, so validating any subset of the seeds reproduces the full run bit
+    for bit. A recurrent model keeps one LSTM state per drone.
+:class:`RandomPolicy`
+    Uniform random actions; each episode draws from its own generator,
+    seeded by ``(policy seed, episode seed)``, so it too is independent of
+    which episodes run together.
+:class:`HeuristicLockstep`
+    :class:`surveillance_env.HeuristicPolicy`, the hand-written controller.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from surveillance_env.rollout import LockstepPolicy, PredictPolicy
+
+#: Drone rows per network call. Measured on 2 CPU cores with the compact net:
+#: 36-57 us per row at 32-64 rows, 88 us at 128 and more (cache effects).
+DEFAULT_CHUNK_ROWS = 50
+
+MODEL_FORMATS = {"algorithms.MultiAgentDQN": "dqn", "algorithms.DRQN": "drqn"}
+
+
+class ValidatedPolicy(LockstepPolicy, Protocol):
+    """A lockstep policy that validation can record: it also says what it is."""
+
+    def describe(self) -> dict[str, Any]:
+        """What identifies the policy, for the validation's ``config.json``."""
+
+
+def model_kind(path: str | Path) -> str:
+    """``"dqn"`` or ``"drqn"``: the algorithm that wrote the model file ``path``."""
+    from algorithms.serialization import HEADER_NAME, ModelFileError
+
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            header = json.loads(archive.read(HEADER_NAME))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as err:
+        raise ModelFileError(f"{str(path)!r} is not a model file of this package ({err})") from None
+    fmt = header.get("format")
+    if fmt not in MODEL_FORMATS:
+        raise ModelFileError(f"{str(path)!r} holds a {fmt!r} model; expected one of {', '.join(MODEL_FORMATS)}")
+    return MODEL_FORMATS[fmt]
+
+
+def load_model(path: str | Path, device: str = "cpu") -> Any:
+    """Load a trained model with the class that saved it (no code is unpickled)."""
+    if model_kind(path) == "drqn":
+        from algorithms.drqn import DRQN
+
+        return DRQN.load(path, device=device)
+    from algorithms.madqn import MultiAgentDQN
+
+    return MultiAgentDQN.load(path, device=device)
+
+
+class ModelPolicy:
+    """A trained model acting greedily on float64 Q-values, in fixed-size batches (module docstring).
+
+    The policy never runs the caller's model: it runs a float64 copy of the
+    model's online Q-network on the CPU (:func:`float64_q_network`; the
+    caller's model, its weights and its precision setting are left as they
+    are, and training is not affected). Every greedy action is the argmax of
+    float64 Q-values, for these reasons:
+
+    * Bit for bit across CPUs. float32 kernels differ between x86-64 CPUs
+      (oneDNN and MKL pick other kernels, blockings and summation orders on
+      AVX2, AVX-512 and AVX-512-BF16 / AMX machines), so a float32 Q-value
+      can change in its last bits (relative 1e-7, i.e. 1e-5 at Q = -50 or so)
+      from one CPU to another; where the two actions' values are that close
+      the argmax flips, and from there on the episode, and so the committed
+      validation CSV, diverges. In float64 the same kernel differences are
+      last-bit differences of relative 1e-16, which grow to at most ~1e-13
+      through the few layers of these networks (a few hundred terms per sum)
+      and the LSTM's steps. An argmax can flip only where the two Q-values
+      agree to ~1e-13, which does not happen in practice (over the 100
+      validation episodes, even float32's 1e-7 flips only a few times).
+    * Exact inputs and weights. The observations (0/1 images and float32
+      features) and the float32 weights are cast to float64 exactly, so the
+      float64 network is the trained network, with less rounding.
+    * Ties: an exact tie of the two Q-values gives action 0 (the first
+      maximum, :func:`numpy.argmax`).
+
+    A model trained with ``precision="bf16"`` keeps fp32 weights, so it too
+    is evaluated in float64 (without its bf16 hidden activations: the
+    greedy policy of the trained weights in exact-ish arithmetic).
+
+    Rows go through the network in batches of exactly ``chunk_rows`` drones
+    (the last batch padded with zeros), so that a row's Q-values depend on its
+    own observation (and LSTM state) only, not on how many or which rows
+    share its batch: validating any subset of the seeds, in any order,
+    reproduces the full run bit for bit (tested). A recurrent model keeps one
+    LSTM state ``(h, c)`` per drone, in float64 too, zeroed by :meth:`start`.
+
+    Parameters
+    ----------
+    model : MultiAgentDQN or DRQN
+        Not modified; its online network is copied once, here.
+    name : str
+        Label in results.
+    chunk_rows : int
+        Drone rows per network call.
+    source : str, optional
+        Where the model was read from (for the record).
+    """
+
+    #: The arithmetic of the Q-values (recorded in the validation's ``config.json``).
+    Q_DTYPE = "float64"
+
+    def __init__(self, model: Any, name: str = "model", chunk_rows: int = DEFAULT_CHUNK_ROWS, source: str | None = None) -> None:
+        if chunk_rows < 1:
+            raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
+        self.model = model
+        self.name = name
+        self.chunk_rows = int(chunk_rows)
+        self.source = source
+        self.net = float64_q_network(model)
+        self.recurrent = hasattr(self.net, "state_shape")
+        self._state: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def n_drones(self) -> int:
+        return int(self.model.shape.n_drones)
+
+    def start(self, episode_seeds: Sequence[int | None], n_drones: int) -> None:
+        if n_drones != self.n_drones:
+            raise ValueError(f"{self.name} was trained for {self.n_drones} drones, not {n_drones}")
+        rows = len(episode_seeds) * n_drones
+        if self.recurrent:
+            layers, hidden = self.net.state_shape
+            self._state = (np.zeros((layers, rows, hidden)), np.zeros((layers, rows, hidden)))
+
+    def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """Greedy actions ``(rows,)``: the argmax of :meth:`q_values` (ties: action 0)."""
+        return np.argmax(self.q_values(observation), axis=1).astype(np.int64)
+
+    def q_values(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """float64 Q-values ``(rows, actions)`` of one step of every drone; a recurrent model's state advances.
+
+        Rows are drones, as in :meth:`act` (the rows of :meth:`start`).
+        """
+        import torch as th
+
+        self.model.check_observation(observation)
+        images, features = np.asarray(observation["image"]), np.asarray(observation["features"])
+        rows = len(images)
+        if self.recurrent:
+            assert self._state is not None, "start() first"
+            if self._state[0].shape[1] != rows:
+                raise ValueError(f"start() was for {self._state[0].shape[1]} drone rows, the observation has {rows}")
+        c = self.chunk_rows
+        q = np.empty((rows, int(self.model.action_space.n)))
+        img = np.zeros((c, *images.shape[1:]))
+        feat = np.zeros((c, *features.shape[1:]))
+        if self.recurrent:
+            layers, hidden = self.net.state_shape
+            h, cell = np.zeros((layers, c, hidden)), np.zeros((layers, c, hidden))
+        with th.inference_mode():
+            for lo in range(0, rows, c):
+                hi = min(lo + c, rows)
+                n = hi - lo
+                # float32 features and 0/1 uint8 images are cast to float64 exactly
+                img[:n], feat[:n] = images[lo:hi], features[lo:hi]
+                img[n:], feat[n:] = 0.0, 0.0
+                obs = {"image": th.from_numpy(img), "features": th.from_numpy(feat)}
+                if self.recurrent:
+                    assert self._state is not None
+                    h[:, :n], cell[:, :n] = self._state[0][:, lo:hi], self._state[1][:, lo:hi]
+                    h[:, n:], cell[:, n:] = 0.0, 0.0
+                    out, (h_new, c_new) = _recurrent_step(self.net, obs, (th.from_numpy(h), th.from_numpy(cell)))
+                    self._state[0][:, lo:hi] = h_new.numpy()[:, :n]
+                    self._state[1][:, lo:hi] = c_new.numpy()[:, :n]
+                else:
+                    out = _feedforward(self.net, obs)
+                q[lo:hi] = out.numpy()[:n]
+        return q
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "model",
+            "algorithm": "drqn" if self.recurrent else "dqn",
+            "model": self.source,
+            "net": getattr(self.model, "net", None),
+            "precision": getattr(self.model, "precision", None),
+            "swarm_steps_trained": int(getattr(self.model, "swarm_steps", 0)),
+            "chunk_rows": self.chunk_rows,
+            "q_values": f"{self.Q_DTYPE}, cpu",
+        }
+
+
+def float64_q_network(model: Any) -> Any:
+    """A float64 copy, on the CPU, of ``model``'s online Q-network; ``model`` is left untouched.
+
+    The weights are cast from float32 exactly. The copy is in eval mode,
+    without gradients, and its convolutions use the channels-last memory
+    format whatever the model's precision set up. Run it
+    with :func:`_feedforward` / :func:`_recurrent_step`: the network's own
+    ``forward`` applies the model's precision (autocast, casts to float32).
+    """
+    import torch as th
+
+    from algorithms.drqn import RecurrentQNetwork
+    from algorithms.policies import ImageFeatureExtractor, SwarmQNetwork
+
+    source = model.policy.q_net
+    if not isinstance(source, (SwarmQNetwork, RecurrentQNetwork)):
+        raise TypeError(f"ModelPolicy runs SwarmQNetwork and RecurrentQNetwork, not {type(source).__name__}")
+    if not isinstance(source.features_extractor, ImageFeatureExtractor):
+        raise TypeError(f"ModelPolicy runs the ImageFeatureExtractor, not {type(source.features_extractor).__name__}")
+    net = copy.deepcopy(source).to(device="cpu", dtype=th.float64)
+    # One memory format whatever the model's precision chose: channels-last, the faster for float64
+    # convolutions here (~15% for the compact net on 2 CPU cores, measured).
+    net.features_extractor.channels_last = True
+    net.features_extractor.image_net.to(memory_format=th.channels_last)
+    net.requires_grad_(False)
+    return net.eval()
+
+
+def _feedforward(net: Any, obs: dict[str, Any]) -> Any:
+    # SwarmQNetwork.forward without autocast and casts: extractor, hidden layers, output layer (= net.q_net)
+    return net.q_net(net.features_extractor(obs))
+
+
+def _recurrent_step(net: Any, obs: dict[str, Any], state: tuple[Any, Any]) -> tuple[Any, tuple[Any, Any]]:
+    # RecurrentQNetwork.step without autocast and casts: extractor, FCs, one LSTM step, output layer
+    x = net.pre_lstm(net.features_extractor(obs)).unsqueeze(1)
+    out, state = net.lstm(x, state)
+    return net.q_out(out[:, 0]), state
+
+
+class RandomPolicy:
+    """Uniformly random actions, one generator per episode seeded by ``(seed, episode seed)``."""
+
+    name = "random"
+
+    def __init__(self, seed: int = 0) -> None:
+        self.seed = int(seed)
+        self._rngs: list[np.random.Generator] = []
+        self._n = 1
+
+    def start(self, episode_seeds: Sequence[int | None], n_drones: int) -> None:
+        self._rngs = [np.random.default_rng([self.seed, int(s)]) for s in episode_seeds]
+        self._n = n_drones
+
+    def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([rng.integers(2, size=self._n) for rng in self._rngs])
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "random", "seed": self.seed}
+
+
+class HeuristicLockstep(PredictPolicy):
+    """The hand-written controller (:class:`surveillance_env.HeuristicPolicy`): steer to fire/flood, circle it.
+
+    ``kwargs`` go to :class:`~surveillance_env.HeuristicPolicy`.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        from surveillance_env import HeuristicPolicy
+
+        super().__init__(HeuristicPolicy(**kwargs), name="heuristic")
+        self.kwargs = kwargs
+
+    def describe(self) -> dict[str, Any]:
+        p = self.policy
+        return {
+            "kind": "heuristic",
+            "orbit_radius_m": p.orbit_radius_m,
+            "gain": p.gain,
+            "search_bank_fraction": p.search_bank_fraction,
+        }
+
+
+def baseline(name: str, seed: int = 0) -> ValidatedPolicy:
+    """``"random"`` (seeded) or ``"heuristic"``."""
+    if name == "random":
+        return RandomPolicy(seed)
+    if name == "heuristic":
+        return HeuristicLockstep()
+    raise ValueError(f"unknown baseline {name!r}; choose random or heuristic")
+
+
+__all__ = [
+    "DEFAULT_CHUNK_ROWS", "HeuristicLockstep", "LockstepPolicy", "ModelPolicy", "RandomPolicy", "ValidatedPolicy",
+    "baseline", "load_model", "model_kind",
+]

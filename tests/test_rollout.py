@@ -1,0 +1,137 @@
+"""The one episode loop (surveillance_env.rollout) and what is built on it: GIFs, frames, the demo."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from surveillance_env import HeuristicPolicy, SurveillanceEnv
+from surveillance_env.rollout import FunctionPolicy, PredictPolicy, as_lockstep, rollout
+
+STEPS = 40
+
+
+def _envs(k: int, task: str = "wildfire", n: int = 2, steps: int = STEPS) -> list[SurveillanceEnv]:
+    return [SurveillanceEnv(task, n_drones=n, episode_steps=steps) for _ in range(k)]
+
+
+def test_rollout_sums_the_reward_terms_of_a_plain_step_loop():
+    env = SurveillanceEnv("wildfire", n_drones=2, episode_steps=STEPS)
+    pol = HeuristicPolicy()
+    obs = env.reset_swarm(7)
+    terms = np.zeros(4)
+    for _ in range(STEPS):
+        a, _ = pol.predict({"image": obs.images, "features": obs.features})
+        obs, _, done = env.step_swarm(a)
+        terms += obs.reward_terms.sum(axis=0)
+    result = rollout(_envs(1), HeuristicPolicy(), [7])
+    assert result.steps == STEPS and done
+    np.testing.assert_allclose(result.reward_terms[0], terms, rtol=1e-12)
+    assert result.metrics[0] == float(result.reward_terms[0].sum())
+    assert (result.reward_terms[0, :3] < 0).all()  # r1..r3 are penalties that every step pays
+
+
+def test_episodes_in_lockstep_equal_the_same_episodes_alone():
+    seeds = [3, 4, 5]
+    together = rollout(_envs(3), HeuristicPolicy(), seeds)
+    for e, seed in enumerate(seeds):
+        alone = rollout(_envs(1), HeuristicPolicy(), [seed])
+        np.testing.assert_array_equal(alone.reward_terms[0], together.reward_terms[e])
+    assert len(set(together.metrics.tolist())) == 3  # the seeds do make different episodes
+
+
+def test_hooks_see_every_step_and_the_last_one_once():
+    calls = []
+    result = rollout(_envs(2), HeuristicPolicy(), [0, 1], max_steps=12,
+                     hooks=[lambda step, envs, last: calls.append((step, envs[1].world.steps, last))])
+    assert result.steps == 12
+    assert [c[0] for c in calls] == list(range(13)) and [c[1] for c in calls] == list(range(13))
+    assert [c[2] for c in calls] == [False] * 12 + [True]
+    assert result.observation["image"].shape == (4, 1, 30, 40)
+
+
+def test_a_rollout_stops_at_the_end_of_the_episode():
+    result = rollout(_envs(1, steps=15), FunctionPolicy(lambda obs: np.zeros(len(obs["image"]), np.int64)), [0],
+                     max_steps=100)
+    assert result.steps == 15
+
+
+def test_policies_of_every_shape_are_accepted():
+    class Recurrent:
+        """SB3-style predict that counts steps in its state and records episode_start."""
+
+        def __init__(self):
+            self.starts = []
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=False):
+            assert deterministic  # rollouts fly greedily
+            self.starts.append(episode_start.copy())
+            state = np.zeros(len(obs["image"])) if state is None else state + 1
+            return (state % 2).astype(np.int64), state
+
+    rec = Recurrent()
+    wrapped = as_lockstep(rec)
+    assert isinstance(wrapped, PredictPolicy)
+    rollout(_envs(2), wrapped, [0, 1], max_steps=3)
+    assert [s.tolist() for s in rec.starts] == [[True] * 4, [False] * 4, [False] * 4]
+    rollout(_envs(2), wrapped, [0, 1], max_steps=1)  # a new rollout starts new episodes
+    assert rec.starts[-1].all()
+    assert isinstance(as_lockstep(lambda obs: np.zeros(2)), FunctionPolicy)
+    lockstep = FunctionPolicy(lambda obs: np.zeros(2))
+    assert as_lockstep(lockstep) is lockstep
+    with pytest.raises(TypeError, match="no policy"):
+        as_lockstep(3)
+
+
+def test_rollout_rejects_mismatched_environments():
+    with pytest.raises(ValueError, match="one seed per environment"):
+        rollout(_envs(2), HeuristicPolicy(), [0])
+    with pytest.raises(ValueError, match="same number of drones"):
+        rollout([*_envs(1, n=2), *_envs(1, n=3)], HeuristicPolicy(), [0, 1])
+
+
+# -- pictures --------------------------------------------------------------------------------
+def _gif_durations(path) -> list[int]:
+    from PIL import Image, ImageSequence
+
+    with Image.open(path) as im:
+        return [frame.info["duration"] for frame in ImageSequence.Iterator(im)]
+
+
+@pytest.mark.parametrize("fps", [10, 4])
+def test_recorded_gifs_keep_their_frame_duration(tmp_path, fps):
+    from surveillance_env.render import frame_delay_ms, record_episode
+
+    env = SurveillanceEnv("wildfire", 2, episode_steps=STEPS)
+    path = record_episode(env, HeuristicPolicy(), tmp_path / "ep.gif", seed=1, frame_every=10, fps=fps, progress=False)
+    assert frame_delay_ms(fps) == 1000 // fps  # 100 ms and 250 ms: whole GIF units of 10 ms
+    assert _gif_durations(path) == [1000 // fps] * 5  # steps 0, 10, 20, 30, 40
+
+
+def test_frames_carry_a_legend_of_the_map_colours():
+    from matplotlib.colors import to_hex
+    from matplotlib.figure import Figure
+
+    from surveillance_env import render
+
+    env = SurveillanceEnv("wildfire", 2, episode_steps=STEPS)
+    rollout([env], HeuristicPolicy(), [0], max_steps=5)
+    ax = Figure().add_subplot()
+    render._draw(env, ax)
+    legend = {t.get_text(): h for t, h in zip(ax.get_legend().get_texts(), ax.get_legend().legend_handles)}
+    assert to_hex(legend["burning"].get_facecolor()) == render._BURNING
+    assert to_hex(legend["burned out (no fuel left)"].get_facecolor()) == render._BURNED
+    assert "dark" not in ax.get_title()
+
+
+def test_demo_prints_the_episode_metric(tmp_path, capsys):
+    from surveillance_env import demo
+
+    written = demo.main(["--out", str(tmp_path), "--tasks", "wildfire", "--episode-steps", "30", "--seed", "2",
+                         "--drones", "2", "--fps", "5", "--no-progress"])
+    out = capsys.readouterr().out
+    expected = rollout(_envs(1, steps=30), HeuristicPolicy(), [2]).metrics[0]
+    assert f"episode metric: {expected:.1f}" in out
+    gif, png = written
+    assert gif.suffix == ".gif" and png.is_file()
+    assert set(_gif_durations(gif)) == {200}
