@@ -39,6 +39,17 @@ DRONE_COLOURS = ("#00e5ff", "#e040fb", "#ffeb3b", "#ffffff", "#76ff03", "#ff9100
 FIRE = np.array([1.0, 0.27, 0.0])  # burning cells
 BURNED = np.array([0.22, 0.22, 0.22])  # burned out
 WATER = "#1565c0"
+#: Land colours for elevation, low to high: greens, ochre, brown, near-white peaks. No blue
+#: anywhere, so that on the flood figures only water is blue (matplotlib's "terrain" map
+#: starts in blue, and its lowlands, most of the thesis's terrain, read as water).
+LAND_COLOURS = ("#2f5d31", "#6b8f47", "#c2b280", "#8c6a4a", "#f2efe9")
+
+
+def land_cmap() -> Any:
+    """The elevation colour map of the flood figures (:data:`LAND_COLOURS`)."""
+    from matplotlib.colors import LinearSegmentedColormap
+
+    return LinearSegmentedColormap.from_list("land", LAND_COLOURS)
 RUNNING_WINDOW = 21  # episodes, as the thesis's Fig 7.1
 
 
@@ -231,14 +242,20 @@ def fig_flood_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Seq
     threshold = _detection_threshold(world)
     fig, axes = plt.subplots(1, len(steps) + 1, figsize=(3.2 * (len(steps) + 1) + 1.2, 3.9), squeeze=False, constrained_layout=True)
     axes = axes[0]
-    im = axes[0].imshow(elevation, origin="lower", extent=extent, cmap="terrain", interpolation="bilinear")
+    # colours span the interior: on closed edges the uneroded boundary ring can stand far above it
+    interior = elevation[1:-1, 1:-1]
+    vmin, vmax = float(interior.min()), float(np.percentile(interior, 99.5))
+    im = axes[0].imshow(elevation, origin="lower", extent=extent, cmap=land_cmap(), interpolation="bilinear",
+                        vmin=vmin, vmax=vmax)
     _contours(axes[0], elevation, size)
-    _map_axes(axes[0], size, f"terrain, relief {elevation.max() - elevation.min():.1f} m")
-    fig.colorbar(im, ax=axes[0], shrink=0.8, label="elevation (m)")
+    _map_axes(axes[0], size, f"terrain, relief {elevation.max() - elevation.min():.0f} m (interior {np.ptp(interior):.0f} m)")
+    fig.colorbar(im, ax=axes[0], location="bottom", shrink=0.8, label="ground elevation (m)")
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Rectangle
 
-    deepest = max(float(d.max()) for d in depths.values())
+    # the scale follows the spreading water; the dam's 5 m at t = 0 saturates it
+    later = [d for step, d in depths.items() if step > 0] or list(depths.values())
+    deepest = max(float(np.percentile(d[d > threshold], 99)) if (d > threshold).any() else threshold for d in later)
     norm = LogNorm(vmin=threshold, vmax=max(deepest, 2 * threshold))
     x0, x1, y0, y1 = _zoom_box([d > threshold for d in depths.values()], size)
     axes[0].add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="k", lw=1.2, ls="--"))
@@ -246,7 +263,8 @@ def fig_flood_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Seq
     dim = None
     for ax, step in zip(axes[1:], steps):
         d = depths[step]
-        ax.imshow(elevation, origin="lower", extent=extent, cmap="Greys", alpha=0.5, interpolation="bilinear")
+        ax.imshow(elevation, origin="lower", extent=extent, cmap="Greys", alpha=0.5, interpolation="bilinear",
+                  vmin=vmin, vmax=vmax)
         _contours(ax, elevation, size)
         dim = ax.imshow(np.ma.masked_less_equal(d, threshold), origin="lower", extent=extent, cmap="Blues",
                         norm=norm, interpolation="nearest")
@@ -254,8 +272,11 @@ def fig_flood_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Seq
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
         ax.set_ylabel("")
-    fig.colorbar(dim, ax=axes[1:].tolist(), shrink=0.8, label=f"water depth (m, log scale), shown above {threshold:g} m")
-    fig.suptitle(f"Fig 5.2  Dam-break flood on eroded terrain (seed {seed})")
+    fig.colorbar(dim, ax=axes[1:].tolist(), location="bottom", shrink=0.5,
+                 label=f"water depth (m, log scale; shown where deeper than the detection depth {threshold:g} m)")
+    terrain = world.terrain.params.kind
+    fig.suptitle(f"Fig 5.2  Dam-break flood on the {terrain} terrain (seed {seed}, "
+                 f"{'closed' if world.terrain.params.closed_edges else 'open'} edges)")
     return _save(fig, out)
 
 

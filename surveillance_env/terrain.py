@@ -42,6 +42,7 @@ True
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -247,23 +248,48 @@ def terrain_params(value: Any, name: str = "terrain") -> TerrainParams:
     return value
 
 
+def _band_envelope(shape: tuple[int, int], exponent: float, lower: float, upper: float) -> np.ndarray | None:
+    """Fourier amplitudes f^exponent in the open band (lower, upper), None if the band is empty."""
+    freqs = [np.fft.fftfreq(n, d=1.0 / n) for n in shape]
+    radial = np.hypot(*np.meshgrid(*freqs, indexing="ij"))
+    band = (radial > lower) & (radial < upper) & (radial != 0)
+    if not band.any():
+        return None
+    envelope = np.zeros(shape)
+    envelope[band] = radial[band] ** exponent
+    return envelope
+
+
+@functools.lru_cache(maxsize=16)
+def _octave_envelopes(shape: tuple[int, int], octaves: int, exponent: float) -> tuple[np.ndarray | None, ...]:
+    # The same for every surface of a shape: computed once (a reset redraws only the phases).
+    envelopes = tuple(_band_envelope(shape, exponent, 2.0**p, 2.0 ** (p + 1)) for p in range(1, octaves + 1))
+    for e in envelopes:
+        if e is not None:
+            e.setflags(write=False)
+    return envelopes
+
+
 def fourier_band_noise(
-    rng: np.random.Generator, shape: tuple[int, int], exponent: float, lower: float, upper: float
+    rng: np.random.Generator, shape: tuple[int, int], exponent: float, lower: float, upper: float,
+    envelope: np.ndarray | None = None,
 ) -> np.ndarray:
     """Noise of random phases whose Fourier amplitudes go as f^exponent in the band (lower, upper).
 
     Frequencies f are radial and counted in cycles per map side (integers along
     each axis). The result, the real part of the inverse transform, is
     normalised to [0, 1]; an empty band gives a constant 1 (what the 2019 code's
-    ``np.interp`` normalisation returns for a flat array).
+    ``np.interp`` normalisation returns for a flat array). The phases are drawn
+    from ``rng`` in every case, so that each octave takes the same share of the
+    stream. ``envelope`` may pass the band's amplitudes precomputed.
     """
-    freqs = [np.fft.fftfreq(n, d=1.0 / n) for n in shape]
-    radial = np.hypot(*np.meshgrid(*freqs, indexing="ij"))
-    envelope = np.zeros(shape)
-    band = (radial > lower) & (radial < upper) & (radial != 0)
-    envelope[band] = radial[band] ** exponent
-    phases = np.exp(2j * np.pi * rng.random(shape))
-    out = np.real(np.fft.ifft2(np.fft.fft2(phases) * envelope))
+    shape = (int(shape[0]), int(shape[1]))
+    u = rng.random(shape)
+    if envelope is None:
+        envelope = _band_envelope(shape, exponent, lower, upper)
+    if envelope is None:
+        return np.ones(shape)
+    out = np.real(np.fft.ifft2(np.fft.fft2(np.exp(2j * np.pi * u)) * envelope))
     lo, hi = out.min(), out.max()
     if not hi > lo:
         return np.ones(shape)
@@ -279,10 +305,13 @@ def ridged_fractal_surface(
     folded octaves are ridges where the band noise crosses its middle value,
     the square flattens the lowlands.
     """
+    shape = (int(shape[0]), int(shape[1]))
+    envelopes = _octave_envelopes(shape, int(octaves), float(exponent))
     total = np.zeros(shape)
-    for p in range(1, octaves + 1):
+    for p, envelope in zip(range(1, octaves + 1), envelopes):
         a = 2.0**p
-        total += np.abs(fourier_band_noise(rng, shape, exponent, a, 2.0 * a) - 0.5) / a
+        band = fourier_band_noise(rng, shape, exponent, a, 2.0 * a, envelope=envelope)
+        total += np.abs(band - 0.5) / a
     lo, hi = total.min(), total.max()
     x = (total - lo) / (hi - lo) if hi > lo else np.zeros(shape)
     return (1.0 - x) ** 2

@@ -178,7 +178,7 @@ def _flood_episode(world, seed):
 def test_thesis_floods_spread_split_and_vanish_over_seeds():
     # Thesis 7.2: "some floods are local, some reach far from the origin, some disappear
     # quickly and some divide into several affected zones". Measured over seeds 0..39:
-    # 8 vanish, 7 reach >= 300 m, 31 split into >= 2 zones of >= 5 cells, 14 stay within 200 m.
+    # 7 vanish, 7 reach >= 300 m, 37 split into >= 2 zones of >= 5 cells, 19 stay within 200 m.
     world = FloodWorld(1)
     vanished = far = split = local = 0
     for seed in range(40):
