@@ -435,8 +435,7 @@ class MultiAgentDQN(DQN):
                 trained = f"features of length {n_features}"
             seen = f"{(got - 1) // 4 + 1} drones" if got >= 1 and (got - 1) % 4 == 0 else "no whole number of drones"
             raise ValueError(
-                f"the model was trained for {trained} and got observations for {seen} "
-                f"(features of shape {features})"
+                f"the model was trained for {trained} and got observations for {seen} (features of shape {features})"
             )
         if image[-len(image_space) :] != image_space:
             raise ValueError(f"the model takes images of shape {image_space} (or a batch of them), got {image}")
@@ -664,7 +663,8 @@ class MultiAgentDQN(DQN):
         """The checked contents of a model file; a ``ValueError`` names the first bad field."""
         state = json_field(header, "state", dict)
         counters: dict[str, Any] = {
-            key: json_field(state, key, int, "state") for key in ("num_timesteps", "n_updates", "n_calls", "episode_num")
+            key: json_field(state, key, int, "state")
+            for key in ("num_timesteps", "n_updates", "n_calls", "episode_num")
         }
         negative = [key for key, value in counters.items() if value < 0]
         if negative:

@@ -145,8 +145,10 @@ def per_drone_section(steps: int) -> str:
     lines += [
         "",
         f"Target: one swarm step of 50 drones <= {TARGET_N50_US:.0f} us; measured "
-        + ", ".join(f"{task} {typical[n50]:.0f} us median, {fastest[n50]:.0f} us fastest"
-                    for task, typical, fastest, _ in rows) + ". "
+        + ", ".join(
+            f"{task} {typical[n50]:.0f} us median, {fastest[n50]:.0f} us fastest" for task, typical, fastest, _ in rows
+        )
+        + ". "
         "a is the fixed cost of a step (Python, the compiled call, the cell updates' share: the flood's "
         "solver is the larger); b the kinematics, the camera (1,200 map reads: a vectorised pass of "
         "cell indices, then the reads) and two reward-map lookups of one drone; c one visit of an "
@@ -171,8 +173,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=5000, help="swarm steps per timing (a wildfire episode)")
     ap.add_argument("--no-write", action="store_true", help="print only")
-    ap.add_argument("--part", choices=("all", "speed", "drones"), default="all",
-                    help="speed: the steps/s and reset table; drones: the cost per drone")
+    ap.add_argument(
+        "--part",
+        choices=("all", "speed", "drones"),
+        default="all",
+        help="speed: the steps/s and reset table; drones: the cost per drone",
+    )
     args = ap.parse_args()
     if args.part in ("all", "drones"):
         section = per_drone_section(args.steps)
@@ -190,7 +196,9 @@ def main() -> None:
             a = steps_per_second(task, n, steps, "array")
             per_n[n] = (d, a)
             rows.append((task, n, d, a))
-            print(f"{task:8s} N={n:2d}: {d:9.0f} steps/s (PettingZoo dict API), {a:9.0f} steps/s (array path)", flush=True)
+            print(
+                f"{task:8s} N={n:2d}: {d:9.0f} steps/s (PettingZoo dict API), {a:9.0f} steps/s (array path)", flush=True
+            )
         extra_us = (1 / per_n[10][0] - 1 / per_n[2][0]) / 8 * 1e6
         rows.append((task, "extra", extra_us, (1 / per_n[10][1] - 1 / per_n[2][1]) / 8 * 1e6))
         print(f"{task:8s} cost per extra drone: {extra_us:.1f} us/step (dict API)", flush=True)

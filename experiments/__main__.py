@@ -105,15 +105,25 @@ def cmd_validate(args: argparse.Namespace) -> int:
             print(f"{args.policy} is a {cfg.task} experiment, not {args.task}", file=sys.stderr)
             return 2
         task = cfg.task
-        model = Path(args.model) if args.model else paths.model_path(args.policy, args.preset, args.train_seed, args.results)
+        model = (
+            Path(args.model)
+            if args.model
+            else paths.model_path(args.policy, args.preset, args.train_seed, args.results)
+        )
         name = paths.policy_name(args.policy, args.preset)
         paths.require(model, "model file")
-        policy = ModelPolicy(load_model(model, args.device), name, chunk_rows=args.chunk_rows, source=paths.for_record(model))
+        policy = ModelPolicy(
+            load_model(model, args.device), name, chunk_rows=args.chunk_rows, source=paths.for_record(model)
+        )
         n_drones, extra = policy.n_drones, {"experiment": args.policy, "preset": args.preset}
     out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results)
-    df = run_validation(policy, task, out, _seeds(args), n_drones, _env_params(args), progress=not args.no_progress, extra=extra)
-    print(f"{task}/{name}: mean episode metric {df.metric.mean():.1f} (std {df.metric.std():.1f}) over {len(df)} episodes "
-          f"-> {(out / paths.EPISODES_CSV).as_posix()}")
+    df = run_validation(
+        policy, task, out, _seeds(args), n_drones, _env_params(args), progress=not args.no_progress, extra=extra
+    )
+    print(
+        f"{task}/{name}: mean episode metric {df.metric.mean():.1f} (std {df.metric.std():.1f}) over {len(df)} episodes "
+        f"-> {(out / paths.EPISODES_CSV).as_posix()}"
+    )
     return 0
 
 
@@ -123,8 +133,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else paths.tables_dir(args.results)
     made = tables.make_tables(args.results, args.preset, out, names=args.tables)
-    write_config(out, run_record("compare", preset=args.preset, results=paths.for_record(args.results),
-                                 tables=[r.spec.name for r in made]))
+    write_config(
+        out,
+        run_record(
+            "compare", preset=args.preset, results=paths.for_record(args.results), tables=[r.spec.name for r in made]
+        ),
+    )
     for result in made:
         print(tables.to_markdown(result))
     print(f"tables written to {out.as_posix()}/")
@@ -135,8 +149,14 @@ def cmd_figures(args: argparse.Namespace) -> int:
     from experiments.figures import make_figures
     from experiments.provenance import run_record, write_config
 
-    written = make_figures(args.results, args.out, args.preset, names=args.only, env_params=_env_params(args),
-                           progress=not args.no_progress)
+    written = make_figures(
+        args.results,
+        args.out,
+        args.preset,
+        names=args.only,
+        env_params=_env_params(args),
+        progress=not args.no_progress,
+    )
     write_config(args.out, run_record("figures", preset=args.preset, figures=[p.name for p in written]))
     for p in written:
         print(p.as_posix())
@@ -147,25 +167,42 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from experiments.reproduce import reproduce
 
     overrides = {k: getattr(args, k) for k in option_names() if hasattr(args, k)}
-    reproduce(args.preset, args.retrain, args.results, args.figures, _seeds(args), args.jobs, overrides,
-              _env_params(args), progress=not args.no_progress, model_device=args.model_device)
+    reproduce(
+        args.preset,
+        args.retrain,
+        args.results,
+        args.figures,
+        _seeds(args),
+        args.jobs,
+        overrides,
+        _env_params(args),
+        progress=not args.no_progress,
+        model_device=args.model_device,
+    )
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m experiments", description=DESCRIPTION,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m experiments", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def common(p: argparse.ArgumentParser, preset: bool = True) -> None:
-        p.add_argument("--results", default=paths.RESULTS.as_posix(),
-                       help="results folder (default: the repository's results/, whatever the working directory)")
+        p.add_argument(
+            "--results",
+            default=paths.RESULTS.as_posix(),
+            help="results folder (default: the repository's results/, whatever the working directory)",
+        )
         if preset:
             p.add_argument("--preset", choices=PRESETS, default="quick", help="which preset's models (default: quick)")
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
-    p = sub.add_parser("train", help="train one experiment (model, training log, TensorBoard, config.json)",
-                       description="Train EXPERIMENT with a preset; every setting can be changed with its option below.")
+    p = sub.add_parser(
+        "train",
+        help="train one experiment (model, training log, TensorBoard, config.json)",
+        description="Train EXPERIMENT with a preset; every setting can be changed with its option below.",
+    )
     p.add_argument("experiment", choices=list(EXPERIMENTS), metavar="EXPERIMENT", help=", ".join(EXPERIMENTS))
     p.add_argument("--seed", type=int, default=0, help="training seed (model and environments; default 0)")
     p.add_argument("--out", help="run folder (default: results/training/EXPERIMENT/PRESET_seedSEED)")
@@ -175,10 +212,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_options(p)
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("validate", help="fly a model or a baseline on the validation seeds (episodes.csv)",
-                       description="Validate POLICY greedily on the fixed validation seeds, all episodes in lockstep.")
-    p.add_argument("policy", metavar="POLICY", choices=[*EXPERIMENTS, *paths.BASELINES],
-                   help=f"an experiment (its trained model), or {' / '.join(paths.BASELINES)}")
+    p = sub.add_parser(
+        "validate",
+        help="fly a model or a baseline on the validation seeds (episodes.csv)",
+        description="Validate POLICY greedily on the fixed validation seeds, all episodes in lockstep.",
+    )
+    p.add_argument(
+        "policy",
+        metavar="POLICY",
+        choices=[*EXPERIMENTS, *paths.BASELINES],
+        help=f"an experiment (its trained model), or {' / '.join(paths.BASELINES)}",
+    )
     p.add_argument("--task", choices=["wildfire", "flood"], help="task of a baseline (default wildfire)")
     p.add_argument("--model", help="model file (default: the experiment's run folder, see --train-seed)")
     p.add_argument("--train-seed", type=int, default=0, help="training seed of the default model (default 0)")
@@ -191,26 +235,39 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("compare", help="tables with Welch's t-test from the validation CSVs",
-                       description="Compute the tables from results/validation/ (nothing is retrained or re-flown).")
+    p = sub.add_parser(
+        "compare",
+        help="tables with Welch's t-test from the validation CSVs",
+        description="Compute the tables from results/validation/ (nothing is retrained or re-flown).",
+    )
     p.add_argument("--tables", nargs="+", help="only these tables (table_7_1, table_drqn_vs_dqn, table_flood)")
     p.add_argument("--out", help="output folder (default: results/tables)")
     common(p)
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("figures", help="draw the thesis's figures as PNG",
-                       description="Draw Figs 5.1-5.3 and 7.1-7.4 into thesis_figures/.")
-    p.add_argument("--out", default=paths.FIGURES.as_posix(), help="output folder (default: the repository's thesis_figures/)")
+    p = sub.add_parser(
+        "figures",
+        help="draw the thesis's figures as PNG",
+        description="Draw Figs 5.1-5.3 and 7.1-7.4 into thesis_figures/.",
+    )
+    p.add_argument(
+        "--out", default=paths.FIGURES.as_posix(), help="output folder (default: the repository's thesis_figures/)"
+    )
     p.add_argument("--only", nargs="+", metavar="FIG", help="only these figures (5.1 5.2 5.3 7.1 7.2 7.3 7.4)")
     p.add_argument("--episode-steps", type=int, help="shorten the episodes flown (smoke tests only)")
     common(p)
     p.set_defaults(func=cmd_figures)
 
-    p = sub.add_parser("reproduce", help="re-validate the committed models, then compare and figures",
-                       description="Regenerate every table and figure from the trained networks in results/ "
-                                   "(re-running the validation); --retrain trains them from scratch first.")
+    p = sub.add_parser(
+        "reproduce",
+        help="re-validate the committed models, then compare and figures",
+        description="Regenerate every table and figure from the trained networks in results/ "
+        "(re-running the validation); --retrain trains them from scratch first.",
+    )
     p.add_argument("--retrain", action="store_true", help="train every experiment (seed 0) before validating")
-    p.add_argument("--figures", default=paths.FIGURES.as_posix(), help="figures folder (default: the repository's thesis_figures/)")
+    p.add_argument(
+        "--figures", default=paths.FIGURES.as_posix(), help="figures folder (default: the repository's thesis_figures/)"
+    )
     p.add_argument("--jobs", type=int, default=2, help="validation worker processes (default 2)")
     p.add_argument("--model-device", default="cpu", help="torch device for validating the models (default cpu)")
     p.add_argument("--seeds", help="validation seeds as START:STOP or a comma list (default 10000:10100)")

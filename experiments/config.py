@@ -74,6 +74,7 @@ TASKS = ("wildfire", "flood")
 ALGORITHMS = ("dqn", "drqn")
 PRESETS = ("thesis", "quick")
 
+
 def _algorithm_configs() -> dict[str, type]:
     from algorithms.drqn import DRQNConfig
     from algorithms.madqn import SwarmDQNConfig
@@ -194,7 +195,11 @@ class ExperimentConfig:
             unknown = sorted(set(changes) - algo_names)
             if unknown:
                 drqn_only = sorted(set(unknown) & {f.name for f in dataclasses.fields(_algorithm_configs()["drqn"])})
-                hint = f" ({', '.join(drqn_only)}: DRQN only, and this config trains {self.algorithm.upper()})" if drqn_only else ""
+                hint = (
+                    f" ({', '.join(drqn_only)}: DRQN only, and this config trains {self.algorithm.upper()})"
+                    if drqn_only
+                    else ""
+                )
                 valid = ", ".join(n for n in self.setting_names() if n not in _FIXED)
                 raise TypeError(f"unknown experiment setting(s) {unknown}{hint}; valid: {valid}")
             algo = dataclasses.replace(algo, **changes)
@@ -202,8 +207,11 @@ class ExperimentConfig:
 
     def flat(self) -> dict[str, Any]:
         """Every setting by its flat name (:meth:`setting_names`)."""
-        return {**{k: getattr(self, k) for k in self.own_names()}, "algorithm": self.algorithm,
-                **dataclasses.asdict(self.algo)}
+        return {
+            **{k: getattr(self, k) for k in self.own_names()},
+            "algorithm": self.algorithm,
+            **dataclasses.asdict(self.algo),
+        }
 
     def changes_from_preset(self) -> dict[str, Any]:
         """Settings (flat names) that differ from the named preset (all of them if the experiment is not registered)."""
@@ -225,8 +233,11 @@ class ExperimentConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """The own fields, ``algorithm``, and ``algo`` as a dict (what a run's ``config.json`` holds)."""
-        return {**{k: getattr(self, k) for k in self.own_names()}, "algorithm": self.algorithm,
-                "algo": dataclasses.asdict(self.algo)}
+        return {
+            **{k: getattr(self, k) for k in self.own_names()},
+            "algorithm": self.algorithm,
+            "algo": dataclasses.asdict(self.algo),
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ExperimentConfig:
@@ -245,7 +256,9 @@ class ExperimentConfig:
         if "algo" in data:
             algo_data = data.pop("algo")
         else:  # the flat format
-            algo_data = {k: data.pop(k) for k in list(data) if k in {f.name for f in dataclasses.fields(configs["drqn"])}}
+            algo_data = {
+                k: data.pop(k) for k in list(data) if k in {f.name for f in dataclasses.fields(configs["drqn"])}
+            }
             if algorithm == "dqn":
                 dqn_names = {f.name for f in dataclasses.fields(configs["dqn"])}
                 algo_data = {k: v for k, v in algo_data.items() if k in dqn_names}
@@ -400,6 +413,15 @@ def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
 
 
 __all__ = [
-    "ALGORITHMS", "EXPERIMENTS", "ExperimentConfig", "PRESETS", "TASKS", "VALIDATION_SEEDS",
-    "add_config_options", "check_training_seed", "config_from_args", "get_config", "option_names",
+    "ALGORITHMS",
+    "EXPERIMENTS",
+    "ExperimentConfig",
+    "PRESETS",
+    "TASKS",
+    "VALIDATION_SEEDS",
+    "add_config_options",
+    "check_training_seed",
+    "config_from_args",
+    "get_config",
+    "option_names",
 ]

@@ -99,7 +99,21 @@ def for_record(path: str | Path) -> str:
 
 
 __all__ = [
-    "BASELINES", "EPISODES_CSV", "FIGURES", "MODEL_NAME", "MissingResultsError", "REPOSITORY", "RESULTS",
-    "TRAINING_LOG", "for_record", "model_path", "policy_name", "require", "run_dir", "tables_dir", "training_log",
-    "validation_csv", "validation_dir",
+    "BASELINES",
+    "EPISODES_CSV",
+    "FIGURES",
+    "MODEL_NAME",
+    "MissingResultsError",
+    "REPOSITORY",
+    "RESULTS",
+    "TRAINING_LOG",
+    "for_record",
+    "model_path",
+    "policy_name",
+    "require",
+    "run_dir",
+    "tables_dir",
+    "training_log",
+    "validation_csv",
+    "validation_dir",
 ]

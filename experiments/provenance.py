@@ -85,8 +85,14 @@ def git_dirty(start: str | Path | None = None) -> bool | None:
     # ":(top)": pathspecs from the top of the working tree, wherever ``start`` is in it
     pathspec = [":(top)", *(f":(top,exclude){name}" for name in OUTPUT_FOLDERS)]
     try:
-        status = subprocess.run(["git", "status", "--porcelain", "--", *pathspec], cwd=folder, capture_output=True,
-                                text=True, timeout=30, check=True)
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--", *pathspec],
+            cwd=folder,
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=True,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return bool(status.stdout.strip())
@@ -153,4 +159,14 @@ def relative(path: str | Path, root: str | Path | None = None) -> str:
         return path.as_posix()
 
 
-__all__ = ["CONFIG_NAME", "OUTPUT_FOLDERS", "git_commit", "git_dirty", "package_version", "read_config", "relative", "run_record", "write_config"]
+__all__ = [
+    "CONFIG_NAME",
+    "OUTPUT_FOLDERS",
+    "git_commit",
+    "git_dirty",
+    "package_version",
+    "read_config",
+    "relative",
+    "run_record",
+    "write_config",
+]

@@ -63,7 +63,10 @@ def task_available(task: str) -> bool:
 
 
 def validation_jobs(
-    preset: str, results: str | Path = paths.RESULTS, experiments: Sequence[str] | None = None, tasks: Sequence[str] = TASKS
+    preset: str,
+    results: str | Path = paths.RESULTS,
+    experiments: Sequence[str] | None = None,
+    tasks: Sequence[str] = TASKS,
 ) -> tuple[list[ValidationJob], list[str]]:
     """The validations to run: every trained model found, and both baselines of each task; and notes."""
     jobs, notes = [], []
@@ -75,15 +78,25 @@ def validation_jobs(
         if not model.is_file():
             notes.append(f"no trained model for {name} ({preset}) at {model.as_posix()}: its rows are left out")
             continue
-        jobs.append(ValidationJob(cfg.task, paths.policy_name(name, preset), name, preset, model.as_posix(), n_drones=cfg.n_drones))
+        jobs.append(
+            ValidationJob(
+                cfg.task, paths.policy_name(name, preset), name, preset, model.as_posix(), n_drones=cfg.n_drones
+            )
+        )
     for task in tasks:
         for b in paths.BASELINES:
             jobs.append(ValidationJob(task, b, baseline=b))
     return sorted(jobs, key=lambda j: -j.cost), notes
 
 
-def run_job(job: ValidationJob, results: str, seeds: Sequence[int], env_params: dict[str, Any], progress: bool,
-            device: str = "cpu") -> str:
+def run_job(
+    job: ValidationJob,
+    results: str,
+    seeds: Sequence[int],
+    env_params: dict[str, Any],
+    progress: bool,
+    device: str = "cpu",
+) -> str:
     """Run one validation (in a worker process) and write its folder; returns a one-line summary."""
     from experiments.lockstep import ModelPolicy, baseline, load_model
     from experiments.validate import run_validation
@@ -96,8 +109,16 @@ def run_job(job: ValidationJob, results: str, seeds: Sequence[int], env_params: 
         policy = baseline(job.baseline)
         extra = {}
     t0 = time.perf_counter()
-    df = run_validation(policy, job.task, paths.validation_dir(job.task, job.policy, results), seeds, job.n_drones,
-                        env_params, progress=progress, extra=extra)
+    df = run_validation(
+        policy,
+        job.task,
+        paths.validation_dir(job.task, job.policy, results),
+        seeds,
+        job.n_drones,
+        env_params,
+        progress=progress,
+        extra=extra,
+    )
     return f"{job.task}/{job.policy}: mean metric {df.metric.mean():.1f} over {len(df)} episodes ({time.perf_counter() - t0:.0f} s)"
 
 
@@ -202,19 +223,34 @@ def reproduce(
             log(f"{result.spec.name}: {n}")
 
     fig_names = [k for k, f in figures.FIGURES.items() if "flood" in tasks or "flood" not in f]
-    written = figures.make_figures(results, figures_out, preset, names=fig_names, env_params=env_params, progress=progress)
+    written = figures.make_figures(
+        results, figures_out, preset, names=fig_names, env_params=env_params, progress=progress
+    )
     write_config(figures_out, run_record("figures", preset=preset, figures=[p.name for p in written]))
     animations = episode_gifs(Path(figures_out) / "episodes", tasks, seeds[0], env_params, progress) if gifs else []
     wall = time.perf_counter() - t_start
     for p in [*written, *animations]:
         log(f"wrote {Path(p).as_posix()}")
     log(f"reproduced {len(made)} tables, {len(written)} figures and {len(animations)} episode GIFs in {wall:.0f} s")
-    return {"trained": trained, "validations": lines, "tables": made, "figures": written, "gifs": animations,
-            "wall_time_s": wall}
+    return {
+        "trained": trained,
+        "validations": lines,
+        "tables": made,
+        "figures": written,
+        "gifs": animations,
+        "wall_time_s": wall,
+    }
 
 
-def episode_gifs(out: Path, tasks: Sequence[str], seed: int, env_params: dict[str, Any], progress: bool,
-                 n_drones: int = 3, n_frames: int = 40) -> list[Path]:
+def episode_gifs(
+    out: Path,
+    tasks: Sequence[str],
+    seed: int,
+    env_params: dict[str, Any],
+    progress: bool,
+    n_drones: int = 3,
+    n_frames: int = 40,
+) -> list[Path]:
     """One episode of the hand-written controller per task, as a GIF of ``n_frames`` frames."""
     from surveillance_env import HeuristicPolicy, SurveillanceEnv
     from surveillance_env.render import record_episode
@@ -223,8 +259,16 @@ def episode_gifs(out: Path, tasks: Sequence[str], seed: int, env_params: dict[st
     for task in tasks:
         env = SurveillanceEnv(task, n_drones=n_drones, render_mode="rgb_array", **env_params)
         every = max(env.world.episode_steps // n_frames, 1)
-        written.append(record_episode(env, HeuristicPolicy(), out / f"{task}_heuristic_{n_drones}drones.gif",
-                                      seed=seed, frame_every=every, progress=progress))
+        written.append(
+            record_episode(
+                env,
+                HeuristicPolicy(),
+                out / f"{task}_heuristic_{n_drones}drones.gif",
+                seed=seed,
+                frame_every=every,
+                progress=progress,
+            )
+        )
     return written
 
 

@@ -40,8 +40,17 @@ from experiments import paths
 from experiments.validate import read_episodes
 
 SUMMARY_COLUMNS = [
-    "method", "policy", "preset", "episodes", "mean_metric", "std_metric", "sem_metric",
-    "mean_r1", "mean_r2", "mean_r3", "mean_r4",
+    "method",
+    "policy",
+    "preset",
+    "episodes",
+    "mean_metric",
+    "std_metric",
+    "sem_metric",
+    "mean_r1",
+    "mean_r2",
+    "mean_r3",
+    "mean_r4",
 ]
 TEST_COLUMNS = ["a", "b", "mean_a", "mean_b", "difference", "T", "p", "dof", "n_a", "n_b"]
 
@@ -87,7 +96,11 @@ TABLES: dict[str, TableSpec] = {
         "Table 7.1: wildfire, 2 drones, DQN with independent vs team reward",
         "wildfire",
         (Row(DQN_INDEPENDENT, "wildfire_dqn_independent"), Row(DQN_TEAM, "wildfire_dqn_team"), *_baselines()),
-        ((DQN_INDEPENDENT, DQN_TEAM), (DQN_INDEPENDENT, "hand-written controller"), (DQN_TEAM, "hand-written controller")),
+        (
+            (DQN_INDEPENDENT, DQN_TEAM),
+            (DQN_INDEPENDENT, "hand-written controller"),
+            (DQN_TEAM, "hand-written controller"),
+        ),
     ),
     "table_drqn_vs_dqn": TableSpec(
         "table_drqn_vs_dqn",
@@ -171,10 +184,22 @@ def build_table(spec: TableSpec, episodes: dict[str, pd.DataFrame], preset: str)
             continue
         t, p, dof = welch_test(xa, xb)
         tests.append(
-            {"a": a, "b": b, "mean_a": float(xa.mean()), "mean_b": float(xb.mean()),
-             "difference": float(xa.mean() - xb.mean()), "T": t, "p": p, "dof": dof, "n_a": len(xa), "n_b": len(xb)}
+            {
+                "a": a,
+                "b": b,
+                "mean_a": float(xa.mean()),
+                "mean_b": float(xb.mean()),
+                "difference": float(xa.mean() - xb.mean()),
+                "T": t,
+                "p": p,
+                "dof": dof,
+                "n_a": len(xa),
+                "n_b": len(xb),
+            }
         )
-    return TableResult(spec, preset, pd.DataFrame(rows, columns=SUMMARY_COLUMNS), pd.DataFrame(tests, columns=TEST_COLUMNS), notes)
+    return TableResult(
+        spec, preset, pd.DataFrame(rows, columns=SUMMARY_COLUMNS), pd.DataFrame(tests, columns=TEST_COLUMNS), notes
+    )
 
 
 def load_episodes(spec: TableSpec, preset: str, results: str | Path = paths.RESULTS) -> dict[str, pd.DataFrame]:
@@ -211,18 +236,29 @@ def to_markdown(result: TableResult) -> str:
         "Episode metric: sum over the episode's steps and drones of the individual rewards r1+r2+r3+r4 "
         "(higher is better), on the validation seeds; std with ddof=1."
     )
-    lines += ["", "| method | preset | episodes | mean metric | std | mean r1 | mean r2 | mean r3 | mean r4 |",
-              "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [
+        "",
+        "| method | preset | episodes | mean metric | std | mean r1 | mean r2 | mean r3 | mean r4 |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for _, r in s.iterrows():
         lines.append(
             f"| {r.method} | {r.preset} | {r.episodes} | {_fmt(r.mean_metric)} | {_fmt(r.std_metric)} | "
-            + " | ".join(_fmt(r[f"mean_r{k}"]) for k in range(1, 5)) + " |"
+            + " | ".join(_fmt(r[f"mean_r{k}"]) for k in range(1, 5))
+            + " |"
         )
     if len(t):
-        lines += ["", "Welch's t-test (unequal variances, two-sided):", "",
-                  "| A | B | mean A - mean B | T | p | dof |", "|---|---|---:|---:|---:|---:|"]
+        lines += [
+            "",
+            "Welch's t-test (unequal variances, two-sided):",
+            "",
+            "| A | B | mean A - mean B | T | p | dof |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
         for _, r in t.iterrows():
-            lines.append(f"| {r.a} | {r.b} | {_fmt(r.difference)} | {_fmt(r['T'], 3)} | {_fmt_p(r.p)} | {_fmt(r.dof)} |")
+            lines.append(
+                f"| {r.a} | {r.b} | {_fmt(r.difference)} | {_fmt(r['T'], 3)} | {_fmt_p(r.p)} | {_fmt(r.dof)} |"
+            )
     if result.notes:
         lines += ["", *[f"- {n}" for n in result.notes]]
     return "\n".join(lines) + "\n"
@@ -273,6 +309,16 @@ def make_tables(
 
 
 __all__ = [
-    "Row", "TABLES", "TableResult", "TableSpec", "build_table", "load_episodes", "make_tables", "summarize",
-    "to_markdown", "welch_summary", "welch_test", "write_table",
+    "Row",
+    "TABLES",
+    "TableResult",
+    "TableSpec",
+    "build_table",
+    "load_episodes",
+    "make_tables",
+    "summarize",
+    "to_markdown",
+    "welch_summary",
+    "welch_test",
+    "write_table",
 ]

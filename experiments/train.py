@@ -76,7 +76,14 @@ class EpisodeLogCallback(BaseCallback):
             metric = float(infos[k]["episode"]["metric"])
             self.last_metric = metric
             self._csv.writerow(
-                [self.episodes, swarm_steps, repr(mean_return), repr(metric), e, round(time.perf_counter() - self._t0, 2)]
+                [
+                    self.episodes,
+                    swarm_steps,
+                    repr(mean_return),
+                    repr(metric),
+                    e,
+                    round(time.perf_counter() - self._t0, 2),
+                ]
             )
             if self._writer is not None:
                 self._writer.add_scalar("episode/mean_drone_return", mean_return, swarm_steps)
@@ -149,7 +156,11 @@ def make_env(cfg: ExperimentConfig, seed: int) -> Any:
     from surveillance_env import SwarmVecEnv
 
     return SwarmVecEnv(
-        cfg.task, n_envs=cfg.n_envs, n_drones=cfg.n_drones, reward_scheme=cfg.reward_scheme, seed=seed,
+        cfg.task,
+        n_envs=cfg.n_envs,
+        n_drones=cfg.n_drones,
+        reward_scheme=cfg.reward_scheme,
+        seed=seed,
         **cfg.env_params(),
     )
 
@@ -218,7 +229,11 @@ def train(
     episodes = EpisodeLogCallback(out / paths.TRAINING_LOG, cfg.n_drones, tb_dir / "episodes" if tb_dir else None)
     callbacks: list[BaseCallback] = [episodes]
     if progress:
-        callbacks.append(ProgressBarCallback(cfg.algo.total_swarm_steps, cfg.n_drones, episodes, f"training {cfg.name} ({cfg.preset})"))
+        callbacks.append(
+            ProgressBarCallback(
+                cfg.algo.total_swarm_steps, cfg.n_drones, episodes, f"training {cfg.name} ({cfg.preset})"
+            )
+        )
     t0, c0 = time.perf_counter(), time.process_time()
     model.learn(callback=CallbackList(callbacks), tb_log_name=cfg.name, log_interval=cfg.n_envs * cfg.n_drones)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -77,7 +77,20 @@ def __getattr__(name: str):
 
 
 __all__ = [
-    "ActiveCellWorld", "Aircraft", "AircraftParams", "FloodParams", "FloodWorld", "HeuristicPolicy",
-    "RewardParams", "SurveillanceEnv", "SwarmObservation", "SwarmVecEnv", "WildfireParams",
-    "WildfireWorld", "World", "env_name", "make", "registered_names",
+    "ActiveCellWorld",
+    "Aircraft",
+    "AircraftParams",
+    "FloodParams",
+    "FloodWorld",
+    "HeuristicPolicy",
+    "RewardParams",
+    "SurveillanceEnv",
+    "SwarmObservation",
+    "SwarmVecEnv",
+    "WildfireParams",
+    "WildfireWorld",
+    "World",
+    "env_name",
+    "make",
+    "registered_names",
 ]

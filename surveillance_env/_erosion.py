@@ -120,7 +120,7 @@ def _breadth_first(padded_receiver, pad, offsets_by_id, order, n_nodes):
     """Step 2: breadth first from the base-level nodes (their own receivers), each
     node's donors (the neighbours that drain to it) in increasing id order,
     branch-free; returns the number of base-level nodes, which come first."""
-    receiver = padded_receiver[pad:pad + n_nodes]
+    receiver = padded_receiver[pad : pad + n_nodes]
     tail = 0
     for i in range(n_nodes):
         order[tail] = i
@@ -151,8 +151,25 @@ def _accumulate(order, n_roots, receiver, cell_area, area):
 
 @_jit
 def _route(
-    z, offsets, valid, scale, edge, divide, core, uplift, steepest, slot, receiver_link, padded_receiver,
-    pad, offsets_by_id, order, cell_area, area, length_n, length_node,
+    z,
+    offsets,
+    valid,
+    scale,
+    edge,
+    divide,
+    core,
+    uplift,
+    steepest,
+    slot,
+    receiver_link,
+    padded_receiver,
+    pad,
+    offsets_by_id,
+    order,
+    cell_area,
+    area,
+    length_n,
+    length_node,
 ):
     """Steps 1-3 (after the uplift, if any); returns the number of base-level nodes.
 
@@ -183,13 +200,13 @@ def _route(
         hi = min(n_nodes, n_nodes - off)
         if divide:
             _slot_pass_div(
-                z[lo:hi], z[lo + off:hi + off], valid[s, lo:hi], scale[s, lo:hi], steepest[lo:hi], slot[lo:hi], s
+                z[lo:hi], z[lo + off : hi + off], valid[s, lo:hi], scale[s, lo:hi], steepest[lo:hi], slot[lo:hi], s
             )
         else:
             _slot_pass_mul(
-                z[lo:hi], z[lo + off:hi + off], valid[s, lo:hi], scale[s, lo:hi], steepest[lo:hi], slot[lo:hi], s
+                z[lo:hi], z[lo + off : hi + off], valid[s, lo:hi], scale[s, lo:hi], steepest[lo:hi], slot[lo:hi], s
             )
-    receiver = padded_receiver[pad:pad + n_nodes]
+    receiver = padded_receiver[pad : pad + n_nodes]
     for i in range(n_nodes):
         s = slot[i]
         if s >= 0:
@@ -287,7 +304,19 @@ def _brentq(xa, xb, alpha, beta, n):
 
 @_jit
 def _erode(
-    z, order, n_roots, receiver, k_dt, area_m, length_node, alpha, factor, thresh_dt, n, core, uplift,
+    z,
+    order,
+    n_roots,
+    receiver,
+    k_dt,
+    area_m,
+    length_node,
+    alpha,
+    factor,
+    thresh_dt,
+    n,
+    core,
+    uplift,
 ):
     """Step 4 (FastscapeEroder.run_one_step after its ``np.power(A, m)``), then the uplift if any.
 
@@ -443,7 +472,7 @@ class NumbaStreamPowerErosion:
 
         self._pad = int(np.abs(self._offsets).max())
         self._padded_receiver = np.full(n_nodes + 2 * self._pad, -1, dtype=np.int64)
-        self._padded_receiver[self._pad:self._pad + n_nodes] = np.arange(n_nodes)
+        self._padded_receiver[self._pad : self._pad + n_nodes] = np.arange(n_nodes)
         self.links_to_receiver = np.full(n_nodes, -1, dtype=np.int64)
         self.steepest_slope = np.zeros(n_nodes)
         self._slot = np.full(n_nodes, -1, dtype=np.int64)
@@ -522,7 +551,7 @@ class NumbaStreamPowerErosion:
     @property
     def receivers(self) -> np.ndarray:
         """The last routing's receiver of each node (itself at base-level nodes and pits)."""
-        return self._padded_receiver[self._pad:self._pad + self._grid.number_of_nodes]
+        return self._padded_receiver[self._pad : self._pad + self._grid.number_of_nodes]
 
     @property
     def upstream_order(self) -> np.ndarray:
@@ -547,9 +576,24 @@ class NumbaStreamPowerErosion:
 
     def _route(self, z: np.ndarray, uplift: float) -> None:
         self._n_roots = _route(
-            z, self._offsets, self._valid, self._scale, self._edge, self._divide, self._core, uplift,
-            self.steepest_slope, self._slot, self.links_to_receiver, self._padded_receiver, self._pad,
-            self._offsets_by_id, self._order, self._cell_area, self.drainage_area, self._length_n,
+            z,
+            self._offsets,
+            self._valid,
+            self._scale,
+            self._edge,
+            self._divide,
+            self._core,
+            uplift,
+            self.steepest_slope,
+            self._slot,
+            self.links_to_receiver,
+            self._padded_receiver,
+            self._pad,
+            self._offsets_by_id,
+            self._order,
+            self._cell_area,
+            self.drainage_area,
+            self._length_n,
             self._length_node,
         )
 
@@ -576,6 +620,17 @@ class NumbaStreamPowerErosion:
             # Landlab's own call, on the whole array (NumPy's SIMD pow is not libm's)
             np.power(self.drainage_area, self._m, out=self._area_m)
             _erode(
-                z, self._order, self._n_roots, receivers, k_dt, self._area_m, self._length_node,
-                self._alpha, self._factor, thresh_dt, self._n, self._core, after,
+                z,
+                self._order,
+                self._n_roots,
+                receivers,
+                k_dt,
+                self._area_m,
+                self._length_node,
+                self._alpha,
+                self._factor,
+                thresh_dt,
+                self._n,
+                self._core,
+                after,
             )

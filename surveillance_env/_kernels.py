@@ -167,8 +167,19 @@ def observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, 
     bank = np.empty(n)  # bank / max_bank, the feature every other drone sees
     for i in range(n):
         _camera(
-            state, i, inv_cell, clamp, flat_active, n_rows, n_cols, ranges, azimuths,
-            cos_buf, sin_buf, idx_buf, image_out,
+            state,
+            i,
+            inv_cell,
+            clamp,
+            flat_active,
+            n_rows,
+            n_cols,
+            ranges,
+            azimuths,
+            cos_buf,
+            sin_buf,
+            idx_buf,
+            image_out,
         )
         bank[i] = state[i, 3] / max_bank
         feat_out[i, 0] = bank[i]

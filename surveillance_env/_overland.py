@@ -100,8 +100,22 @@ def _link_powers(links, h_link, h_key, h73, h_init, h73_init):
 
 @_jit
 def _link_discharge(
-    q, q_self, q_low, q_high, parallel, h_link, slope, h73, mannings, active,
-    theta, one_minus_theta, g_dt, dx_over_dt, froude_factor, steep_slopes,
+    q,
+    q_self,
+    q_low,
+    q_high,
+    parallel,
+    h_link,
+    slope,
+    h73,
+    mannings,
+    active,
+    theta,
+    one_minus_theta,
+    g_dt,
+    dx_over_dt,
+    froude_factor,
+    steep_slopes,
 ):
     """Steps 3-5 on one contiguous run of links; ``q_*`` hold the previous step's discharge."""
     for c in range(q.size):
@@ -165,9 +179,32 @@ def _max_depth(h, active_nodes):
 
 @_jit
 def _run(
-    duration, z, h, q, q_pad, h_link, slope, h_key, h73, links, active_link, parallel,
-    length, mannings, core, active_nodes, n_rows, n_cols, dx, dy, h_init, alpha, g,
-    theta, rainfall, steep_slopes,
+    duration,
+    z,
+    h,
+    q,
+    q_pad,
+    h_link,
+    slope,
+    h_key,
+    h73,
+    links,
+    active_link,
+    parallel,
+    length,
+    mannings,
+    core,
+    active_nodes,
+    n_rows,
+    n_cols,
+    dx,
+    dy,
+    h_init,
+    alpha,
+    g,
+    theta,
+    rainfall,
+    steep_slopes,
 ):
     """Advance the flow by ``duration`` s in place; returns (elapsed s, internal steps, floor depth m).
 
@@ -205,19 +242,34 @@ def _run(
             f = r * per_row
             m = nc - 1
             _link_depth_and_slope(
-                z[a:a + m], z[a + 1:a + nc], h[a:a + m], h[a + 1:a + nc], length[f:f + m],
-                active_link[f:f + m], h_link[f:f + m], slope[f:f + m], q[f:f + m], h_init,
+                z[a : a + m],
+                z[a + 1 : a + nc],
+                h[a : a + m],
+                h[a + 1 : a + nc],
+                length[f : f + m],
+                active_link[f : f + m],
+                h_link[f : f + m],
+                slope[f : f + m],
+                q[f : f + m],
+                h_init,
             )
             if r < n_rows - 1:
                 f += m
                 _link_depth_and_slope(
-                    z[a:a + nc], z[a + nc:a + 2 * nc], h[a:a + nc], h[a + nc:a + 2 * nc],
-                    length[f:f + nc], active_link[f:f + nc], h_link[f:f + nc], slope[f:f + nc],
-                    q[f:f + nc], h_init,
+                    z[a : a + nc],
+                    z[a + nc : a + 2 * nc],
+                    h[a : a + nc],
+                    h[a + nc : a + 2 * nc],
+                    length[f : f + nc],
+                    active_link[f : f + nc],
+                    h_link[f : f + nc],
+                    slope[f : f + nc],
+                    q[f : f + nc],
+                    h_init,
                 )
         _link_powers(links, h_link, h_key, h73, h_init, h73_init)
 
-        q_pad[per_row:per_row + n_links] = q
+        q_pad[per_row : per_row + n_links] = q
         g_dt = g * dt
         dx_over_dt = dx / dt
         for r in range(n_rows):
@@ -225,19 +277,43 @@ def _run(
             m = nc - 1
             p = per_row + f
             _link_discharge(
-                q[f:f + m], q_pad[p:p + m], q_pad[p - 1:p - 1 + m], q_pad[p + 1:p + 1 + m],
-                parallel[f:f + m], h_link[f:f + m], slope[f:f + m], h73[f:f + m],
-                mannings[f:f + m], active_link[f:f + m], theta, one_minus_theta, g_dt,
-                dx_over_dt, froude_factor, steep_slopes,
+                q[f : f + m],
+                q_pad[p : p + m],
+                q_pad[p - 1 : p - 1 + m],
+                q_pad[p + 1 : p + 1 + m],
+                parallel[f : f + m],
+                h_link[f : f + m],
+                slope[f : f + m],
+                h73[f : f + m],
+                mannings[f : f + m],
+                active_link[f : f + m],
+                theta,
+                one_minus_theta,
+                g_dt,
+                dx_over_dt,
+                froude_factor,
+                steep_slopes,
             )
             if r < n_rows - 1:
                 f += m
                 p += m
                 _link_discharge(
-                    q[f:f + nc], q_pad[p:p + nc], q_pad[p - per_row:p - per_row + nc],
-                    q_pad[p + per_row:p + per_row + nc], parallel[f:f + nc], h_link[f:f + nc],
-                    slope[f:f + nc], h73[f:f + nc], mannings[f:f + nc], active_link[f:f + nc],
-                    theta, one_minus_theta, g_dt, dx_over_dt, froude_factor, steep_slopes,
+                    q[f : f + nc],
+                    q_pad[p : p + nc],
+                    q_pad[p - per_row : p - per_row + nc],
+                    q_pad[p + per_row : p + per_row + nc],
+                    parallel[f : f + nc],
+                    h_link[f : f + nc],
+                    slope[f : f + nc],
+                    h73[f : f + nc],
+                    mannings[f : f + nc],
+                    active_link[f : f + nc],
+                    theta,
+                    one_minus_theta,
+                    g_dt,
+                    dx_over_dt,
+                    froude_factor,
+                    steep_slopes,
                 )
 
         for r in range(1, n_rows - 1):
@@ -246,8 +322,17 @@ def _run(
             f = r * per_row
             m = nc - 2
             _node_depths(
-                h[a:a + m], q[f + 1:f + 1 + m], q[f:f + m], q[f + nc:f + nc + m],
-                q[f - nc + 1:f - nc + 1 + m], core[a:a + m], dx, dy, inv_area, rainfall, dt,
+                h[a : a + m],
+                q[f + 1 : f + 1 + m],
+                q[f : f + m],
+                q[f + nc : f + nc + m],
+                q[f - nc + 1 : f - nc + 1 + m],
+                core[a : a + m],
+                dx,
+                dy,
+                inv_area,
+                rainfall,
+                dt,
             )
         if steep_slopes:
             floor_added += _floor_depths(h, h_init, h_floor)
@@ -323,9 +408,7 @@ class NumbaOverlandFlow:
         if np.ndim(rainfall_intensity) != 0 or not rainfall_intensity >= 0:
             raise ValueError(f"rainfall_intensity must be a scalar >= 0, got {rainfall_intensity!r}")
         n_links = grid.number_of_links
-        self._mannings = np.ascontiguousarray(
-            np.broadcast_to(np.asarray(mannings_n, dtype=np.float64), n_links)
-        )
+        self._mannings = np.ascontiguousarray(np.broadcast_to(np.asarray(mannings_n, dtype=np.float64), n_links))
         for name in ("surface_water__discharge", "water_surface__gradient"):
             if not grid.has_field(name, at="link"):
                 grid.add_empty(name, at="link")
@@ -409,10 +492,31 @@ class NumbaOverlandFlow:
                 raise TypeError("the flow fields must be contiguous float64 arrays")
         z, h, q, slope = fields
         elapsed, n_steps, floor_added = _run(
-            float(dt), z, h, q, self._q_pad, self._h_link, slope, self._h_key, self._h73,
-            self._links, self._active_link, self._parallel, self._length, self._mannings,
-            self._core, self._active_nodes, grid.shape[0], grid.shape[1], float(grid.dx),
-            float(grid.dy), self._h_init, self._alpha, self._g, self._theta, self._rainfall,
+            float(dt),
+            z,
+            h,
+            q,
+            self._q_pad,
+            self._h_link,
+            slope,
+            self._h_key,
+            self._h73,
+            self._links,
+            self._active_link,
+            self._parallel,
+            self._length,
+            self._mannings,
+            self._core,
+            self._active_nodes,
+            grid.shape[0],
+            grid.shape[1],
+            float(grid.dx),
+            float(grid.dy),
+            self._h_init,
+            self._alpha,
+            self._g,
+            self._theta,
+            self._rainfall,
             self._steep_slopes,
         )
         self.n_internal_steps += n_steps

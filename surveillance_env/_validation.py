@@ -124,9 +124,7 @@ def real(
     note: str = "",
 ) -> Check:
     """A check for :func:`validate_fields`: :func:`require_real` with this range."""
-    return lambda value, name: require_real(
-        value, name, low, high, low_open=low_open, high_open=high_open, note=note
-    )
+    return lambda value, name: require_real(value, name, low, high, low_open=low_open, high_open=high_open, note=note)
 
 
 def positive(high: float | None = None, note: str = "") -> Check:
@@ -190,9 +188,7 @@ def split_params(params: Mapping[str, Any], targets: Iterable[type]) -> list[dic
             owner[f.name] = i
     unknown = sorted(k for k in params if k not in owner)
     if unknown:
-        raise ValueError(
-            f"unknown parameter(s) {', '.join(unknown)}; accepted: {', '.join(sorted(owner))}"
-        )
+        raise ValueError(f"unknown parameter(s) {', '.join(unknown)}; accepted: {', '.join(sorted(owner))}")
     for key, value in params.items():
         routed[owner[key]][key] = value
     return routed

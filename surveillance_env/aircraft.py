@@ -76,18 +76,26 @@ class AircraftParams:
 
     def __post_init__(self) -> None:
         below_right_angle = real(0.0, 90.0, low_open=True, high_open=True)
-        validate_fields(self, {
-            "speed_mps": positive(), "dt_s": positive(), "bank_step_deg": below_right_angle,
-            "max_bank_deg": below_right_angle, "gravity_mps2": positive(),
-            "start_low_m": non_negative(), "start_high_m": positive(),
-            "camera_n_azimuths": integer(1), "camera_n_ranges": integer(1),
-            "camera_max_range_m": positive(), "camera_ring_step_deg": below_right_angle,
-            "camera_clamp_to_edge": boolean(), "feature_range_m": positive(),
-        })
+        validate_fields(
+            self,
+            {
+                "speed_mps": positive(),
+                "dt_s": positive(),
+                "bank_step_deg": below_right_angle,
+                "max_bank_deg": below_right_angle,
+                "gravity_mps2": positive(),
+                "start_low_m": non_negative(),
+                "start_high_m": positive(),
+                "camera_n_azimuths": integer(1),
+                "camera_n_ranges": integer(1),
+                "camera_max_range_m": positive(),
+                "camera_ring_step_deg": below_right_angle,
+                "camera_clamp_to_edge": boolean(),
+                "feature_range_m": positive(),
+            },
+        )
         if self.start_low_m >= self.start_high_m:
-            raise ValueError(
-                f"start_low_m ({self.start_low_m}) must be below start_high_m ({self.start_high_m})"
-            )
+            raise ValueError(f"start_low_m ({self.start_low_m}) must be below start_high_m ({self.start_high_m})")
         if self.camera_n_ranges * self.camera_ring_step_deg >= 90.0:
             raise ValueError(
                 "camera_n_ranges * camera_ring_step_deg must stay below 90 degrees "

@@ -64,7 +64,9 @@ def main(argv: list[str] | None = None) -> list[Path]:
         written += [gif, png]
         t = result.steps * env.world.aircraft.params.dt_s
         print(f"{task}: {args.drones} drones, hand-written controller, seed {args.seed}, {t:.0f} s flown")
-        print(f"  episode metric: {result.metrics[0]:.1f} (r1..r4: {', '.join(f'{x:.1f}' for x in result.reward_terms[0])})")
+        print(
+            f"  episode metric: {result.metrics[0]:.1f} (r1..r4: {', '.join(f'{x:.1f}' for x in result.reward_terms[0])})"
+        )
         print(f"  episode GIF   : {gif} ({len(recorder.frames)} frames at {args.fps:g} fps)")
         print(f"  last frame    : {png}")
     return written

@@ -127,14 +127,10 @@ class SurveillanceEnv(ParallelEnv):
     ) -> None:
         task_params_cls, world_cls = _task_classes(task)
         if reward_scheme not in REWARD_SCHEMES:
-            raise ValueError(
-                f"unknown reward_scheme {reward_scheme!r}; choose one of {', '.join(REWARD_SCHEMES)}"
-            )
+            raise ValueError(f"unknown reward_scheme {reward_scheme!r}; choose one of {', '.join(REWARD_SCHEMES)}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}")
-        task_kw, aircraft_kw, reward_kw = split_params(
-            params, (task_params_cls, AircraftParams, RewardParams)
-        )
+        task_kw, aircraft_kw, reward_kw = split_params(params, (task_params_cls, AircraftParams, RewardParams))
         self.task = task
         self.reward_scheme = reward_scheme
         self.render_mode = render_mode

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -105,15 +104,28 @@ class FloodParams:
     terrain: TerrainParams = field(default_factory=ThesisTerrainParams)
 
     def __post_init__(self) -> None:
-        validate_fields(self, {
-            "n_cells": integer(3), "cell_size_m": positive(), "update_every": integer(1),
-            "episode_steps": integer(1), "flow_dt_s": positive(MAX_FLOW_DT_S, note=" (MAX_FLOW_DT_S)"),
-            "mannings_n": positive(), "steep_slopes": boolean(), "h_init_m": non_negative(),
-            "alpha": real(0.0, 1.0, low_open=True), "theta": real(0.0, 1.0),
-            "flow_gravity_mps2": positive(), "dam_depth_m": positive(), "dam_size_cells": integer(1),
-            "detection_depth_m": non_negative(), "spinup_updates": integer(0),
-            "flow_solver": choice(FLOW_SOLVERS), "terrain": terrain_params,
-        })
+        validate_fields(
+            self,
+            {
+                "n_cells": integer(3),
+                "cell_size_m": positive(),
+                "update_every": integer(1),
+                "episode_steps": integer(1),
+                "flow_dt_s": positive(MAX_FLOW_DT_S, note=" (MAX_FLOW_DT_S)"),
+                "mannings_n": positive(),
+                "steep_slopes": boolean(),
+                "h_init_m": non_negative(),
+                "alpha": real(0.0, 1.0, low_open=True),
+                "theta": real(0.0, 1.0),
+                "flow_gravity_mps2": positive(),
+                "dam_depth_m": positive(),
+                "dam_size_cells": integer(1),
+                "detection_depth_m": non_negative(),
+                "spinup_updates": integer(0),
+                "flow_solver": choice(FLOW_SOLVERS),
+                "terrain": terrain_params,
+            },
+        )
         if self.dam_size_cells > self.n_cells - 2:
             raise ValueError(
                 f"dam_size_cells must fit inside the boundary ring: at most n_cells - 2 = {self.n_cells - 2}, "
@@ -185,9 +197,7 @@ class FloodWorld(ActiveCellWorld):
         rewards: RewardParams | None = None,
     ) -> None:
         self.params = p = params or FloodParams()
-        super().__init__(
-            n_drones, p.n_cells, p.cell_size_m, p.update_every, p.episode_steps, aircraft, rewards
-        )
+        super().__init__(n_drones, p.n_cells, p.cell_size_m, p.update_every, p.episode_steps, aircraft, rewards)
         self.terrain = Terrain((p.n_cells, p.n_cells), p.cell_size_m, p.terrain)
         self.grid = self.terrain.grid
         self.grid.add_zeros("surface_water__depth", at="node")
@@ -196,8 +206,12 @@ class FloodWorld(ActiveCellWorld):
     def _make_flow(self) -> Any:
         p = self.params
         kwargs = dict(
-            h_init=p.h_init_m, alpha=p.alpha, mannings_n=p.mannings_n, g=p.flow_gravity_mps2,
-            theta=p.theta, steep_slopes=p.steep_slopes,
+            h_init=p.h_init_m,
+            alpha=p.alpha,
+            mannings_n=p.mannings_n,
+            g=p.flow_gravity_mps2,
+            theta=p.theta,
+            steep_slopes=p.steep_slopes,
         )
         if p.flow_solver == "landlab":
             from landlab.components import OverlandFlow

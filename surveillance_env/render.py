@@ -63,17 +63,29 @@ def _draw(env, ax) -> None:
         ax.imshow(world.elevation, origin="lower", extent=extent, cmap=land, interpolation="nearest")
         # Landlab keeps a micro-film of water everywhere: draw only water that is really there
         depth = np.ma.masked_less(world.depth, 0.01)
-        ax.imshow(depth, origin="lower", extent=extent, cmap="Blues", vmin=0, vmax=0.5, alpha=0.6, interpolation="nearest")
+        ax.imshow(
+            depth, origin="lower", extent=extent, cmap="Blues", vmin=0, vmax=0.5, alpha=0.6, interpolation="nearest"
+        )
         active_colour = _DETECTED_WATER
     else:
         fuel = getattr(world, "fuel", None)
         if fuel is not None:
-            ax.imshow(fuel, origin="lower", extent=extent, cmap="Greens", vmin=0, vmax=_FUEL_MAX_SHOWN, interpolation="nearest")
+            ax.imshow(
+                fuel,
+                origin="lower",
+                extent=extent,
+                cmap="Greens",
+                vmin=0,
+                vmax=_FUEL_MAX_SHOWN,
+                interpolation="nearest",
+            )
             burned = np.ma.masked_where(fuel > 0, np.ones_like(fuel))
             ax.imshow(burned, origin="lower", extent=extent, cmap=ListedColormap([_BURNED]), interpolation="nearest")
         active_colour = _BURNING
     active = np.ma.masked_where(~world.active, np.ones(world.active.shape))
-    ax.imshow(active, origin="lower", extent=extent, cmap=ListedColormap([active_colour]), alpha=0.9, interpolation="nearest")
+    ax.imshow(
+        active, origin="lower", extent=extent, cmap=ListedColormap([active_colour]), alpha=0.9, interpolation="nearest"
+    )
     tracks = env.tracks()
     for i in range(world.n_drones):
         c = _DRONE_COLOURS[i % len(_DRONE_COLOURS)]
@@ -87,8 +99,16 @@ def _draw(env, ax) -> None:
     ax.set_ylabel("y (m)")
     t = world.steps * world.aircraft.params.dt_s
     ax.set_title(f"{env.task}, t = {t:.0f} s, {world.n_drones} drones", fontsize=10)
-    ax.legend(handles=_legend_handles(env), loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2,
-              fontsize=7.5, frameon=False, handlelength=1.4, columnspacing=1.2)
+    ax.legend(
+        handles=_legend_handles(env),
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.13),
+        ncol=2,
+        fontsize=7.5,
+        frameon=False,
+        handlelength=1.4,
+        columnspacing=1.2,
+    )
 
 
 def _legend_handles(env) -> list:
@@ -99,15 +119,21 @@ def _legend_handles(env) -> list:
 
     if env.task == "wildfire":
         fuel = matplotlib.colormaps["Greens"](17 / _FUEL_MAX_SHOWN)
-        handles = [Patch(color=_BURNING, label="burning"), Patch(color=_BURNED, label="burned out (no fuel left)"),
-                   Patch(color=fuel, label="fuel left (darker: more)")]
+        handles = [
+            Patch(color=_BURNING, label="burning"),
+            Patch(color=_BURNED, label="burned out (no fuel left)"),
+            Patch(color=fuel, label="fuel left (darker: more)"),
+        ]
     else:
         water = matplotlib.colormaps["Blues"](0.5)
-        handles = [Patch(color=_DETECTED_WATER, alpha=0.9, label="water above the detection depth"),
-                   Patch(color=water, alpha=0.6, label="shallower water (> 1 cm)"),
-                   Patch(color=matplotlib.colormaps["gist_earth"](0.7), label="terrain (lighter: higher)")]
-    handles.append(Line2D([], [], color="0.3", marker=(3, 0, -90), ms=7, mec="k", lw=1.0,
-                          label="drone (heading) and recent track"))
+        handles = [
+            Patch(color=_DETECTED_WATER, alpha=0.9, label="water above the detection depth"),
+            Patch(color=water, alpha=0.6, label="shallower water (> 1 cm)"),
+            Patch(color=matplotlib.colormaps["gist_earth"](0.7), label="terrain (lighter: higher)"),
+        ]
+    handles.append(
+        Line2D([], [], color="0.3", marker=(3, 0, -90), ms=7, mec="k", lw=1.0, label="drone (heading) and recent track")
+    )
     return handles
 
 

@@ -48,18 +48,22 @@ class RewardParams:
     proximity_scale_m: float = 20.0
 
     def __post_init__(self) -> None:
-        validate_fields(self, {
-            "lambda_distance": non_negative(), "lambda_inactive": non_negative(),
-            "lambda_bank": non_negative(), "lambda_proximity": non_negative(),
-            "distance_scale_m": positive(), "inactive_radius_cells": positive(),
-            "proximity_scale_m": positive(),
-        })
+        validate_fields(
+            self,
+            {
+                "lambda_distance": non_negative(),
+                "lambda_inactive": non_negative(),
+                "lambda_bank": non_negative(),
+                "lambda_proximity": non_negative(),
+                "distance_scale_m": positive(),
+                "inactive_radius_cells": positive(),
+                "proximity_scale_m": positive(),
+            },
+        )
 
     @property
     def lambdas(self) -> np.ndarray:
-        return np.array(
-            [self.lambda_distance, self.lambda_inactive, self.lambda_bank, self.lambda_proximity]
-        )
+        return np.array([self.lambda_distance, self.lambda_inactive, self.lambda_bank, self.lambda_proximity])
 
     @property
     def disk_area_cells(self) -> float:
@@ -93,7 +97,9 @@ class RewardMaps:
         # beyond the diagonal every disk holds the whole map; the bound also keeps the disk's
         # tables small (a radius of 1e6 cells would not fit in memory)
         require_positive(
-            params.inactive_radius_cells, "inactive_radius_cells", math.hypot(*shape),
+            params.inactive_radius_cells,
+            "inactive_radius_cells",
+            math.hypot(*shape),
             note=" (the map's diagonal in cells)",
         )
         self.shape = shape
@@ -101,9 +107,7 @@ class RewardMaps:
         self.params = params
         r = int(math.floor(params.inactive_radius_cells))
         offs = disk_offsets(params.inactive_radius_cells)
-        self._half_widths = np.array(
-            [offs[offs[:, 0] == dy, 1].max() for dy in range(-r, r + 1)], dtype=np.int64
-        )
+        self._half_widths = np.array([offs[offs[:, 0] == dy, 1].max() for dy in range(-r, r + 1)], dtype=np.int64)
         self.diagonal_m = math.hypot(shape[0], shape[1]) * cell_size_m
         self._on_map = self._disk_sum(np.ones(shape, dtype=np.uint8))
         self.stacked = np.empty((2, *shape))

@@ -248,4 +248,13 @@ class ProgressBar:
         self.bar.close()
 
 
-__all__ = ["FunctionPolicy", "Hook", "LockstepPolicy", "PredictPolicy", "ProgressBar", "Rollout", "as_lockstep", "rollout"]
+__all__ = [
+    "FunctionPolicy",
+    "Hook",
+    "LockstepPolicy",
+    "PredictPolicy",
+    "ProgressBar",
+    "Rollout",
+    "as_lockstep",
+    "rollout",
+]

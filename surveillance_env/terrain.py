@@ -66,9 +66,16 @@ EROSION_SOLVERS = ("numba", "landlab")
 
 def _erosion_checks() -> dict[str, Any]:
     return {
-        "erosion_steps": integer(0), "erosion_dt_yr": positive(), "k_sp": non_negative(), "m_sp": positive(),
-        "n_sp": positive(), "uplift_m_per_yr": non_negative(), "uplift_before_erosion": boolean(),
-        "flow_director": choice(FLOW_DIRECTORS), "closed_edges": boolean(), "erosion_solver": choice(EROSION_SOLVERS),
+        "erosion_steps": integer(0),
+        "erosion_dt_yr": positive(),
+        "k_sp": non_negative(),
+        "m_sp": positive(),
+        "n_sp": positive(),
+        "uplift_m_per_yr": non_negative(),
+        "uplift_before_erosion": boolean(),
+        "flow_director": choice(FLOW_DIRECTORS),
+        "closed_edges": boolean(),
+        "erosion_solver": choice(EROSION_SOLVERS),
     }
 
 
@@ -124,10 +131,15 @@ class ThesisTerrainParams:
     kind = "thesis"
 
     def __post_init__(self) -> None:
-        validate_fields(self, {
-            "relief_scale_m": positive(), "octaves": integer(1, 16), "spectral_exponent": real(-8.0, 8.0),
-            **_erosion_checks(),
-        })
+        validate_fields(
+            self,
+            {
+                "relief_scale_m": positive(),
+                "octaves": integer(1, 16),
+                "spectral_exponent": real(-8.0, 8.0),
+                **_erosion_checks(),
+            },
+        )
 
     def noise(self, rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
         """The initial surface, m: ridged fractal noise x :attr:`relief_scale_m`."""
@@ -188,15 +200,18 @@ class ValleyTerrainParams:
     kind = "valleys"
 
     def __post_init__(self) -> None:
-        validate_fields(self, {
-            "spectral_exponent": non_negative(), "min_frequency": non_negative(),
-            "max_frequency": positive(0.5 * 2**0.5, note=" cycles/cell (sqrt(2)/2)"),
-            "relief_scale_m": positive(), **_erosion_checks(),
-        })
+        validate_fields(
+            self,
+            {
+                "spectral_exponent": non_negative(),
+                "min_frequency": non_negative(),
+                "max_frequency": positive(0.5 * 2**0.5, note=" cycles/cell (sqrt(2)/2)"),
+                "relief_scale_m": positive(),
+                **_erosion_checks(),
+            },
+        )
         if not self.min_frequency < self.max_frequency:
-            raise ValueError(
-                f"min_frequency ({self.min_frequency}) must be below max_frequency ({self.max_frequency})"
-            )
+            raise ValueError(f"min_frequency ({self.min_frequency}) must be below max_frequency ({self.max_frequency})")
 
     def noise(self, rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
         """The initial surface, m: Brownian noise shifted and scaled to [0, relief_scale_m]."""
@@ -271,7 +286,11 @@ def _octave_envelopes(shape: tuple[int, int], octaves: int, exponent: float) -> 
 
 
 def fourier_band_noise(
-    rng: np.random.Generator, shape: tuple[int, int], exponent: float, lower: float, upper: float,
+    rng: np.random.Generator,
+    shape: tuple[int, int],
+    exponent: float,
+    lower: float,
+    upper: float,
     envelope: np.ndarray | None = None,
 ) -> np.ndarray:
     """Noise of random phases whose Fourier amplitudes go as f^exponent in the band (lower, upper).

@@ -54,8 +54,7 @@ class SwarmVecEnv(VecEnv):
         if not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
         self.envs = [
-            SurveillanceEnv(task, n_drones=n_drones, reward_scheme=reward_scheme, **params)
-            for _ in range(n_envs)
+            SurveillanceEnv(task, n_drones=n_drones, reward_scheme=reward_scheme, **params) for _ in range(n_envs)
         ]
         first = self.envs[0]
         self.task = task
@@ -172,10 +171,7 @@ class SwarmVecEnv(VecEnv):
             setattr(self.envs[e], attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return [
-            getattr(self.envs[e], method_name)(*method_args, **method_kwargs)
-            for e in self._env_indices(indices)
-        ]
+        return [getattr(self.envs[e], method_name)(*method_args, **method_kwargs) for e in self._env_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]

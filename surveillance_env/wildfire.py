@@ -56,12 +56,21 @@ class WildfireParams:
 
     def __post_init__(self) -> None:
         fuel = integer(1, np.iinfo(np.int16).max)
-        validate_fields(self, {
-            "n_cells": integer(1), "cell_size_m": positive(), "update_every": integer(1),
-            "episode_steps": integer(1), "fuel_min": fuel, "fuel_max": fuel,
-            "ignition_weight": real(0.0, 1.0, high_open=True), "window": integer(1),
-            "ignition_size": integer(1), "spinup_updates": integer(0),
-        })
+        validate_fields(
+            self,
+            {
+                "n_cells": integer(1),
+                "cell_size_m": positive(),
+                "update_every": integer(1),
+                "episode_steps": integer(1),
+                "fuel_min": fuel,
+                "fuel_max": fuel,
+                "ignition_weight": real(0.0, 1.0, high_open=True),
+                "window": integer(1),
+                "ignition_size": integer(1),
+                "spinup_updates": integer(0),
+            },
+        )
         if self.fuel_max < self.fuel_min:
             raise ValueError(f"fuel_max ({self.fuel_max}) must be >= fuel_min ({self.fuel_min})")
         if self.window % 2 != 1 or self.window > 2 * self.n_cells - 1:
@@ -107,9 +116,7 @@ class WildfireWorld(ActiveCellWorld):
         rewards: RewardParams | None = None,
     ) -> None:
         self.params = p = params or WildfireParams()
-        super().__init__(
-            n_drones, p.n_cells, p.cell_size_m, p.update_every, p.episode_steps, aircraft, rewards
-        )
+        super().__init__(n_drones, p.n_cells, p.cell_size_m, p.update_every, p.episode_steps, aircraft, rewards)
         self._log_kernel = ignition_log_kernel(p.window, p.ignition_weight)
         self.fuel = np.zeros((p.n_cells, p.n_cells), dtype=np.int16)
         self._log_keep = np.zeros((p.n_cells, p.n_cells))

@@ -48,9 +48,7 @@ class World:
         self.aircraft = Aircraft(aircraft)
         p = self.aircraft.params
         if p.start_high_m > self.size_m:
-            raise ValueError(
-                f"start_high_m must be at most the map's side ({self.size_m:g} m), got {p.start_high_m}"
-            )
+            raise ValueError(f"start_high_m must be at most the map's side ({self.size_m:g} m), got {p.start_high_m}")
         self._turn_coef = p.gravity_mps2 / p.speed_mps * p.dt_s
         self._step_len = p.speed_mps * p.dt_s
         # one (N, 4) array (x, y, heading, bank): what the compiled step reads and writes
@@ -224,8 +222,16 @@ class ActiveCellWorld(World):
         features = np.empty(s_feat, dtype=np.float32)
         terms = np.empty(s_terms)
         bad = _kernels.step(
-            self.state, actions, self.consts, self._active_u8, self.aircraft.ranges_m,
-            self._azimuths, self.maps.stacked, images, features, terms,
+            self.state,
+            actions,
+            self.consts,
+            self._active_u8,
+            self.aircraft.ranges_m,
+            self._azimuths,
+            self.maps.stacked,
+            images,
+            features,
+            terms,
         )
         if bad >= 0:
             raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
@@ -244,7 +250,14 @@ class ActiveCellWorld(World):
         features = np.empty(s_feat, dtype=np.float32)
         terms = np.empty(s_terms)
         _kernels.observe(
-            self.state, self.consts, self._active_u8, self.aircraft.ranges_m,
-            self._azimuths, self.maps.stacked, images, features, terms,
+            self.state,
+            self.consts,
+            self._active_u8,
+            self.aircraft.ranges_m,
+            self._azimuths,
+            self.maps.stacked,
+            images,
+            features,
+            terms,
         )
         return SwarmObservation(images, features, terms)

@@ -226,7 +226,9 @@ def test_render_rgb_array_and_gif(task, tmp_path):
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
     assert img.std() > 10  # not a blank picture
-    path = record_episode(env, HeuristicPolicy(), tmp_path / "ep.gif", seed=1, max_steps=60, frame_every=20, progress=False)
+    path = record_episode(
+        env, HeuristicPolicy(), tmp_path / "ep.gif", seed=1, max_steps=60, frame_every=20, progress=False
+    )
     import imageio.v2 as imageio
 
     frames = imageio.mimread(path)

@@ -57,8 +57,21 @@ def make_grid(shape, spacing=10.0, edges="open"):
     return grid
 
 
-def landlab_loop(z0, shape, n_steps, dt, uplift, uplift_before=False, director="D4", spacing=10.0,
-                 edges="open", k_sp=0.3, m_sp=0.5, n_sp=1.0, threshold_sp=0.0):
+def landlab_loop(
+    z0,
+    shape,
+    n_steps,
+    dt,
+    uplift,
+    uplift_before=False,
+    director="D4",
+    spacing=10.0,
+    edges="open",
+    k_sp=0.3,
+    m_sp=0.5,
+    n_sp=1.0,
+    threshold_sp=0.0,
+):
     """Landlab's loop; returns the grid (elevations and the last step's routing in its fields)."""
     grid = make_grid(shape, spacing, edges)
     z = grid.add_field("topographic__elevation", z0.copy(), at="node")
@@ -74,8 +87,21 @@ def landlab_loop(z0, shape, n_steps, dt, uplift, uplift_before=False, director="
     return grid
 
 
-def numba_loop(z0, shape, n_steps, dt, uplift, uplift_before=False, director="D4", spacing=10.0,
-               edges="open", k_sp=0.3, m_sp=0.5, n_sp=1.0, threshold_sp=0.0):
+def numba_loop(
+    z0,
+    shape,
+    n_steps,
+    dt,
+    uplift,
+    uplift_before=False,
+    director="D4",
+    spacing=10.0,
+    edges="open",
+    k_sp=0.3,
+    m_sp=0.5,
+    n_sp=1.0,
+    threshold_sp=0.0,
+):
     grid = make_grid(shape, spacing, edges)
     eroder = NumbaStreamPowerErosion(grid, k_sp, m_sp, n_sp, threshold_sp, flow_director=director)
     z = z0.copy()

@@ -313,7 +313,10 @@ TAMPERED_HEADERS = {
     "missing config": (_set("config", None), r"header\.config is missing"),
     "missing config field": (_set("config.gamma", None), r"config\.gamma is missing"),
     "unknown config field": (_set("config.gama", 0.9), r"config has unknown field\(s\) \['gama'\]"),
-    "string for an integer": (_set("config.batch_size", "32"), r"config\.batch_size should be an integer, got a string"),
+    "string for an integer": (
+        _set("config.batch_size", "32"),
+        r"config\.batch_size should be an integer, got a string",
+    ),
     "string for a number": (_set("state.exploration_rate", "low"), r"state\.exploration_rate should be a number"),
     "true for an integer": (_set("shape.n_drones", True), r"shape\.n_drones should be an integer, got a boolean"),
     "array for an object": (_set("shape", [2, 2]), r"header\.shape should be an object, got an array"),
@@ -384,7 +387,11 @@ def test_observations_of_another_swarm_size_are_refused_clearly():
     model = tiny_model(n_drones=2)
     three = CorridorSwarmVecEnv(n_envs=1, n_drones=3, image_shape=SMALL_IMAGE).reset()
     message = r"trained for N=2 drones \(features of length 1\+4\(N-1\) = 5\) and got observations for 3 drones"
-    for call in (lambda: model.predict(three, deterministic=True), lambda: model.predict(three), lambda: model.q_values(three)):
+    for call in (
+        lambda: model.predict(three, deterministic=True),
+        lambda: model.predict(three),
+        lambda: model.q_values(three),
+    ):
         with pytest.raises(ValueError, match=message):
             call()
     one = {key: value[0] for key, value in three.items()}

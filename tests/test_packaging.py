@@ -7,7 +7,6 @@ from pathlib import Path
 from unittest import mock
 
 import setuptools
-
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 from packaging.version import Version
@@ -49,4 +48,6 @@ def test_every_requirement_is_pinned_within_its_range():
             continue
         name = canonicalize_name(req.name)
         assert name in pins, f"{req.name} (setup.py) has no pin in constraints.txt"
-        assert req.specifier.contains(pins[name], prereleases=True), f"constraints.txt pins {name}=={pins[name]}, outside {req}"
+        assert req.specifier.contains(pins[name], prereleases=True), (
+            f"constraints.txt pins {name}=={pins[name]}, outside {req}"
+        )

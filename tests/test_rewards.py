@@ -61,9 +61,11 @@ def test_r3_and_r4_by_hand():
     d12 = math.hypot(770, 760)
     np.testing.assert_allclose(
         t[:, 3],
-        [-0.01 * (math.exp(-d01 / 20) + math.exp(-d02 / 20)),
-         -0.01 * (math.exp(-d01 / 20) + math.exp(-d12 / 20)),
-         -0.01 * (math.exp(-d02 / 20) + math.exp(-d12 / 20))],
+        [
+            -0.01 * (math.exp(-d01 / 20) + math.exp(-d02 / 20)),
+            -0.01 * (math.exp(-d01 / 20) + math.exp(-d12 / 20)),
+            -0.01 * (math.exp(-d02 / 20) + math.exp(-d12 / 20)),
+        ],
     )
 
 

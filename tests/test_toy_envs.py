@@ -39,7 +39,9 @@ def test_corridor_optimal_return_is_what_walking_straight_scores():
 
 
 def test_no_memoryless_policy_scores_on_the_cue_task():
-    bound = best_memoryless_return(lambda: CueMemorySwarmVecEnv(n_envs=4, n_drones=2, episode_length=4, seed=5), 4 * 500)
+    bound = best_memoryless_return(
+        lambda: CueMemorySwarmVecEnv(n_envs=4, n_drones=2, episode_length=4, seed=5), 4 * 500
+    )
     assert abs(bound) < 0.1  # 2000 drone episodes: sampling noise ~0.02
 
 

@@ -14,7 +14,9 @@ def _lone_fire(n_drones=1, **kw):
     return world
 
 
-@pytest.mark.parametrize("offset, p", [((0, 1), 0.02), ((1, 1), 0.01), ((0, 2), 0.005), ((2, 2), 0.0025), ((0, 3), 0.0)])
+@pytest.mark.parametrize(
+    "offset, p", [((0, 1), 0.02), ((1, 1), 0.01), ((0, 2), 0.005), ((2, 2), 0.0025), ((0, 3), 0.0)]
+)
 def test_lone_burning_cell_ignites_at_distance_d_with_probability_w_over_d2(offset, p):
     world = _lone_fire()
     np.testing.assert_allclose(world.ignition_probability()[50 + offset[0], 50 + offset[1]], p)
