@@ -1,35 +1,42 @@
-"""Learning tests: a short training on each surveillance task beats the random policy.
+"""Learning tests: a short training on each surveillance task closes most of the gap to the heuristic.
 
 Each test trains the compact network on one task for a small budget (30k swarm
-steps, ~3600 updates), then flies the greedy policy, a seeded random policy and
-the hand-written :class:`~surveillance_env.HeuristicPolicy` on the same held-out
-seeds and compares their mean episode metric (sum over steps and drones of
-r1 + r2 + r3 + r4, :class:`~surveillance_env.SwarmVecEnv`'s ``metric``).
+steps, ~3600 updates), scores the greedy policy every :data:`SNAPSHOT_EVERY`
+swarm steps on :data:`SELECTION_SEEDS` and keeps the best snapshot
+(:class:`~algorithms.callbacks.BestSnapshotCallback`), then flies that policy,
+a seeded random policy and the hand-written
+:class:`~surveillance_env.HeuristicPolicy` on other held-out seeds
+(:data:`HELD_OUT_SEEDS`) and compares their mean episode metric (sum over
+steps and drones of r1 + r2 + r3 + r4).
 
-The trained policy must close at least :data:`GAP_FRACTION` of the gap between
-the random and the heuristic policy: the gap is the scale of "what there is to
-learn" on these short episodes (~110 on wildfire, ~100 on the flood) whatever
-the episode length. The bar is set above what holding one bank earns: a tight
-circle where the drone starts closes 0.21 or 0.32 of the wildfire gap and 0.19
-or 0.34 of the flood gap (drifting away from the disaster, as random flight
-does, costs more than staying put), and an untrained network acts like one of
-those two. The trained policies do better by turning towards what they see.
-Measured with this budget on this machine (seeds 900..907 held out):
+The selected policy must close at least :data:`GAP_FRACTION` (0.45) of the gap
+between the random and the heuristic policy: the gap is the scale of "what
+there is to learn" on these short episodes (~108 on the wildfire, ~100 on the
+flood). An untrained network closes 0.21 of it on the wildfire (0.195 on the
+flood's earlier terrain; not yet measured on the thesis terrain): it holds one bank, and circling where the drone
+starts costs less than drifting away as random flight does. The bar is more
+than twice that. Snapshots of one run differ by most of the gap (one run's
+evaluations on the selection seeds went 0.12, 0.15, 0.31, 0.77, 0.78, 0.22),
+so the last one is a poor summary of a run: the selection, on seeds that the
+test then does not use, keeps what the run learned.
 
-==============  ==========================  =============================
-test            trained, seeds 0 / 1 / 2     no updates, seeds 0 / 1 / 2
-==============  ==========================  =============================
-wildfire, DQN   0.84 / 0.43 / 0.73           0.21 / 0.21 / 0.21
-flood, DQN      0.85 / 0.45 / 0.76           0.19 / 0.19 / 0.19
-wildfire, DRQN  0.81 / 0.99 / 0.67           0.21 / 0.21 / 0.32
-==============  ==========================  =============================
+Measured with this budget on one machine (fractions on the held-out seeds;
+``benchmarks/learning_test_margins.py`` regenerates them), on the thesis
+terrain for the flood from training seed 0 on:
 
-The tests train with seed 0. Another CPU or library version rounds
-differently and the run then takes another path, as a different seed would:
-one DQN seed in three landed near 0.45 here, still above the bar. Fewer
-updates, or target copies every 500 swarm steps, left the greedy policy
-circling in most runs. Each test took 125-165 s here, with one other job on
-the 2 cores (up to ~4 minutes when more jobs share them).
+==============  ==================================  ===========
+test            selected snapshot, seeds 0 / 1       untrained
+==============  ==================================  ===========
+wildfire, DQN   0.87 / 0.35                          0.21
+flood, DQN      0.52 / (0.53 on the earlier terrain) (0.195)
+wildfire, DRQN  0.94 / not measured                  0.21
+==============  ==================================  ===========
+
+The tests train with seed 0. Another CPU rounds float32 differently and the
+run then takes another path, as another seed would: at this budget one DQN
+seed of two stayed below the bar on the wildfire, so the budget, not the bar,
+is what a faster machine should raise first. Each test took 4-6 minutes here
+with other jobs on the 2 cores.
 """
 
 from __future__ import annotations
@@ -38,8 +45,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-import torch as th
 
+from algorithms.callbacks import BestSnapshotCallback
 from algorithms.drqn import DRQN
 from algorithms.madqn import MultiAgentDQN
 from surveillance_env import HeuristicPolicy, SurveillanceEnv, SwarmVecEnv
@@ -52,8 +59,10 @@ TRAINING_SEED = 0
 #: Evaluation episodes start from these seeds; training swarms start from TRAINING_SEED + e * N
 #: and then draw from their own generators, so these episodes are never seen in training.
 HELD_OUT_SEEDS = tuple(range(900, 908))
+#: Snapshot selection evaluates on these, disjoint from the held-out seeds above.
+SELECTION_SEEDS = tuple(range(800, 808))
 #: The fraction of the random -> heuristic gap the trained policy must close (module docstring).
-GAP_FRACTION = 0.4
+GAP_FRACTION = 0.45
 
 #: Schedule in swarm steps (SwarmDQNConfig), chosen by measurement for 2 CPU cores.
 BUDGET = dict(
@@ -70,17 +79,13 @@ BUDGET = dict(
     learning_rate=1e-3,  # 2e-3 left 2 seeds of 3 circling; 5e-4 was slower on the seed tried
 )
 N_ENVS = 4
+#: Swarm steps between two scores of the snapshot selection (6 snapshots, the last one included).
+SNAPSHOT_EVERY = 5000
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 # An actor flies one episode: observation dict of the swarm -> actions (N,). Built per episode.
 Actor = Callable[[dict[str, np.ndarray]], np.ndarray]
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
 
 
 def episode_metrics(task: str, make_actor: Callable[[int], Actor], seeds=HELD_OUT_SEEDS) -> np.ndarray:
@@ -127,12 +132,27 @@ def greedy_drqn(model: DRQN) -> Callable[[int], Actor]:
     return make
 
 
-def training_env(task: str) -> SwarmVecEnv:
-    return SwarmVecEnv(task, n_envs=N_ENVS, n_drones=N_DRONES, seed=TRAINING_SEED, episode_steps=EPISODE_STEPS)
+def training_env(task: str, seed: int = TRAINING_SEED) -> SwarmVecEnv:
+    return SwarmVecEnv(task, n_envs=N_ENVS, n_drones=N_DRONES, seed=seed, episode_steps=EPISODE_STEPS)
+
+
+def train_and_select(task: str, algorithm: type, seed: int = TRAINING_SEED, **kwargs):
+    """Train with :data:`BUDGET`, scoring the greedy policy on :data:`SELECTION_SEEDS` every
+    :data:`SNAPSHOT_EVERY` swarm steps; return the model with the best snapshot's weights."""
+    greedy = greedy_drqn if algorithm is DRQN else greedy_dqn
+    model = algorithm(training_env(task, seed), net="compact", seed=seed, device="cpu", **kwargs, **BUDGET)
+    selection = BestSnapshotCallback(
+        lambda m: float(episode_metrics(task, greedy(m), SELECTION_SEEDS).mean()), SNAPSHOT_EVERY
+    )
+    model.learn(callback=selection)
+    assert model._n_updates > 3000
+    assert len(selection.history) == BUDGET["total_swarm_steps"] // SNAPSHOT_EVERY
+    model.policy.load_state_dict(selection.best_state)
+    return model, greedy
 
 
 def gap_closed(task: str, trained: Callable[[int], Actor]) -> tuple[float, str]:
-    """Fraction of the random -> heuristic gap the trained actor closes, and a summary line."""
+    """Fraction of the random -> heuristic gap the trained actor closes on the held-out seeds."""
     ours = episode_metrics(task, trained).mean()
     rand = episode_metrics(task, random_actor).mean()
     heur = episode_metrics(task, heuristic_actor).mean()
@@ -146,20 +166,16 @@ def gap_closed(task: str, trained: Callable[[int], Actor]) -> tuple[float, str]:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["wildfire", "flood"])
-def test_short_dqn_training_beats_the_random_policy(task):
-    model = MultiAgentDQN(training_env(task), net="compact", seed=TRAINING_SEED, device="cpu", **BUDGET)
-    model.learn()
-    assert model._n_updates > 3000
-    fraction, summary = gap_closed(task, greedy_dqn(model))
+def test_short_dqn_training_closes_045_of_the_random_to_heuristic_gap(task):
+    model, greedy = train_and_select(task, MultiAgentDQN)
+    fraction, summary = gap_closed(task, greedy(model))
     print(summary)
     assert fraction >= GAP_FRACTION, summary
 
 
 @pytest.mark.slow
-def test_short_drqn_training_beats_the_random_policy():
-    model = DRQN(training_env("wildfire"), net="compact", seed=TRAINING_SEED, device="cpu", trace_length=8, **BUDGET)
-    model.learn()
-    assert model._n_updates > 3000
-    fraction, summary = gap_closed("wildfire", greedy_drqn(model))
+def test_short_drqn_training_closes_045_of_the_random_to_heuristic_gap():
+    model, greedy = train_and_select("wildfire", DRQN, trace_length=8)
+    fraction, summary = gap_closed("wildfire", greedy(model))
     print(summary)
     assert fraction >= GAP_FRACTION, summary
