@@ -13,9 +13,11 @@ file                                content
 ==================================  ==============================================================
 
 Figures 5.x need only the environments; 7.1 and 7.3 read the training logs
-(``training_log.csv``) and 7.2 and 7.4 fly a trained model (greedy) on the
-first validation seed; when a model or log is missing the figure says so
-(7.2 and 7.4 then fly the hand-written controller).
+(``training_log.csv``) and 7.2 and 7.4 fly a trained model on the first
+validation seed, greedy on float64 Q-values as validation flies it
+(:class:`~experiments.lockstep.ModelPolicy`: the same episode on any CPU);
+when a model or log is missing the figure says so (7.2 and 7.4 then fly the
+hand-written controller).
 """
 
 from __future__ import annotations

@@ -9,12 +9,18 @@ for the actions of every drone of every episode (the lockstep interface
 
 :class:`ModelPolicy`
     A trained :class:`algorithms.MultiAgentDQN` or :class:`algorithms.DRQN`,
-    greedy. Its network always sees batches of exactly ``chunk_rows`` drones
-    (the last batch padded), because a CPU convolution or matrix product may
-    round a row differently depending on how many rows come with it: with a
-    fixed batch shape every drone's Q-values depend on its own observation
-    only, so validating any subset of the seeds reproduces the full run bit
-    for bit. A recurrent model keeps one LSTM state per drone.
+    greedy on **float64** Q-values: it runs a float64 copy of the model's
+    network on the CPU (the model itself is not touched), because float32
+    kernels round differently on different x86-64 CPUs and an argmax at a
+    near-tie would then flip and the episode diverge; in float64 the
+    differences are ~1e-16 relative and cannot flip an argmax in practice
+    (reasoning in :class:`ModelPolicy`). Its network always sees batches of
+    exactly ``chunk_rows`` drones (the last batch padded), because a CPU
+    convolution or matrix product may round a row differently depending on
+    how many rows come with it: with a fixed batch shape every drone's
+    Q-values depend on its own observation only, so validating any subset of
+    the seeds reproduces the full run bit for bit. A recurrent model keeps one
+    LSTM state per drone (float64 too).
 :class:`RandomPolicy`
     Uniform random actions; each episode draws from its own generator,
     seeded by ``(policy seed, episode seed)``, so it too is independent of
@@ -36,8 +42,9 @@ import numpy as np
 
 from surveillance_env.rollout import LockstepPolicy, PredictPolicy
 
-#: Drone rows per network call. Measured on 2 CPU cores with the compact net:
-#: 36-57 us per row at 32-64 rows, 88 us at 128 and more (cache effects).
+#: Drone rows per network call. Measured on 2 CPU cores with the compact net, float32:
+#: 36-57 us per row at 32-64 rows, 88 us at 128 and more (cache effects). In float64
+#: (what ModelPolicy runs) the cost per row is flat from 32 to 64 rows, about twice float32's.
 DEFAULT_CHUNK_ROWS = 50
 
 MODEL_FORMATS = {"algorithms.MultiAgentDQN": "dqn", "algorithms.DRQN": "drqn"}
@@ -86,18 +93,22 @@ class ModelPolicy:
     are, and training is not affected). Every greedy action is the argmax of
     float64 Q-values, for these reasons:
 
-    * Bit for bit across CPUs. float32 kernels differ between x86-64 CPUs
-      (oneDNN and MKL pick other kernels, blockings and summation orders on
-      AVX2, AVX-512 and AVX-512-BF16 / AMX machines), so a float32 Q-value
-      can change in its last bits (relative 1e-7, i.e. 1e-5 at Q = -50 or so)
-      from one CPU to another; where the two actions' values are that close
-      the argmax flips, and from there on the episode, and so the committed
-      validation CSV, diverges. In float64 the same kernel differences are
-      last-bit differences of relative 1e-16, which grow to at most ~1e-13
-      through the few layers of these networks (a few hundred terms per sum)
-      and the LSTM's steps. An argmax can flip only where the two Q-values
-      agree to ~1e-13, which does not happen in practice (over the 100
-      validation episodes, even float32's 1e-7 flips only a few times).
+    * The same actions on any x86-64 CPU. float32 kernels differ between
+      CPUs (oneDNN and MKL pick other kernels, blockings and summation orders
+      on AVX2, AVX-512 and AVX-512-BF16 / AMX machines), so a float32 Q-value
+      changes in its last bits (relative ~1e-7) from one CPU to another;
+      where the two actions' values are that close the argmax flips, and
+      from there on the episode, and so a committed validation CSV, diverges.
+      The float64 kernels differ between CPUs just as much, but in float64's
+      last bits: relative ~1e-16 per operation, still far below 1e-13 at the
+      output of these few layers (sums of a few hundred terms) and the LSTM's
+      steps. An argmax can then flip only where the two Q-values agree to
+      ~1e-13, which does not happen in practice: over 10 validation episodes
+      each of the committed wildfire DQN and DRQN (100,000 greedy decisions
+      each) the closest pair of Q-values still differed by 1.5e-9 of their
+      size, four orders of magnitude away. The network is evaluated on the
+      CPU even when the model was loaded on a GPU (whose kernels differ
+      again).
     * Exact inputs and weights. The observations (0/1 images and float32
       features) and the float32 weights are cast to float64 exactly, so the
       float64 network is the trained network, with less rounding.
@@ -105,8 +116,8 @@ class ModelPolicy:
       maximum, :func:`numpy.argmax`).
 
     A model trained with ``precision="bf16"`` keeps fp32 weights, so it too
-    is evaluated in float64 (without its bf16 hidden activations: the
-    greedy policy of the trained weights in exact-ish arithmetic).
+    is evaluated in float64, without the bf16 rounding of its hidden
+    activations that it acted with during training.
 
     Rows go through the network in batches of exactly ``chunk_rows`` drones
     (the last batch padded with zeros), so that a row's Q-values depend on its
@@ -130,7 +141,9 @@ class ModelPolicy:
     #: The arithmetic of the Q-values (recorded in the validation's ``config.json``).
     Q_DTYPE = "float64"
 
-    def __init__(self, model: Any, name: str = "model", chunk_rows: int = DEFAULT_CHUNK_ROWS, source: str | None = None) -> None:
+    def __init__(
+        self, model: Any, name: str = "model", chunk_rows: int = DEFAULT_CHUNK_ROWS, source: str | None = None
+    ) -> None:
         if chunk_rows < 1:
             raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
         self.model = model

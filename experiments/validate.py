@@ -6,14 +6,28 @@ epsilon 0). All episodes of a task have the same length, so the episodes are
 stepped together (:func:`surveillance_env.rollout.rollout`): at every step one
 policy call returns the actions of all drones of all episodes
 (:mod:`experiments.lockstep`), which keeps 100 wildfire
-episodes of 5000 steps with the compact network to a couple of minutes on 2
-CPU cores.
+episodes of 5000 steps with the compact network to 5-10 minutes on one CPU
+core (float64 Q-values, below, cost about twice float32's).
 
 Each episode gives one row: its seed, the episode metric (the sum over steps
 and drones of the individual rewards, whatever reward the model was trained
 with) and the sums of the four reward terms r1..r4 over steps and drones.
 The same model on the same seeds gives the same rows bit for bit, whichever
-seeds run together (tested).
+seeds run together (tested), and on any x86-64 CPU as far as the policy
+goes: a trained model acts greedily on **float64** Q-values
+(:class:`~experiments.lockstep.ModelPolicy` runs a float64 copy of its
+network on the CPU, in batches of a fixed size). In float32 the Q-values
+differ in their last bits (~1e-7 relative) between CPUs, whose float32
+kernels differ (AVX2, AVX-512, AVX-512-BF16 / AMX: oneDNN and MKL choose
+other kernels); an argmax at a near-tie then flips and the episode diverges.
+float64 kernels differ between CPUs too, but by ~1e-16 relative, so an
+argmax could flip only where the two Q-values agree to ~1e-13, which does
+not happen in practice (the closest pair in 100,000 decisions of each of
+two committed models was 1.5e-9 apart, relatively). An exact tie gives
+action 0.
+
+Training is unaffected: it runs the network at the precision it is
+configured with (fp32 or bf16).
 
 Examples
 --------

@@ -244,6 +244,139 @@ def test_model_validation_is_bit_for_bit_reproducible(tmp_path, algorithm):
         pd.testing.assert_frame_equal(again, stored.set_index("seed").loc[subset], check_exact=True)
 
 
+class _Recorder:
+    """A lockstep wrapper that keeps every observation it passes on and every action it gets back."""
+
+    def __init__(self, policy):
+        self.policy, self.name = policy, policy.name
+        self.observations, self.actions = [], []
+
+    def start(self, seeds, n_drones):
+        self.policy.start(seeds, n_drones)
+
+    def act(self, observation):
+        self.observations.append({k: v.copy() for k, v in observation.items()})
+        self.actions.append(self.policy.act(observation))
+        return self.actions[-1]
+
+
+def _float64_q_independently(model, observations):
+    """Q-values (T, rows, actions) of the steps ``observations``, from ``model.q_net.double()`` on a copy.
+
+    All steps and rows in one batch; a DRQN runs its LSTM over each drone's whole sequence at once
+    (from the zero state), not step by step.
+    """
+    import copy
+
+    import torch as th
+
+    net = copy.deepcopy(model.q_net).double()
+    steps, rows = len(observations), len(observations[0]["image"])
+    obs = {k: th.as_tensor(np.stack([o[k] for o in observations]), dtype=th.float64) for k in ("image", "features")}
+    with th.no_grad():
+        if not hasattr(net, "lstm"):
+            flat = {k: v.reshape(steps * rows, *v.shape[2:]) for k, v in obs.items()}
+            return net.q_net(net.features_extractor(flat)).reshape(steps, rows, -1).numpy()
+        seq = {k: v.transpose(0, 1).reshape(rows * steps, *v.shape[2:]) for k, v in obs.items()}  # drone-major
+        x = net.pre_lstm(net.features_extractor(seq)).reshape(rows, steps, -1)
+        out, _ = net.lstm(x)
+        return net.q_out(out).transpose(0, 1).numpy()
+
+
+def _undecided_tiny_model(algorithm: str):
+    """:func:`_tiny_model` with its output bias shifted so that it takes both actions about equally often.
+
+    (Barely trained, it would take one action everywhere; here the two Q-values are close at many steps.)
+    """
+    import torch as th
+
+    from surveillance_env import SurveillanceEnv
+    from surveillance_env.rollout import rollout
+
+    model = _tiny_model(algorithm)
+    envs = [SurveillanceEnv("wildfire", n_drones=2, episode_steps=60) for _ in range(3)]
+    recorder = _Recorder(HeuristicLockstep())
+    rollout(envs, recorder, [10_000, 10_001, 10_002])
+    obs = {k: np.concatenate([o[k] for o in recorder.observations]) for k in ("image", "features")}
+    q = model.q_values(obs, episode_start=np.ones(len(obs["image"]), bool))[0] if algorithm == "drqn" else None
+    q = model.q_values(obs) if q is None else q
+    out = model.q_net.q_out if algorithm == "drqn" else model.q_net.q_net[-1]
+    with th.no_grad():
+        out.bias[1] -= float(np.median(q[:, 1] - q[:, 0]))
+    return model
+
+
+@pytest.mark.parametrize("algorithm", ["dqn", "drqn"])
+def test_model_policy_acts_on_float64_q_values_and_leaves_the_model_alone(monkeypatch, algorithm):
+    import torch as th
+
+    model = _undecided_tiny_model(algorithm)
+    weights = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    policy = ModelPolicy(model, "tiny", chunk_rows=4)
+    q_seen = []
+    q_values = policy.q_values
+    monkeypatch.setattr(policy, "q_values", lambda obs: q_seen.append(q_values(obs)) or q_seen[-1])
+    recorder = _Recorder(policy)
+    validate_policy(recorder, "wildfire", [10_000, 10_001, 10_002], env_params={"episode_steps": 60}, progress=False)
+    actions, q_policy = np.stack(recorder.actions), np.stack(q_seen)
+    q_ref = _float64_q_independently(model, recorder.observations)
+
+    assert q_policy.dtype == np.float64
+    # float64 through and through (a float32 network or LSTM state would be ~1e-7 off)
+    np.testing.assert_allclose(q_policy, q_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(actions, q_ref.argmax(axis=2))
+    np.testing.assert_array_equal(actions, q_policy.argmax(axis=2))
+    assert set(np.unique(actions)) == {0, 1}  # both actions are taken: the comparison means something
+    # the copy is the model's network: its own float32 Q-values agree to float32 precision
+    first = recorder.observations[0]
+    q32 = model.q_values(first, episode_start=np.ones(6, bool))[0] if algorithm == "drqn" else model.q_values(first)
+    assert q32.dtype == np.float32
+    np.testing.assert_allclose(q32, q_policy[0], rtol=1e-5, atol=1e-5)
+    assert not np.array_equal(q32, q_policy[0])
+    # the caller's model keeps its float32 weights, unchanged, and its float32 forward
+    after = model.policy.state_dict()
+    assert after.keys() == weights.keys()
+    for key, value in weights.items():
+        assert after[key].dtype == th.float32 and after[key].device.type == "cpu"
+        assert th.equal(after[key], value), key
+    assert all(p.dtype == th.float32 for p in model.policy.parameters())
+    assert model.predict(first, episode_start=np.ones(6, bool), deterministic=True)[0].shape == (6,)
+    assert policy.describe()["q_values"] == "float64, cpu"
+
+
+@pytest.mark.parametrize("algorithm", ["dqn", "drqn"])
+def test_model_policy_rows_do_not_depend_on_their_batch(algorithm, random_obs):
+    model = _tiny_model(algorithm)
+    steps = [random_obs(10, image_shape=(1, 30, 40), seed=t) for t in range(4)]  # 5 episodes x 2 drones
+
+    def run(episodes):
+        """Q-values of every step when only ``episodes`` (rows 2e, 2e + 1 of ``steps``) fly, in that order."""
+        policy = ModelPolicy(model, "tiny", chunk_rows=4)  # 10 rows: batches of 4, 4 and 2 (+2 padding)
+        policy.start(episodes, 2)
+        rows = [r for e in episodes for r in (2 * e, 2 * e + 1)]
+        return np.stack([policy.q_values({k: v[rows] for k, v in obs.items()}) for obs in steps])
+
+    everyone = run([0, 1, 2, 3, 4])
+    for episodes in ([3], [4], [3, 0, 1], [4, 3, 2, 1, 0], [2, 4]):
+        rows = [r for e in episodes for r in (2 * e, 2 * e + 1)]
+        np.testing.assert_array_equal(run(episodes), everyone[:, rows], err_msg=f"episodes {episodes}")  # bit for bit
+
+
+@pytest.mark.parametrize("algorithm", ["dqn", "drqn"])
+def test_model_policy_breaks_exact_ties_with_action_0_and_resolves_float64_gaps(algorithm, random_obs):
+    model = _tiny_model(algorithm)
+    policy = ModelPolicy(model, "tiny", chunk_rows=4)
+    out = policy.net.q_out if algorithm == "drqn" else policy.net.q_net[-1]
+    obs = random_obs(6, image_shape=(1, 30, 40))
+    out.weight.data.zero_()
+    out.bias.data[:] = -50.0
+    policy.start([0, 1, 2], 2)
+    assert (policy.act(obs) == 0).all()
+    out.bias.data[1] = -50.0 + 1e-11  # a gap that float32 cannot see at Q = -50 (spacing 4e-6)
+    assert (policy.act(obs) == 1).all()
+    assert (model.q_values(obs)[0] if algorithm == "drqn" else model.q_values(obs)).std() > 0  # the model is intact
+
+
 def _committed(task: str, policy: str) -> Path:
     return paths.validation_csv(task, policy, REPO / "results")
 

@@ -29,7 +29,7 @@ test            selected snapshot, seeds 0 / 1       untrained
 ==============  ==================================  ===========
 wildfire, DQN   0.87 / 0.35                          0.21
 flood, DQN      0.52 / (0.53 on the earlier terrain) (0.195)
-wildfire, DRQN  0.94 / not measured                  0.21
+wildfire, DRQN  0.98 / not measured                  0.21
 ==============  ==================================  ===========
 
 The tests train with seed 0. Another CPU rounds float32 differently and the
