@@ -52,6 +52,8 @@ def land_cmap() -> Any:
     from matplotlib.colors import LinearSegmentedColormap
 
     return LinearSegmentedColormap.from_list("land", LAND_COLOURS)
+
+
 RUNNING_WINDOW = 21  # episodes, as the thesis's Fig 7.1
 
 
@@ -176,8 +178,17 @@ def fly_episode(
     snaps = MapSnapshots(snapshot_steps)
     result = rollout([env], policy, [seed], hooks=[track, snaps])
     elevation = np.array(world.elevation, copy=True) if hasattr(world, "elevation") else None
-    return Episode(task, seed, policy.name, track.positions[: result.steps + 1], snaps.maps, float(result.metrics[0]),
-                   world.aircraft.params.dt_s, world.size_m, elevation)
+    return Episode(
+        task,
+        seed,
+        policy.name,
+        track.positions[: result.steps + 1],
+        snaps.maps,
+        float(result.metrics[0]),
+        world.aircraft.params.dt_s,
+        world.size_m,
+        elevation,
+    )
 
 
 def _policy_for(experiment: str, preset: str, results: Path, seed: int = 0) -> tuple[LockstepPolicy, str]:
@@ -191,8 +202,12 @@ def _policy_for(experiment: str, preset: str, results: Path, seed: int = 0) -> t
 
 
 # -- Fig 5.1 ---------------------------------------------------------------------------------
-def fig_wildfire_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Sequence[float] = (0, 100, 250, 500),
-                           env_params: dict[str, Any] | None = None) -> Path:
+def fig_wildfire_evolution(
+    out: Path,
+    seed: int = VALIDATION_SEEDS[0],
+    times_s: Sequence[float] = (0, 100, 250, 500),
+    env_params: dict[str, Any] | None = None,
+) -> Path:
     """Fig 5.1: burning cells (top) and remaining fuel (bottom) at a few times of one wildfire."""
     from surveillance_env.rollout import rollout
 
@@ -204,7 +219,9 @@ def fig_wildfire_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: 
     keep = MapSnapshots(steps)
     rollout([env], _hold_bank, [seed], max_steps=max(steps), hooks=[keep])
     snaps = keep.maps
-    fig, axes = plt.subplots(2, len(steps), figsize=(3.1 * len(steps) + 1.0, 6.6), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(
+        2, len(steps), figsize=(3.1 * len(steps) + 1.0, 6.6), squeeze=False, constrained_layout=True
+    )
     size = world.size_m
     extent = (0, size, 0, size)
     spin = world.params.spinup_updates * world.update_every * dt
@@ -213,20 +230,37 @@ def fig_wildfire_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: 
     for j, step in enumerate(steps):
         m = snaps[step]
         ax = axes[0, j]
-        ax.imshow(wildfire_rgb(m["fuel"], m["initial_fuel"], m["active"]), origin="lower", extent=extent, interpolation="nearest")
-        _map_axes(ax, size, f"t = {step * dt:.0f} s ({step * dt + spin:.0f} s after ignition)\n{int(m['active'].sum())} cells burning")
+        ax.imshow(
+            wildfire_rgb(m["fuel"], m["initial_fuel"], m["active"]),
+            origin="lower",
+            extent=extent,
+            interpolation="nearest",
+        )
+        _map_axes(
+            ax,
+            size,
+            f"t = {step * dt:.0f} s ({step * dt + spin:.0f} s after ignition)\n{int(m['active'].sum())} cells burning",
+        )
         ax = axes[1, j]
-        im = ax.imshow(m["fuel"], origin="lower", extent=extent, cmap="YlGn", vmin=0, vmax=fuel_max, interpolation="nearest")
+        im = ax.imshow(
+            m["fuel"], origin="lower", extent=extent, cmap="YlGn", vmin=0, vmax=fuel_max, interpolation="nearest"
+        )
         _map_axes(ax, size, f"fuel left, t = {step * dt:.0f} s")
     _wildfire_legend(axes[0, 0], loc="upper left")
     fig.colorbar(im, ax=axes[1, :].tolist(), shrink=0.85, label="fuel (cell updates of burning left)")
-    fig.suptitle(f"Fig 5.1  Wildfire spread (seed {seed}; 10 m cells, one update every {world.update_every * dt:.1f} s)")
+    fig.suptitle(
+        f"Fig 5.1  Wildfire spread (seed {seed}; 10 m cells, one update every {world.update_every * dt:.1f} s)"
+    )
     return _save(fig, out)
 
 
 # -- Fig 5.2 ---------------------------------------------------------------------------------
-def fig_flood_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Sequence[float] = (0, 200, 500, 1000),
-                        env_params: dict[str, Any] | None = None) -> Path:
+def fig_flood_evolution(
+    out: Path,
+    seed: int = VALIDATION_SEEDS[0],
+    times_s: Sequence[float] = (0, 200, 500, 1000),
+    env_params: dict[str, Any] | None = None,
+) -> Path:
     """Fig 5.2: the eroded terrain (relief, valleys) and the flood depth at a few times."""
     from surveillance_env.rollout import rollout
 
@@ -242,15 +276,20 @@ def fig_flood_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Seq
     size = world.size_m
     extent = (0, size, 0, size)
     threshold = _detection_threshold(world)
-    fig, axes = plt.subplots(1, len(steps) + 1, figsize=(3.2 * (len(steps) + 1) + 1.2, 3.9), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(
+        1, len(steps) + 1, figsize=(3.2 * (len(steps) + 1) + 1.2, 3.9), squeeze=False, constrained_layout=True
+    )
     axes = axes[0]
     # colours span the interior: on closed edges the uneroded boundary ring can stand far above it
     interior = elevation[1:-1, 1:-1]
     vmin, vmax = float(interior.min()), float(np.percentile(interior, 99.5))
-    im = axes[0].imshow(elevation, origin="lower", extent=extent, cmap=land_cmap(), interpolation="bilinear",
-                        vmin=vmin, vmax=vmax)
+    im = axes[0].imshow(
+        elevation, origin="lower", extent=extent, cmap=land_cmap(), interpolation="bilinear", vmin=vmin, vmax=vmax
+    )
     _contours(axes[0], elevation, size)
-    _map_axes(axes[0], size, f"terrain, relief {elevation.max() - elevation.min():.0f} m (interior {np.ptp(interior):.0f} m)")
+    _map_axes(
+        axes[0], size, f"terrain, relief {elevation.max() - elevation.min():.0f} m (interior {np.ptp(interior):.0f} m)"
+    )
     fig.colorbar(im, ax=axes[0], location="bottom", shrink=0.8, label="ground elevation (m)")
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Rectangle
@@ -265,24 +304,47 @@ def fig_flood_evolution(out: Path, seed: int = VALIDATION_SEEDS[0], times_s: Seq
     dim = None
     for ax, step in zip(axes[1:], steps):
         d = depths[step]
-        ax.imshow(elevation, origin="lower", extent=extent, cmap="Greys", alpha=0.5, interpolation="bilinear",
-                  vmin=vmin, vmax=vmax)
+        ax.imshow(
+            elevation,
+            origin="lower",
+            extent=extent,
+            cmap="Greys",
+            alpha=0.5,
+            interpolation="bilinear",
+            vmin=vmin,
+            vmax=vmax,
+        )
         _contours(ax, elevation, size)
-        dim = ax.imshow(np.ma.masked_less_equal(d, threshold), origin="lower", extent=extent, cmap="Blues",
-                        norm=norm, interpolation="nearest")
+        dim = ax.imshow(
+            np.ma.masked_less_equal(d, threshold),
+            origin="lower",
+            extent=extent,
+            cmap="Blues",
+            norm=norm,
+            interpolation="nearest",
+        )
         _map_axes(ax, size, f"t = {step * dt:.0f} s: {int((d > threshold).sum())} cells flooded")
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
         ax.set_ylabel("")
-    fig.colorbar(dim, ax=axes[1:].tolist(), location="bottom", shrink=0.5,
-                 label=f"water depth (m, log scale; shown where deeper than the detection depth {threshold:g} m)")
+    fig.colorbar(
+        dim,
+        ax=axes[1:].tolist(),
+        location="bottom",
+        shrink=0.5,
+        label=f"water depth (m, log scale; shown where deeper than the detection depth {threshold:g} m)",
+    )
     terrain = world.terrain.params.kind
-    fig.suptitle(f"Fig 5.2  Dam-break flood on the {terrain} terrain (seed {seed}, "
-                 f"{'closed' if world.terrain.params.closed_edges else 'open'} edges)")
+    fig.suptitle(
+        f"Fig 5.2  Dam-break flood on the {terrain} terrain (seed {seed}, "
+        f"{'closed' if world.terrain.params.closed_edges else 'open'} edges)"
+    )
     return _save(fig, out)
 
 
-def _zoom_box(masks: Sequence[np.ndarray], size_m: float, pad_m: float = 80.0, min_side_m: float = 300.0) -> tuple[float, float, float, float]:
+def _zoom_box(
+    masks: Sequence[np.ndarray], size_m: float, pad_m: float = 80.0, min_side_m: float = 300.0
+) -> tuple[float, float, float, float]:
     """A square (x0, x1, y0, y1) around every True cell of ``masks``, padded, inside the map."""
     union = np.logical_or.reduce([np.asarray(m) for m in masks])
     if not union.any():
@@ -311,8 +373,9 @@ def _contours(ax: Any, elevation: np.ndarray, size_m: float, n: int = 8) -> None
 
 
 # -- Fig 5.3 ---------------------------------------------------------------------------------
-def fig_observation(out: Path, seed: int = VALIDATION_SEEDS[0], warmup_s: float = 120.0,
-                    env_params: dict[str, Any] | None = None) -> Path:
+def fig_observation(
+    out: Path, seed: int = VALIDATION_SEEDS[0], warmup_s: float = 120.0, env_params: dict[str, Any] | None = None
+) -> Path:
     """Fig 5.3: the polar sample points of one drone's camera over the map, and the image they make.
 
     The map panel shows the whole map and every sample point, also those beyond
@@ -332,19 +395,37 @@ def fig_observation(out: Path, seed: int = VALIDATION_SEEDS[0], warmup_s: float 
     points = ac.sample_points(pos, heading)  # (rings, azimuths, 2)
     image = result.observation["image"][0, 0].astype(bool)
     size = world.size_m
-    fig, (ax, axi) = plt.subplots(1, 2, figsize=(12.0, 6.4), gridspec_kw={"width_ratios": [1.0, 1.15]}, constrained_layout=True)
-    ax.imshow(wildfire_rgb(world.fuel, world.initial_fuel, world.active), origin="lower",
-              extent=(0, size, 0, size), interpolation="nearest")
+    fig, (ax, axi) = plt.subplots(
+        1, 2, figsize=(12.0, 6.4), gridspec_kw={"width_ratios": [1.0, 1.15]}, constrained_layout=True
+    )
+    ax.imshow(
+        wildfire_rgb(world.fuel, world.initial_fuel, world.active),
+        origin="lower",
+        extent=(0, size, 0, size),
+        interpolation="nearest",
+    )
     ax.add_patch(Rectangle((0, 0), size, size, fill=False, ec="k", lw=1.0))
     flat, hit = points.reshape(-1, 2), image.reshape(-1)
     ax.scatter(flat[~hit, 0], flat[~hit, 1], s=2, c="#202020", alpha=0.7, label="sample reads 0")
-    ax.scatter(flat[hit, 0], flat[hit, 1], s=6, c="#ffd600", edgecolors="k", linewidths=0.2, label="sample reads 1 (fire)")
+    ax.scatter(
+        flat[hit, 0], flat[hit, 1], s=6, c="#ffd600", edgecolors="k", linewidths=0.2, label="sample reads 1 (fire)"
+    )
     ax.plot(points[:, 0, 0], points[:, 0, 1], "-", color="#00bcd4", lw=1.6, label="column 0 (straight ahead)")
-    ax.plot(points[-1, :, 0].tolist() + [points[-1, 0, 0]], points[-1, :, 1].tolist() + [points[-1, 0, 1]], "--",
-            color="#00bcd4", lw=0.8, label=f"outer ring, {ac.ranges_m[-1]:.0f} m")
+    ax.plot(
+        points[-1, :, 0].tolist() + [points[-1, 0, 0]],
+        points[-1, :, 1].tolist() + [points[-1, 0, 1]],
+        "--",
+        color="#00bcd4",
+        lw=0.8,
+        label=f"outer ring, {ac.ranges_m[-1]:.0f} m",
+    )
     arrow = 60.0  # m, drawn length of the heading arrow
-    ax.annotate("", xy=(pos[0] + arrow * math.cos(heading), pos[1] + arrow * math.sin(heading)), xytext=tuple(pos),
-                arrowprops=dict(arrowstyle="-|>", color="#e040fb", lw=2.2, mutation_scale=16))
+    ax.annotate(
+        "",
+        xy=(pos[0] + arrow * math.cos(heading), pos[1] + arrow * math.sin(heading)),
+        xytext=tuple(pos),
+        arrowprops=dict(arrowstyle="-|>", color="#e040fb", lw=2.2, mutation_scale=16),
+    )
     ax.plot([pos[0]], [pos[1]], "o", ms=7, color="#e040fb", mec="w", ls="none", label="drone, arrow: heading")
     margin = 0.03 * size
     lo = np.minimum(flat.min(axis=0), 0.0) - margin
@@ -354,12 +435,23 @@ def fig_observation(out: Path, seed: int = VALIDATION_SEEDS[0], warmup_s: float 
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{ac.params.camera_n_ranges} range rings x {ac.params.camera_n_azimuths} azimuths over the map "
-                 f"(black frame: the map's edge)", fontsize=10)
+    ax.set_title(
+        f"{ac.params.camera_n_ranges} range rings x {ac.params.camera_n_azimuths} azimuths over the map "
+        f"(black frame: the map's edge)",
+        fontsize=10,
+    )
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, frameon=False)
     n_az = ac.params.camera_n_azimuths
-    axi.imshow(image, origin="lower", cmap="Greys", vmin=0, vmax=1, aspect="auto", interpolation="nearest",
-               extent=(-0.5, n_az - 0.5, -0.5, len(ac.ranges_m) - 0.5))
+    axi.imshow(
+        image,
+        origin="lower",
+        cmap="Greys",
+        vmin=0,
+        vmax=1,
+        aspect="auto",
+        interpolation="nearest",
+        extent=(-0.5, n_az - 0.5, -0.5, len(ac.ranges_m) - 0.5),
+    )
     xt = np.arange(0, n_az, 5)
     axi.set_xticks(xt, [f"{360 * j / n_az:.0f}" for j in xt])
     yt = np.r_[np.arange(0, len(ac.ranges_m) - 2, 4), len(ac.ranges_m) - 1]
@@ -367,7 +459,9 @@ def fig_observation(out: Path, seed: int = VALIDATION_SEEDS[0], warmup_s: float 
     axi.set_xlabel("azimuth from heading, counter-clockwise (deg) = image column")
     axi.set_ylabel("range ring: ground range (m) = image row")
     axi.set_title(f"the observation image ({image.shape[0]} x {image.shape[1]}, black = fire)", fontsize=10)
-    fig.suptitle(f"Fig 5.3  Sampling a drone's observation image from the map (wildfire seed {seed}, t = {world.steps * ac.params.dt_s:.0f} s)")
+    fig.suptitle(
+        f"Fig 5.3  Sampling a drone's observation image from the map (wildfire seed {seed}, t = {world.steps * ac.params.dt_s:.0f} s)"
+    )
     return _save(fig, out)
 
 
@@ -398,14 +492,22 @@ def fig_training_curves(out: Path, results: Path, preset: str = "quick", seed: i
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7.5, 4.6), constrained_layout=True)
     shown = 0
-    for exp, label, colour in (("wildfire_dqn_independent", "independent reward", "#1f77b4"),
-                               ("wildfire_dqn_team", "team reward (swarm mean)", "#d62728")):
+    for exp, label, colour in (
+        ("wildfire_dqn_independent", "independent reward", "#1f77b4"),
+        ("wildfire_dqn_team", "team reward (swarm mean)", "#d62728"),
+    ):
         log = read_training_log(paths.training_log(exp, preset, seed, results))
         if log is None or log.empty:
             continue
         ax.plot(log.episode, log.episode_metric, ".", ms=3, color=colour, alpha=0.3)
-        ax.plot(log.episode, running_average(log.episode_metric), "-", lw=2, color=colour,
-                label=f"{label} ({RUNNING_WINDOW}-episode running average)")
+        ax.plot(
+            log.episode,
+            running_average(log.episode_metric),
+            "-",
+            lw=2,
+            color=colour,
+            label=f"{label} ({RUNNING_WINDOW}-episode running average)",
+        )
         shown += 1
     if not shown:
         _missing(ax, f"no finished training episodes of the {preset} preset in {results.as_posix()}/training/")
@@ -422,14 +524,23 @@ def fig_training_rewards(out: Path, results: Path, preset: str = "quick", seed: 
     """Fig 7.3: unfiltered per-episode training reward (mean drone return), wildfire vs flood."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.2), constrained_layout=True)
-    for ax, (exp, task, colour) in zip(axes, (("wildfire_dqn_independent", "wildfire", "#e65100"),
-                                              ("flood_dqn", "flood", WATER))):
+    for ax, (exp, task, colour) in zip(
+        axes, (("wildfire_dqn_independent", "wildfire", "#e65100"), ("flood_dqn", "flood", WATER))
+    ):
         log = read_training_log(paths.training_log(exp, preset, seed, results))
         if log is None or log.empty:
             _missing(ax, f"no finished training episode of {exp} ({preset}) logged")
         else:
-            ax.plot(log.episode, log.mean_drone_return, "-", lw=0.8, color=colour, marker=".", ms=3,
-                    label=f"{task}: mean return of the drones")
+            ax.plot(
+                log.episode,
+                log.mean_drone_return,
+                "-",
+                lw=0.8,
+                color=colour,
+                marker=".",
+                ms=3,
+                label=f"{task}: mean return of the drones",
+            )
             # under the axes: inside, any corner can hide a point of a noisy curve
             ax.legend(fontsize=8.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
         ax.set_xlabel("training episode (in order of ending)")
@@ -456,9 +567,17 @@ def _trajectories(ax: Any, positions: np.ndarray, lo: int, hi: int) -> None:
         ax.plot(p[-1, 0], p[-1, 1], marker="X", color=c, ms=7, mec="w", ls="none")
 
 
-def fig_episode(out: Path, results: Path, task: str, experiment: str, preset: str = "quick",
-                seed: int = VALIDATION_SEEDS[0], cuts_s: Sequence[float] | None = None,
-                env_params: dict[str, Any] | None = None, number: str = "7.2") -> Path:
+def fig_episode(
+    out: Path,
+    results: Path,
+    task: str,
+    experiment: str,
+    preset: str = "quick",
+    seed: int = VALIDATION_SEEDS[0],
+    cuts_s: Sequence[float] | None = None,
+    env_params: dict[str, Any] | None = None,
+    number: str = "7.2",
+) -> Path:
     """Fig 7.2 / 7.4: one validation episode of the trained drones, trajectories over the map in time segments."""
     from matplotlib.lines import Line2D
 
@@ -479,7 +598,12 @@ def fig_episode(out: Path, results: Path, task: str, experiment: str, preset: st
     for ax, (lo, hi) in zip(axes[0], segs):
         m = ep.snapshots.get(hi) or next(iter(ep.snapshots.values()))
         if task == "wildfire":
-            ax.imshow(wildfire_rgb(m["fuel"], m["initial_fuel"], m["active"]), origin="lower", extent=extent, interpolation="nearest")
+            ax.imshow(
+                wildfire_rgb(m["fuel"], m["initial_fuel"], m["active"]),
+                origin="lower",
+                extent=extent,
+                interpolation="nearest",
+            )
         else:
             assert ep.elevation is not None
             # grey relief, so that blue only means water
@@ -488,25 +612,46 @@ def fig_episode(out: Path, results: Path, task: str, experiment: str, preset: st
             flooded = np.ma.masked_where(~m["active"], np.ones(m["active"].shape))
             from matplotlib.colors import ListedColormap
 
-            ax.imshow(flooded, origin="lower", extent=extent, cmap=ListedColormap([WATER]), alpha=0.85, interpolation="nearest")
+            ax.imshow(
+                flooded,
+                origin="lower",
+                extent=extent,
+                cmap=ListedColormap([WATER]),
+                alpha=0.85,
+                interpolation="nearest",
+            )
         _trajectories(ax, ep.positions, lo, hi)
         _map_axes(ax, size, f"t = {lo * dt:.0f} to {hi * dt:.0f} s (map at {hi * dt:.0f} s)")
-    extra = [Line2D([], [], marker="o", color="0.4", ls="none", label="segment start"),
-             Line2D([], [], marker="X", color="0.4", ls="none", label="segment end")]
+    extra = [
+        Line2D([], [], marker="o", color="0.4", ls="none", label="segment start"),
+        Line2D([], [], marker="X", color="0.4", ls="none", label="segment end"),
+    ]
     from matplotlib.patches import Patch
 
     handles, labels = axes[0, 0].get_legend_handles_labels()
     if task == "wildfire":
-        extra += [Patch(color=FIRE, label="burning"), Patch(color=BURNED, label="burned out"),
-                  Patch(color=(0.2, 0.55, 0.2), label="unburned")]
+        extra += [
+            Patch(color=FIRE, label="burning"),
+            Patch(color=BURNED, label="burned out"),
+            Patch(color=(0.2, 0.55, 0.2), label="unburned"),
+        ]
     else:
         extra.append(Patch(color=WATER, alpha=0.85, label="flooded (depth above detection threshold)"))
         extra.append(Line2D([], [], color="k", lw=0.5, label="elevation contours (darker grey: higher)"))
     n = ep.positions.shape[1]
-    fig.legend(handles[:n] + extra, labels[:n] + [h.get_label() for h in extra], fontsize=8.5,
-               loc="outside lower center", ncol=len(extra) + n, frameon=False)
-    fig.suptitle(f"Fig {number}  {task.capitalize()} validation episode (episode seed {seed}), episode metric {ep.metric:.0f}\n"
-                 f"flown by {who}", fontsize=10.5)
+    fig.legend(
+        handles[:n] + extra,
+        labels[:n] + [h.get_label() for h in extra],
+        fontsize=8.5,
+        loc="outside lower center",
+        ncol=len(extra) + n,
+        frameon=False,
+    )
+    fig.suptitle(
+        f"Fig {number}  {task.capitalize()} validation episode (episode seed {seed}), episode metric {ep.metric:.0f}\n"
+        f"flown by {who}",
+        fontsize=10.5,
+    )
     return _save(fig, out)
 
 
@@ -543,7 +688,9 @@ def make_figures(
         "5.2": lambda p: fig_flood_evolution(p, env_params=env_params),
         "5.3": lambda p: fig_observation(p, env_params=env_params),
         "7.1": lambda p: fig_training_curves(p, results, preset),
-        "7.2": lambda p: fig_episode(p, results, "wildfire", "wildfire_dqn_independent", preset, env_params=env_params, number="7.2"),
+        "7.2": lambda p: fig_episode(
+            p, results, "wildfire", "wildfire_dqn_independent", preset, env_params=env_params, number="7.2"
+        ),
         "7.3": lambda p: fig_training_rewards(p, results, preset),
         "7.4": lambda p: fig_episode(p, results, "flood", "flood_dqn", preset, env_params=env_params, number="7.4"),
     }
@@ -559,6 +706,16 @@ def make_figures(
 
 
 __all__ = [
-    "Episode", "FIGURES", "fig_episode", "fig_flood_evolution", "fig_observation", "fig_training_curves",
-    "fig_training_rewards", "fig_wildfire_evolution", "fly_episode", "make_figures", "running_average", "wildfire_rgb",
+    "Episode",
+    "FIGURES",
+    "fig_episode",
+    "fig_flood_evolution",
+    "fig_observation",
+    "fig_training_curves",
+    "fig_training_rewards",
+    "fig_wildfire_evolution",
+    "fly_episode",
+    "make_figures",
+    "running_average",
+    "wildfire_rgb",
 ]

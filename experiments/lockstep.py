@@ -317,6 +317,13 @@ def baseline(name: str, seed: int = 0) -> ValidatedPolicy:
 
 
 __all__ = [
-    "DEFAULT_CHUNK_ROWS", "HeuristicLockstep", "LockstepPolicy", "ModelPolicy", "RandomPolicy", "ValidatedPolicy",
-    "baseline", "load_model", "model_kind",
+    "DEFAULT_CHUNK_ROWS",
+    "HeuristicLockstep",
+    "LockstepPolicy",
+    "ModelPolicy",
+    "RandomPolicy",
+    "ValidatedPolicy",
+    "baseline",
+    "load_model",
+    "model_kind",
 ]

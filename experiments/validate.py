@@ -102,8 +102,9 @@ def validate_policy(
             group = seeds[lo : lo + batch]
             envs = [SurveillanceEnv(task, n_drones=n_drones, reward_scheme="independent", **params) for _ in group]
             if bar is None and progress:
-                bar = ProgressBar(envs[0].world.episode_steps * len(seeds), f"validating {policy.name} on {task}",
-                                  unit_scale=True)
+                bar = ProgressBar(
+                    envs[0].world.episode_steps * len(seeds), f"validating {policy.name} on {task}", unit_scale=True
+                )
             result = rollout(envs, policy, group, hooks=[bar] if bar is not None else [])
             for seed, terms, metric in zip(group, result.reward_terms, result.metrics):
                 rows.append(

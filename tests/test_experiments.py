@@ -33,8 +33,22 @@ REPO = Path(__file__).resolve().parents[1]
 
 # A training budget of seconds: short episodes, few steps, small batches.
 TINY = [
-    "--total-swarm-steps", "240", "--episode-steps", "40", "--learning-starts", "80", "--n-envs", "2",
-    "--batch-size", "32", "--buffer-size", "2000", "--train-every", "16", "--target-update-every", "64",
+    "--total-swarm-steps",
+    "240",
+    "--episode-steps",
+    "40",
+    "--learning-starts",
+    "80",
+    "--n-envs",
+    "2",
+    "--batch-size",
+    "32",
+    "--buffer-size",
+    "2000",
+    "--train-every",
+    "16",
+    "--target-update-every",
+    "64",
 ]
 
 
@@ -119,8 +133,13 @@ def test_configs_round_trip_and_old_flat_configs_still_load():
             cfg = get_config(name, preset)
             assert ExperimentConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     # the flat layout of earlier runs: every setting at the top, DQN runs with unused DRQN fields
-    old = {**{k: v for k, v in get_config("flood_dqn", "quick").flat().items() if k not in ("tau", "double_q")},
-           "trace_length": 8, "burn_in": None, "lstm_hidden_size": None, "n_lstm_layers": 1}
+    old = {
+        **{k: v for k, v in get_config("flood_dqn", "quick").flat().items() if k not in ("tau", "double_q")},
+        "trace_length": 8,
+        "burn_in": None,
+        "lstm_hidden_size": None,
+        "n_lstm_layers": 1,
+    }
     assert ExperimentConfig.from_dict(old) == get_config("flood_dqn", "quick")
     with pytest.raises(ValueError, match="unknown experiment setting"):
         ExperimentConfig.from_dict({**old, "batchsize": 3})
@@ -142,8 +161,17 @@ def test_dqn_experiments_refuse_drqn_options_on_the_command_line(capsys):
 # -- tables ----------------------------------------------------------------------------------
 def _write_episodes(results: Path, task: str, policy: str, metrics: list[float]) -> None:
     m = np.asarray(metrics, dtype=float)
-    df = pd.DataFrame({"seed": 10_000 + np.arange(len(m)), "metric": m, "r1": m / 2, "r2": m / 4, "r3": m / 8,
-                       "r4": m / 8, "steps": 5000})
+    df = pd.DataFrame(
+        {
+            "seed": 10_000 + np.arange(len(m)),
+            "metric": m,
+            "r1": m / 2,
+            "r2": m / 4,
+            "r3": m / 8,
+            "r4": m / 8,
+            "steps": 5000,
+        }
+    )
     folder = paths.validation_dir(task, policy, results)
     folder.mkdir(parents=True)
     df.to_csv(folder / paths.EPISODES_CSV, index=False)
@@ -214,7 +242,9 @@ def test_validation_rows_sum_the_reward_terms():
 def test_baselines_validate_the_same_whichever_seeds_run_together(make_policy):
     seeds = [10_000, 10_001, 10_002]
     together = validate_policy(make_policy(), "wildfire", seeds, env_params=SHORT, progress=False)
-    alone = pd.concat([validate_policy(make_policy(), "wildfire", [s], env_params=SHORT, progress=False) for s in seeds])
+    alone = pd.concat(
+        [validate_policy(make_policy(), "wildfire", [s], env_params=SHORT, progress=False) for s in seeds]
+    )
     pd.testing.assert_frame_equal(together, alone.reset_index(drop=True), check_exact=True)
 
 
@@ -421,7 +451,9 @@ def test_module_help_lists_the_commands():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "experiments", "--help"], capture_output=True, text=True, cwd=REPO, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "experiments", "--help"], capture_output=True, text=True, cwd=REPO, check=True
+    )
     for command in ("train", "validate", "compare", "figures", "reproduce"):
         assert command in out.stdout
 
@@ -449,15 +481,41 @@ def test_smoke_train_validate_compare_figures(tmp_path):
     for policy in ("wildfire_dqn_independent__quick", "random", "heuristic"):
         df = read_episodes(paths.validation_csv("wildfire", policy, results))
         assert list(df.seed) == [10_000, 10_001]
-        assert json.loads((paths.validation_dir("wildfire", policy, results) / "config.json").read_text())["command"] == "validate"
+        assert (
+            json.loads((paths.validation_dir("wildfire", policy, results) / "config.json").read_text())["command"]
+            == "validate"
+        )
 
     assert main(["compare", *common]) == 0
     md = (paths.tables_dir(results) / "table_7_1.md").read_text()
     assert "random policy" in md and "team reward" not in md.split("|---")[1]  # team not trained: noted, not a row
     figs = tmp_path / "figs"
-    assert main(["figures", "--out", str(figs), "--only", "5.1", "5.3", "7.1", "7.2", "7.3", "--episode-steps", "40", *common]) == 0
-    for name in ("fig_5_1_wildfire.png", "fig_5_3_observation.png", "fig_7_1_training.png",
-                 "fig_7_2_wildfire_episode.png", "fig_7_3_training_rewards.png"):
+    assert (
+        main(
+            [
+                "figures",
+                "--out",
+                str(figs),
+                "--only",
+                "5.1",
+                "5.3",
+                "7.1",
+                "7.2",
+                "7.3",
+                "--episode-steps",
+                "40",
+                *common,
+            ]
+        )
+        == 0
+    )
+    for name in (
+        "fig_5_1_wildfire.png",
+        "fig_5_3_observation.png",
+        "fig_7_1_training.png",
+        "fig_7_2_wildfire_episode.png",
+        "fig_7_3_training_rewards.png",
+    ):
         assert (figs / name).stat().st_size > 10_000
     assert (figs / "config.json").is_file()
 
@@ -473,8 +531,25 @@ def test_smoke_train_drqn(tmp_path):
 @pytest.mark.slow
 def test_smoke_reproduce_with_retrain(tmp_path, capsys):
     results, figs = tmp_path / "results", tmp_path / "figs"
-    assert main(["reproduce", "--retrain", *TINY, "--n-seeds", "2", "--jobs", "1", "--results", str(results),
-                 "--figures", str(figs), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "reproduce",
+                "--retrain",
+                *TINY,
+                "--n-seeds",
+                "2",
+                "--jobs",
+                "1",
+                "--results",
+                str(results),
+                "--figures",
+                str(figs),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "table_7_1: DQN, independent reward" in out and "T = " in out and "p = " in out
     tables = {p.name for p in paths.tables_dir(results).iterdir()}
@@ -496,9 +571,11 @@ def _run_elsewhere(cwd: Path, *args: str) -> subprocess.CompletedProcess:
 
 def test_default_folders_are_the_repositorys_whatever_the_working_directory(tmp_path):
     assert paths.RESULTS == REPO / "results" and paths.FIGURES == REPO / "thesis_figures"
-    code = ("from experiments import paths; from experiments.reproduce import validation_jobs; "
-            "jobs, notes = validation_jobs('quick'); "
-            "print(paths.RESULTS.as_posix()); print(sorted(j.experiment for j in jobs if j.model))")
+    code = (
+        "from experiments import paths; from experiments.reproduce import validation_jobs; "
+        "jobs, notes = validation_jobs('quick'); "
+        "print(paths.RESULTS.as_posix()); print(sorted(j.experiment for j in jobs if j.model))"
+    )
     out = _run_elsewhere(tmp_path, "-c", code)
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
@@ -511,7 +588,13 @@ def test_default_folders_are_the_repositorys_whatever_the_working_directory(tmp_
 def test_commands_fail_clearly_on_a_missing_results_folder(tmp_path, monkeypatch, capsys, command):
     monkeypatch.chdir(tmp_path)  # outside the repository
     missing = tmp_path / "no_results"
-    extra = ["--out", "figs", "--only", "7.1"] if command == "figures" else ["--figures", "figs"] if command == "reproduce" else []
+    extra = (
+        ["--out", "figs", "--only", "7.1"]
+        if command == "figures"
+        else ["--figures", "figs"]
+        if command == "reproduce"
+        else []
+    )
     assert main([command, "--results", "no_results", "--no-progress", *extra]) == 2
     assert f"results folder {missing.as_posix()} does not exist" in capsys.readouterr().err
     assert not missing.exists() and not (tmp_path / "figs").exists()  # nothing written
@@ -557,7 +640,9 @@ def test_fly_episode_keeps_positions_and_the_rollouts_metric():
     from surveillance_env import SurveillanceEnv
     from surveillance_env.rollout import rollout
 
-    ep = fly_episode(HeuristicLockstep(), "wildfire", 10_000, snapshot_steps=[0, 25, 40], env_params={"episode_steps": 40})
+    ep = fly_episode(
+        HeuristicLockstep(), "wildfire", 10_000, snapshot_steps=[0, 25, 40], env_params={"episode_steps": 40}
+    )
     assert ep.positions.shape == (41, 2, 2) and not np.isnan(ep.positions).any()
     assert sorted(ep.snapshots) == [0, 25, 40]
     assert not np.array_equal(ep.snapshots[0]["fuel"], ep.snapshots[40]["fuel"])  # the fire burned on
@@ -576,11 +661,18 @@ def test_episode_figure_names_its_model(tmp_path, monkeypatch):
     target = paths.model_path("wildfire_dqn_independent", "quick", 0, tmp_path)
     target.parent.mkdir(parents=True)
     model.save(target)
-    figures.fig_episode(tmp_path / "f.png", tmp_path, "wildfire", "wildfire_dqn_independent", "quick",
-                        env_params={"episode_steps": 30})
+    figures.fig_episode(
+        tmp_path / "f.png", tmp_path, "wildfire", "wildfire_dqn_independent", "quick", env_params={"episode_steps": 30}
+    )
     assert "wildfire_dqn_independent (quick preset, training seed 0)" in titles[0] and "seed 10000" in titles[0]
-    figures.fig_episode(tmp_path / "f.png", tmp_path / "elsewhere", "wildfire", "wildfire_dqn_team", "quick",
-                        env_params={"episode_steps": 30})
+    figures.fig_episode(
+        tmp_path / "f.png",
+        tmp_path / "elsewhere",
+        "wildfire",
+        "wildfire_dqn_team",
+        "quick",
+        env_params={"episode_steps": 30},
+    )
     assert "hand-written controller" in titles[1]
 
 
@@ -610,8 +702,14 @@ def test_training_reward_legends_stay_off_the_data(tmp_path, monkeypatch):
         log.parent.mkdir(parents=True)
         # returns spread over the whole panel, corners included
         returns = np.r_[-100.0, -5000.0, np.linspace(-5000, -100, 38), -100.0, -5000.0]
-        pd.DataFrame({"episode": np.arange(1, 43), "swarm_steps": 5000 * np.arange(1, 43), "mean_drone_return": returns,
-                      "episode_metric": 2 * returns}).to_csv(log, index=False)
+        pd.DataFrame(
+            {
+                "episode": np.arange(1, 43),
+                "swarm_steps": 5000 * np.arange(1, 43),
+                "mean_drone_return": returns,
+                "episode_metric": 2 * returns,
+            }
+        ).to_csv(log, index=False)
     figures.fig_training_rewards(tmp_path / "f.png", tmp_path)
     fig = kept[0]
     fig.canvas.draw()

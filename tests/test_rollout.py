@@ -42,8 +42,13 @@ def test_episodes_in_lockstep_equal_the_same_episodes_alone():
 
 def test_hooks_see_every_step_and_the_last_one_once():
     calls = []
-    result = rollout(_envs(2), HeuristicPolicy(), [0, 1], max_steps=12,
-                     hooks=[lambda step, envs, last: calls.append((step, envs[1].world.steps, last))])
+    result = rollout(
+        _envs(2),
+        HeuristicPolicy(),
+        [0, 1],
+        max_steps=12,
+        hooks=[lambda step, envs, last: calls.append((step, envs[1].world.steps, last))],
+    )
     assert result.steps == 12
     assert [c[0] for c in calls] == list(range(13)) and [c[1] for c in calls] == list(range(13))
     assert [c[2] for c in calls] == [False] * 12 + [True]
@@ -51,8 +56,9 @@ def test_hooks_see_every_step_and_the_last_one_once():
 
 
 def test_a_rollout_stops_at_the_end_of_the_episode():
-    result = rollout(_envs(1, steps=15), FunctionPolicy(lambda obs: np.zeros(len(obs["image"]), np.int64)), [0],
-                     max_steps=100)
+    result = rollout(
+        _envs(1, steps=15), FunctionPolicy(lambda obs: np.zeros(len(obs["image"]), np.int64)), [0], max_steps=100
+    )
     assert result.steps == 15
 
 
@@ -127,8 +133,23 @@ def test_frames_carry_a_legend_of_the_map_colours():
 def test_demo_prints_the_episode_metric(tmp_path, capsys):
     from surveillance_env import demo
 
-    written = demo.main(["--out", str(tmp_path), "--tasks", "wildfire", "--episode-steps", "30", "--seed", "2",
-                         "--drones", "2", "--fps", "5", "--no-progress"])
+    written = demo.main(
+        [
+            "--out",
+            str(tmp_path),
+            "--tasks",
+            "wildfire",
+            "--episode-steps",
+            "30",
+            "--seed",
+            "2",
+            "--drones",
+            "2",
+            "--fps",
+            "5",
+            "--no-progress",
+        ]
+    )
     out = capsys.readouterr().out
     expected = rollout(_envs(1, steps=30), HeuristicPolicy(), [2]).metrics[0]
     assert f"episode metric: {expected:.1f}" in out
