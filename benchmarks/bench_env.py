@@ -227,7 +227,7 @@ def main() -> None:
         "| task | reset (median) |",
         "|---|---|",
         f"| wildfire (fuel map + 20 spin-up fire updates) | {resets['wildfire'] * 1e3:.1f} ms |",
-        f"| flood (terrain + 50 years of erosion + flow set-up) | {resets['flood'] * 1e3:.1f} ms |",
+        f"| flood (thesis terrain: noise + 100 erosion steps + flow set-up) | {resets['flood'] * 1e3:.1f} ms |",
         "",
         "Targets (10x the 2019 code's ~2,500 steps/s with 2 drones and ~0.2 ms per extra drone): "
         "wildfire >= 25,000 steps/s, flood >= 20,000 steps/s, flood reset <= 0.3 s, "
