@@ -229,7 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-drones", type=int, default=2, help="swarm size for a baseline (default 2)")
     p.add_argument("--random-seed", type=int, default=0, help="seed of the random policy (default 0)")
     p.add_argument("--chunk-rows", type=int, default=50, help="drone rows per network call (default 50)")
-    p.add_argument("--device", default="cpu", help="torch device of the model (default cpu; thesis nets want cuda)")
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="torch device the model is loaded on (default cpu); the greedy actions are always computed on the CPU in float64",
+    )
     p.add_argument("--out", help="output folder (default: results/validation/TASK/POLICY)")
     _add_validation_options(p)
     common(p)
