@@ -181,23 +181,24 @@ def test_thesis_floods_spread_split_and_vanish_over_seeds():
     # 7 vanish, 7 reach >= 300 m, 37 split into >= 2 zones of >= 5 cells, 19 stay within 200 m.
     world = FloodWorld(1)
     vanished = far = split = local = 0
+    r1_checked = False
     for seed in range(40):
         flooded, zones, reach = _flood_episode(world, seed)
+        if flooded[-1] == 0 and not r1_checked:
+            # a vanished flood leaves no active cell: r1 falls back to the map diagonal (SPEC section 4)
+            assert not world.active.any()
+            world.maps.update(world.active)  # as a step with a cell update does
+            r1 = world.observe().reward_terms[:, 0]
+            diagonal_km = np.hypot(world.n_cells, world.n_cells) * world.cell_size_m / 1000.0
+            np.testing.assert_allclose(r1, -1.0 * diagonal_km)  # lambda1 = 1
+            r1_checked = True
         vanished += flooded[-1] == 0
         far += reach >= 300
         split += zones >= 2
         local += reach < 200
         assert max(flooded) > 4  # every flood spreads beyond the dam's 4 cells
     assert vanished >= 3 and far >= 3 and split >= 10 and local >= 5, (vanished, far, split, local)
-    # a vanished flood leaves no active cell: r1 falls back to the map diagonal (SPEC section 4)
-    for seed in range(40):
-        if _flood_episode(world, seed)[0][-1] == 0:
-            break
-    assert not world.active.any()
-    world.maps.update(world.active)  # as a step with a cell update does
-    r1 = world.observe().reward_terms[:, 0]
-    diagonal_km = np.hypot(world.n_cells, world.n_cells) * world.cell_size_m / 1000.0
-    np.testing.assert_allclose(r1, -1.0 * diagonal_km)  # lambda1 = 1
+    assert r1_checked
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
