@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
@@ -23,7 +24,7 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
-from stable_baselines3.common.utils import check_for_correct_spaces
+from stable_baselines3.common.utils import LinearSchedule, check_for_correct_spaces
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
@@ -48,7 +49,11 @@ _CONFIG_FIELD_KINDS: dict[str, tuple[type, ...]] = {
     "float": (float,),
     "bool": (bool,),
     "int | None": (int, type(None)),
+    "float | None": (float, type(None)),
 }
+
+#: Config fields that model files written before them lack (their defaults keep the old behaviour).
+ADDED_FIELDS = frozenset({"final_learning_rate"})
 
 
 @dataclass(frozen=True)
@@ -81,7 +86,11 @@ class SwarmDQNConfig:
     exploration_initial_eps, exploration_final_eps : float
         Epsilon at the start and after the decay (thesis: 1.0, 0.1).
     learning_rate : float
-        Adam step size (thesis: 5e-4).
+        Adam step size (thesis: 5e-4), at the start of training.
+    final_learning_rate : float or None
+        If set, the step size falls linearly from ``learning_rate`` to this
+        value over the whole run (SB3's progress); None keeps it constant
+        (thesis).
     gamma : float
         Discount (thesis: 0.99).
     max_grad_norm : float
@@ -104,6 +113,7 @@ class SwarmDQNConfig:
     exploration_initial_eps: float = 1.0
     exploration_final_eps: float = 0.1
     learning_rate: float = 5e-4
+    final_learning_rate: float | None = None
     gamma: float = 0.99
     max_grad_norm: float = 10.0
     tau: float = 1.0
@@ -134,6 +144,14 @@ class SwarmDQNConfig:
         for name in ("learning_rate", "max_grad_norm"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.final_learning_rate is not None and not self.final_learning_rate > 0:
+            raise ValueError(f"final_learning_rate must be > 0 or None, got {self.final_learning_rate!r}")
+
+    def learning_rate_schedule(self) -> float | Callable[[float], float]:
+        """SB3's ``learning_rate``: the constant, or a function of the progress remaining (1 -> 0)."""
+        if self.final_learning_rate is None:
+            return self.learning_rate
+        return LinearSchedule(self.learning_rate, self.final_learning_rate, 1.0)
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
@@ -145,6 +163,8 @@ class SwarmDQNConfig:
 
         Every field must be there, with its JSON type (an integer for an
         ``int`` field, ...); a ``ValueError`` names the first that is not.
+        Fields added after a file was written (:data:`ADDED_FIELDS`) may be
+        absent and keep their defaults, which reproduce the earlier behaviour.
         """
         if not isinstance(data, dict):
             raise ValueError(f"{where} should be a JSON object, got {type(data).__name__}")
@@ -154,6 +174,7 @@ class SwarmDQNConfig:
         values = {
             f.name: json_field(data, f.name, _CONFIG_FIELD_KINDS.get(str(f.type), (object,)), where)
             for f in dataclasses.fields(cls)
+            if f.name in data or f.name not in ADDED_FIELDS
         }
         return cls(**values)
 
@@ -287,7 +308,7 @@ class MultiAgentDQN(DQN):
         super().__init__(
             SwarmDQNPolicy,
             env,  # type: ignore[arg-type]
-            learning_rate=cfg.learning_rate,
+            learning_rate=cfg.learning_rate_schedule(),
             buffer_size=cfg.buffer_size,
             batch_size=cfg.batch_size,
             tau=cfg.tau,
@@ -309,6 +330,11 @@ class MultiAgentDQN(DQN):
         )
         self.double_q = cfg.double_q
         self._explore_rng = np.random.default_rng(seed)
+        #: What the model is, for the people and programs that load it (task, experiment,
+        #: training seed, environment parameters ...): plain JSON values, saved with the model.
+        self.metadata: dict[str, Any] = {}
+        #: Functions ``hook(model)`` called at every rollout boundary (see :meth:`collect_rollouts`).
+        self.boundary_hooks: list[Callable[[Any], None]] = []
         if _init_setup_model:
             self._setup_model()
 
@@ -399,6 +425,20 @@ class MultiAgentDQN(DQN):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", float(np.mean(losses)))
         self.logger.record("train/q_mean", float(np.mean(q_means)))
+
+    def collect_rollouts(self, *args: Any, **kwargs: Any) -> Any:
+        """SB3's ``collect_rollouts``, after calling every hook of :attr:`boundary_hooks`.
+
+        This is the *rollout boundary*: ``learn`` calls it once per
+        ``train_every`` swarm steps, after the previous update, so the whole
+        training state is consistent here (nothing collected and not yet
+        stored, no update half done). Checkpoints are taken here
+        (:mod:`algorithms.checkpoint`); a hook raising
+        :class:`~algorithms.checkpoint.StopTraining` ends ``learn``.
+        """
+        for hook in self.boundary_hooks:
+            hook(self)
+        return super().collect_rollouts(*args, **kwargs)
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
@@ -551,6 +591,7 @@ class MultiAgentDQN(DQN):
             "precision": self.precision,
             "policy_kwargs": self._extra_policy_kwargs,
             "shape": {"n_swarms": self.shape.n_swarms, "n_drones": self.shape.n_drones},
+            "metadata": self.metadata,
             "observation_space": space_to_json(self.observation_space),
             "action_space": space_to_json(self.action_space),
             "state": {
@@ -564,7 +605,7 @@ class MultiAgentDQN(DQN):
         }
 
     def save(self, path: str | pathlib.Path) -> pathlib.Path:  # type: ignore[override]
-        """Write hyperparameters, spaces, counters and weights to ``path``.
+        """Write hyperparameters, spaces, counters, :attr:`metadata` and weights to ``path``.
 
         The replay buffer is not included (``save_replay_buffer`` as in SB3).
         A name without suffix gets ``.zip``; returns the path written.
@@ -656,6 +697,7 @@ class MultiAgentDQN(DQN):
         model._n_calls = counters["n_calls"]
         model._episode_num = counters["episode_num"]
         model.exploration_rate = float(counters["exploration_rate"])
+        model.metadata = saved.metadata
         return model
 
     @classmethod
@@ -691,6 +733,7 @@ class MultiAgentDQN(DQN):
             net=net,
             precision=precision,
             policy_kwargs=json_field(header, "policy_kwargs", dict),
+            metadata=json_field(header, "metadata", dict) if "metadata" in header else {},
             seed=json_field(state, "seed", (int, type(None)), "state"),
             counters=counters,
             policy_state=state_dicts["policy"],
@@ -708,6 +751,7 @@ class _SavedModel(NamedTuple):
     net: str
     precision: str
     policy_kwargs: dict[str, Any]
+    metadata: dict[str, Any]
     seed: int | None
     counters: dict[str, Any]
     policy_state: dict[str, Any]

@@ -63,6 +63,16 @@ def _seeds(args: argparse.Namespace) -> list[int]:
     return seeds
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
+    return value
+
+
 def _env_params(args: argparse.Namespace) -> dict:
     return {} if getattr(args, "episode_steps", None) is None else {"episode_steps": args.episode_steps}
 
@@ -74,7 +84,7 @@ def _add_validation_options(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from experiments.train import train
+    from experiments.train import RunFolderError, TrainingInterrupted, train
 
     try:
         cfg = config_from_args(args)
@@ -85,8 +95,24 @@ def cmd_train(args: argparse.Namespace) -> int:
         for k, v in cfg.flat().items():
             print(f"{k} = {v!r}")
         return 0
-    out = Path(args.out) if args.out else paths.run_dir(cfg.name, cfg.preset, args.seed, args.results)
-    run = train(cfg, args.seed, out, progress=not args.no_progress, tensorboard=not args.no_tensorboard)
+    try:
+        run = train(
+            cfg,
+            args.seed,
+            args.out,
+            progress=not args.no_progress,
+            tensorboard=not args.no_tensorboard,
+            results=args.results,
+            checkpoint_every=args.checkpoint_every or None,
+            resume=args.resume,
+            overwrite=args.overwrite,
+        )
+    except RunFolderError as err:
+        print(f"python -m experiments train: error: {err}", file=sys.stderr)
+        return 2
+    except TrainingInterrupted as err:
+        print(err, file=sys.stderr)
+        return 130
     print(f"trained {cfg.name} ({cfg.label}, seed {args.seed}): {run.as_posix()}/")
     return 0
 
@@ -205,7 +231,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("experiment", choices=list(EXPERIMENTS), metavar="EXPERIMENT", help=", ".join(EXPERIMENTS))
     p.add_argument("--seed", type=int, default=0, help="training seed (model and environments; default 0)")
-    p.add_argument("--out", help="run folder (default: results/training/EXPERIMENT/PRESET_seedSEED)")
+    p.add_argument(
+        "--out",
+        help="run folder (default: results/training/EXPERIMENT/PRESET_seedSEED, or under results/scratch/ "
+        "when a setting differs from the preset's)",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=_positive_int,
+        default=100_000,
+        metavar="N",
+        help="save a checkpoint every N swarm steps (default 100000; 0: only on SIGINT / SIGTERM)",
+    )
+    p.add_argument("--resume", action="store_true", help="continue the interrupted run from its checkpoint")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="train again over a finished run (kept until the new one finishes) or discard an interrupted one",
+    )
     p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard logs")
     p.add_argument("--print-config", action="store_true", help="print the resolved settings and exit")
     common(p)

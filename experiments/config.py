@@ -41,11 +41,14 @@ Presets
 
 Seeds
 -----
-A training run with seed ``s`` seeds the model with ``s`` and environment ``e``
-of its ``n_envs`` with ``s + e * N`` (SB3's convention, see
-:class:`surveillance_env.SwarmVecEnv`); later episodes draw from those
-generators. Validation uses the fixed seeds :data:`VALIDATION_SEEDS`
-(10000..10099), which no training run may start from (:func:`check_training_seed`).
+A training run with seed ``s`` seeds the model with ``s`` and swarm ``e`` of
+its ``n_envs`` with its own stream, a child of
+``np.random.SeedSequence((TRAINING_STREAM_TAG, s))``
+(:func:`surveillance_env.vec_env.training_streams`); later episodes of the
+swarm draw from that stream. Two training seeds share no episode, and no
+training episode is a validation episode: validation uses the fixed integer
+seeds :data:`VALIDATION_SEEDS` (10000..10099), checkpoint selection the
+integer seeds :data:`EVALUATION_SEEDS` (20000..20009), whose streams lack the tag.
 
 Examples
 --------
@@ -62,17 +65,32 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any
 
+from algorithms.policies import NET_NAMES as NETS
+from algorithms.policies import PRECISIONS
+from surveillance_env.rewards import REWARD_SCHEMES
+
 #: The 100 validation seeds, shared by every model and baseline (SPEC section 8).
 VALIDATION_SEEDS: tuple[int, ...] = tuple(range(10_000, 10_100))
+#: Held-out seeds on which training scores its snapshots to select the best (never validated on).
+EVALUATION_SEEDS: tuple[int, ...] = tuple(range(20_000, 20_010))
 
 TASKS = ("wildfire", "flood")
 ALGORITHMS = ("dqn", "drqn")
-PRESETS = ("thesis", "quick")
+PRESETS = ("thesis", "cpu", "quick")
+_DEVICE = re.compile(r"auto|cpu|mps|cuda(:\d+)?")
+
+
+def check_device(device: str) -> str:
+    """``device`` if it names a torch device this package can train on (auto, cpu, cuda, cuda:N, mps)."""
+    if not isinstance(device, str) or not _DEVICE.fullmatch(device):
+        raise ValueError(f"device must be auto, cpu, cuda, cuda:N or mps, got {device!r}")
+    return device
 
 
 def _algorithm_configs() -> dict[str, type]:
@@ -121,6 +139,13 @@ class ExperimentConfig:
     torch_threads : int
         Intra-op threads of torch (1: best on a shared 2-core machine; more
         threads were 10x slower there).
+    eval_every : int or None
+        Checkpoint selection: every this many swarm steps (and at the end) the
+        greedy policy flies the held-out :data:`EVALUATION_SEEDS` and the best
+        snapshot is kept as ``best.zip`` beside the last one (a deviation from
+        the thesis, which validated its last network). None: no evaluation.
+    eval_episodes : int
+        How many of the evaluation seeds each evaluation flies (1..10).
     algo : SwarmDQNConfig or DRQNConfig
         The algorithm and its hyperparameters (schedule in swarm steps, sizes
         in transitions; see those classes); its class says which algorithm
@@ -140,6 +165,9 @@ class ExperimentConfig:
     device: str = "auto"
     n_envs: int = 1  # the thesis stepped one environment
     torch_threads: int = 1  # measured: 2 threads on 2 shared cores ran 10-20x slower
+    # -- checkpoint selection on held-out seeds (not in the thesis) ------------------------
+    eval_every: int | None = None
+    eval_episodes: int = 10
     # -- the algorithm: its own config, thesis defaults (algorithms.madqn / algorithms.drqn)
     algo: Any = field(default_factory=_default_algo)
 
@@ -150,8 +178,18 @@ class ExperimentConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if self.episode_steps is not None and (not isinstance(self.episode_steps, int) or self.episode_steps < 1):
-            raise ValueError(f"episode_steps must be a positive integer or None, got {self.episode_steps!r}")
+        for name in ("episode_steps", "eval_every"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
+        if not isinstance(self.eval_episodes, int) or not 1 <= self.eval_episodes <= len(EVALUATION_SEEDS):
+            raise ValueError(
+                f"eval_episodes must be an integer in 1..{len(EVALUATION_SEEDS)}, got {self.eval_episodes!r}"
+            )
+        for name, allowed in (("reward_scheme", REWARD_SCHEMES), ("net", NETS), ("precision", PRECISIONS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        check_device(self.device)
         base = _algorithm_configs()["dqn"]
         if not isinstance(self.algo, base):
             raise TypeError(f"algo must be a {base.__name__} or DRQNConfig, got {type(self.algo).__name__}")
@@ -300,8 +338,39 @@ def _quick(name: str, **settings: Any) -> ExperimentConfig:
     return _config(name, "quick", **settings, **budget)
 
 
-def _experiment(name: str, quick: dict[str, Any] | None = None, **settings: Any) -> dict[str, ExperimentConfig]:
-    return {"thesis": _thesis(name, **settings), "quick": _quick(name, quick=quick or {}, **settings)}
+def _cpu(name: str, **settings: Any) -> ExperimentConfig:
+    """The cpu preset: the quick schedule, longer, with checkpoint selection (see results/tuning.md)."""
+    budget: dict[str, Any] = dict(
+        net="compact",
+        device="cpu",
+        n_envs=8,
+        total_swarm_steps=480_000,  # 96 wildfire episodes (12 rounds of 8 swarms)
+        batch_size=256,
+        train_every=32,
+        target_update_every=1024,
+        learning_starts=10_000,
+        buffer_size=100_000,
+        # epsilon reaches 0.1 at 168k swarm steps, leaving 65 % of the run to exploit and refine
+        exploration_fraction=0.35,
+        # the quick runs' greedy scores swung by ~1000 between snapshots 40k steps apart: a step
+        # size falling to a fifth damps the late swings
+        final_learning_rate=1e-4,
+        # 10 greedy evaluations on 10 held-out seeds (~36 s each on one core, float64 Q-values)
+        eval_every=48_000,
+        eval_episodes=10,
+    )
+    budget.update(settings.pop("cpu", {}))
+    return _config(name, "cpu", **settings, **budget)
+
+
+def _experiment(
+    name: str, quick: dict[str, Any] | None = None, cpu: dict[str, Any] | None = None, **settings: Any
+) -> dict[str, ExperimentConfig]:
+    return {
+        "thesis": _thesis(name, **settings),
+        "cpu": _cpu(name, cpu=cpu or {}, **settings),
+        "quick": _quick(name, quick=quick or {}, **settings),
+    }
 
 
 #: experiment name -> preset name -> config.
@@ -315,6 +384,8 @@ EXPERIMENTS: dict[str, dict[str, ExperimentConfig]] = {
         reward_scheme="independent",
         # 40 flood episodes of 10000 steps (5 rounds of 8): the last round ends inside the budget
         quick=dict(total_swarm_steps=400_000),
+        # flood episodes are twice as long: 400k swarm steps, 5 evaluations (~80 s each) and the final one
+        cpu=dict(total_swarm_steps=400_000, eval_every=80_000),
     ),
 }
 
@@ -329,16 +400,13 @@ def get_config(name: str, preset: str = "quick") -> ExperimentConfig:
 
 
 def check_training_seed(cfg: ExperimentConfig, seed: int) -> None:
-    """Refuse a training seed whose environment seeds would reuse validation seeds."""
+    """Refuse a training seed that is not an integer >= 0.
+
+    Training streams (:func:`surveillance_env.vec_env.training_streams`) are
+    tagged SeedSequences, so no training seed can fly a validation episode.
+    """
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"the training seed must be an integer >= 0, got {seed!r}")
-    env_seeds = {seed + e * cfg.n_drones for e in range(cfg.n_envs)}
-    clash = sorted(env_seeds & set(VALIDATION_SEEDS))
-    if clash:
-        raise ValueError(
-            f"training seed {seed} would start environments from validation seed(s) {clash[:5]}; "
-            f"use a seed below {min(VALIDATION_SEEDS) - cfg.n_envs * cfg.n_drones}"
-        )
 
 
 # -- command-line options generated from the dataclasses ----------------------------------
@@ -414,6 +482,7 @@ def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
 
 __all__ = [
     "ALGORITHMS",
+    "EVALUATION_SEEDS",
     "EXPERIMENTS",
     "ExperimentConfig",
     "PRESETS",

@@ -3,14 +3,24 @@
 ::
 
     results/
-      training/<experiment>/<preset>_seed<s>/   train: model.zip, training_log.csv,
-                                                config.json, tensorboard/
+      training/<experiment>/<preset>_seed<s>/   train: model.zip (last), best.zip, training_log.csv,
+                                                evaluations.csv, config.json, tensorboard/
+      training/<experiment>/<preset>_seed<s>.partial/
+                                                a run in progress or interrupted (checkpoint.pt)
       validation/<task>/<policy>/               validate: episodes.csv, config.json
       tables/                                   compare: <table>.csv, <table>.md, config.json
+      scratch/                                  runs and validations with non-preset settings
     thesis_figures/                             figures: fig_*.png (+ config.json)
 
 ``<policy>`` is ``<experiment>__<preset>`` for a trained model, ``random`` or
 ``heuristic`` for the baselines.
+
+A run writes into its ``.partial`` folder and renames it into place when it
+finishes, so the canonical folder only ever holds a finished run. A run
+whose settings differ from its preset's, and a validation on other seeds or
+shorter episodes, go under ``scratch/`` with a short hash of what differs in
+the folder name (:func:`variant_name`): they can never be taken for a preset
+run.
 
 The default folders are those of the repository this package was loaded from
 (:data:`REPOSITORY`), whatever the working directory; every command takes
@@ -30,6 +40,8 @@ experiments.paths.MissingResultsError: results folder .../no_such_folder does no
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
 #: The repository (or install prefix) holding the ``experiments`` package.
@@ -38,18 +50,55 @@ RESULTS = REPOSITORY / "results"
 FIGURES = REPOSITORY / "thesis_figures"
 
 MODEL_NAME = "model.zip"
+BEST_MODEL_NAME = "best.zip"
+CHECKPOINT_NAME = "checkpoint.pt"
+EVALUATIONS_CSV = "evaluations.csv"
+PROGRESS_NAME = "progress.json"
 TRAINING_LOG = "training_log.csv"
 EPISODES_CSV = "episodes.csv"
 BASELINES = ("random", "heuristic")
 
 
-def run_dir(experiment: str, preset: str, seed: int, results: str | Path = RESULTS) -> Path:
-    """Folder of one training run."""
-    return Path(results) / "training" / experiment / f"{preset}_seed{seed}"
+SCRATCH = "scratch"
+PARTIAL_SUFFIX = ".partial"
 
 
-def model_path(experiment: str, preset: str, seed: int = 0, results: str | Path = RESULTS) -> Path:
-    return run_dir(experiment, preset, seed, results) / MODEL_NAME
+def variant_name(changes: dict) -> str:
+    """``""`` for no changes, else ``"-"`` and 8 hex digits of a hash of ``changes`` (sorted JSON).
+
+    >>> variant_name({}), variant_name({"batch_size": 64})
+    ('', '-2fdcb62e')
+    """
+    if not changes:
+        return ""
+    text = json.dumps(changes, sort_keys=True, default=str)
+    return "-" + hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
+def run_dir(
+    experiment: str, preset: str, seed: int, results: str | Path = RESULTS, changes: dict | None = None
+) -> Path:
+    """Folder of one training run; one with ``changes`` from its preset goes under ``scratch/``."""
+    root = Path(results) / SCRATCH if changes else Path(results)
+    return root / "training" / experiment / f"{preset}{variant_name(changes or {})}_seed{seed}"
+
+
+def partial_dir(run: str | Path) -> Path:
+    """Where the run of folder ``run`` writes until it finishes (and keeps its checkpoint if interrupted)."""
+    run = Path(run)
+    return run.with_name(run.name + PARTIAL_SUFFIX)
+
+
+SNAPSHOTS = ("best", "last")
+
+
+def model_path(
+    experiment: str, preset: str, seed: int = 0, results: str | Path = RESULTS, snapshot: str = "last"
+) -> Path:
+    """A run's model file: ``best.zip`` (the snapshot selected on held-out seeds) or ``model.zip`` (the last)."""
+    if snapshot not in SNAPSHOTS:
+        raise ValueError(f"snapshot must be one of {SNAPSHOTS}, got {snapshot!r}")
+    return run_dir(experiment, preset, seed, results) / (BEST_MODEL_NAME if snapshot == "best" else MODEL_NAME)
 
 
 def training_log(experiment: str, preset: str, seed: int = 0, results: str | Path = RESULTS) -> Path:
@@ -61,9 +110,10 @@ def policy_name(experiment: str, preset: str) -> str:
     return f"{experiment}__{preset}"
 
 
-def validation_dir(task: str, policy: str, results: str | Path = RESULTS) -> Path:
-    """Folder of one policy's validation episodes on ``task``."""
-    return Path(results) / "validation" / task / policy
+def validation_dir(task: str, policy: str, results: str | Path = RESULTS, changes: dict | None = None) -> Path:
+    """Folder of one policy's validation episodes on ``task``; other seeds or settings go under ``scratch/``."""
+    root = Path(results) / SCRATCH if changes else Path(results)
+    return root / "validation" / task / f"{policy}{variant_name(changes or {})}"
 
 
 def validation_csv(task: str, policy: str, results: str | Path = RESULTS) -> Path:
@@ -100,6 +150,14 @@ def for_record(path: str | Path) -> str:
 
 __all__ = [
     "BASELINES",
+    "BEST_MODEL_NAME",
+    "CHECKPOINT_NAME",
+    "EVALUATIONS_CSV",
+    "PROGRESS_NAME",
+    "SCRATCH",
+    "SNAPSHOTS",
+    "partial_dir",
+    "variant_name",
     "EPISODES_CSV",
     "FIGURES",
     "MODEL_NAME",

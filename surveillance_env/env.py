@@ -166,12 +166,21 @@ class SurveillanceEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     # -- core loop -----------------------------------------------------------------------
-    def reset_swarm(self, seed: int | None = None) -> SwarmObservation:
+    def reset_swarm(self, seed: int | np.random.SeedSequence | None = None) -> SwarmObservation:
         """Array form of :meth:`reset` (no dicts): the world's first observation.
 
-        With a seed, the episode is a function of that seed alone; without one,
+        With a seed (an integer or a ``numpy.random.SeedSequence``), the episode
+        is a function of that seed alone; without one,
         it draws from the generator of the last seed given (or from entropy).
         """
+        if isinstance(seed, np.random.SeedSequence):
+            # a copy: spawning from the caller's object would change what it seeds next time
+            seed = np.random.SeedSequence(
+                seed.entropy,
+                spawn_key=seed.spawn_key,
+                pool_size=seed.pool_size,
+                n_children_spawned=seed.n_children_spawned,
+            )
         if seed is not None:
             self._seed_rng = np.random.default_rng(seed)
         (episode_rng,) = self._seed_rng.spawn(1)

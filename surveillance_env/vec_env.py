@@ -12,6 +12,22 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from surveillance_env.env import SurveillanceEnv
 
+#: Mixed into the entropy of every training stream (ASCII "SWRM"): no training stream
+#: equals the stream of an integer seed, which validation and evaluation episodes use.
+TRAINING_STREAM_TAG = 0x5357524D
+
+
+def training_streams(seed: int, n_swarms: int) -> list[np.random.SeedSequence]:
+    """The environment streams of training seed ``seed``, one per swarm (:class:`SwarmVecEnv`).
+
+    >>> a, b = training_streams(0, 2)
+    >>> a.entropy == b.entropy == (TRAINING_STREAM_TAG, 0), a.spawn_key, b.spawn_key
+    (True, (0,), (1,))
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"a training seed must be an integer >= 0, got {seed!r}")
+    return np.random.SeedSequence((TRAINING_STREAM_TAG, int(seed))).spawn(int(n_swarms))
+
 
 class SwarmVecEnv(VecEnv):
     """Presents E :class:`SurveillanceEnv` swarms of N drones as E*N sub-environments.
@@ -29,8 +45,14 @@ class SwarmVecEnv(VecEnv):
     drones of the individual rewards, the same for every drone of the swarm),
     and ``terms`` (that drone's sums of r1..r4).
 
-    Seeding: ``seed(s)`` (or ``seed=`` here) seeds swarm e with ``s + e * N`` at the
-    next :meth:`reset`, SB3's convention for sub-environment seeds.
+    Seeding: ``seed(s)`` (or ``seed=`` here) gives swarm e the stream
+    :func:`training_streams` ``(s, E)[e]`` at the next :meth:`reset`: a child
+    of ``np.random.SeedSequence((TRAINING_STREAM_TAG, s))``, spawned per swarm,
+    and every later episode of that swarm draws from it. Streams of two
+    training seeds, or of two swarms, share no episode, and none equals an
+    episode seeded with a plain integer (the validation and evaluation
+    seeds), whose entropy lacks the tag. (SB3's convention, ``s + e``, made
+    training seeds 0 and 2 fly the same episodes in most swarms.)
 
     Parameters
     ----------
@@ -95,6 +117,15 @@ class SwarmVecEnv(VecEnv):
         return self.envs[e].reset_swarm(seed)
 
     # -- VecEnv API ------------------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> list[np.random.SeedSequence | None]:  # type: ignore[override]
+        """Seed the next :meth:`reset`: swarm e gets :func:`training_streams` ``(seed, E)[e]`` (class docstring)."""
+        if seed is None:
+            streams: list[np.random.SeedSequence | None] = [None] * self.n_envs
+        else:
+            streams = list(training_streams(seed, self.n_envs))
+        self._seeds = [streams[k // self.n_drones] for k in range(self.num_envs)]  # type: ignore[assignment]
+        return streams
+
     def reset(self) -> dict[str, np.ndarray]:
         obs = self._empty_obs()
         for e in range(self.n_envs):

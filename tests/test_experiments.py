@@ -83,12 +83,14 @@ def test_quick_presets_use_the_compact_net_and_a_smaller_budget():
         get_config("flood_dqn", "quick").replace(batchsize=3)
 
 
-def test_validation_seeds_are_disjoint_from_training_seeds():
+def test_training_seed_must_be_a_non_negative_integer():
     assert VALIDATION_SEEDS == tuple(range(10_000, 10_100))
     cfg = get_config("wildfire_dqn_independent", "quick")
     check_training_seed(cfg, 0)
-    with pytest.raises(ValueError, match="validation seed"):
-        check_training_seed(cfg, 10_000 - 2 * cfg.n_drones)
+    check_training_seed(cfg, 10_000)  # streams are tagged: an integer seed cannot meet a validation episode
+    for bad in (-1, 1.5, True, "0"):
+        with pytest.raises(ValueError, match="training seed"):
+            check_training_seed(cfg, bad)
 
 
 def test_command_line_options_come_from_the_config():

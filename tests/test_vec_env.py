@@ -16,10 +16,10 @@ def test_layout_and_spaces():
 
 def test_matches_the_parallel_env_drone_by_drone():
     venv = SwarmVecEnv("wildfire", n_envs=2, n_drones=2, reward_scheme="team", episode_steps=50)
-    venv.seed(40)
+    streams = venv.seed(40)
     obs = venv.reset()
     envs = [SurveillanceEnv("wildfire", 2, reward_scheme="team", episode_steps=50) for _ in range(2)]
-    ref = [e.reset(seed=40 + 2 * i)[0] for i, e in enumerate(envs)]
+    ref = [e.reset(seed=stream)[0] for stream, e in zip(streams, envs)]
     rng = np.random.default_rng(0)
     for _t in range(20):
         for e in range(2):
@@ -91,3 +91,44 @@ def test_attribute_access():
     venv = SwarmVecEnv("wildfire", n_envs=2, n_drones=3, seed=0)
     assert venv.get_attr("task") == ["wildfire"] * 6
     assert venv.env_method("reset_swarm", 3, indices=[0, 1, 2])[0].images.shape == (3, 1, 30, 40)
+
+
+def _episode_signature(env) -> tuple:
+    """What an episode starts from: drone positions and headings, and the cells burning."""
+    world = env.world
+    return (world.positions.round(9).tobytes(), world.headings.round(9).tobytes(), world.active.tobytes())
+
+
+def test_training_seeds_share_no_episode_with_each_other_or_with_validation():
+    from experiments.config import EVALUATION_SEEDS, VALIDATION_SEEDS
+    from surveillance_env.env import SurveillanceEnv
+
+    seen: dict[tuple, str] = {}
+
+    def add(signature: tuple, name: str) -> None:
+        assert signature not in seen, f"{name} starts like {seen[signature]}"
+        seen[signature] = name
+
+    for seed in range(5):
+        venv = SwarmVecEnv("wildfire", n_envs=8, n_drones=2, seed=seed, episode_steps=2)
+        venv.reset()
+        for episode in range(2):  # the first episode of each swarm, then the one after its reset
+            for e, env in enumerate(venv.envs):
+                add(_episode_signature(env), f"training seed {seed}, swarm {e}, episode {episode}")
+            for _ in range(2):
+                venv.step(np.zeros(venv.num_envs, dtype=np.int64))
+        venv.close()
+    env = SurveillanceEnv("wildfire", n_drones=2)
+    for seed in (*VALIDATION_SEEDS, *EVALUATION_SEEDS):
+        env.reset_swarm(seed)
+        add(_episode_signature(env), f"integer seed {seed}")
+    assert len(seen) == 5 * 8 * 2 + 110
+
+
+def test_seeding_again_with_the_same_seed_repeats_the_episodes():
+    first, second = (SwarmVecEnv("wildfire", n_envs=3, n_drones=2, seed=4) for _ in range(2))
+    a, b = first.reset(), second.reset()
+    assert np.array_equal(a["features"], b["features"]) and np.array_equal(a["image"], b["image"])
+    first.seed(4)
+    c = first.reset()
+    assert np.array_equal(a["features"], c["features"])
