@@ -437,6 +437,33 @@ def _parser_for(hint: Any):
     return hint
 
 
+#: Options whose values form a closed set: argparse offers them as ``choices``.
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "task": TASKS,
+    "reward_scheme": REWARD_SCHEMES,
+    "net": NETS,
+    "precision": PRECISIONS,
+    "algorithm": ALGORITHMS,
+}
+
+
+def _device_argument(text: str) -> str:
+    try:
+        return check_device(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _preset_defaults(name: str) -> str:
+    """``"presets: thesis 2000, cpu 256, quick 256"``: the option's value in each preset (every experiment)."""
+    parts = []
+    for preset in PRESETS:
+        values = {repr(EXPERIMENTS[exp][preset].flat().get(name)) for exp in EXPERIMENTS}
+        values.discard("None") if len(values) > 1 else None
+        parts.append(f"{preset} {values.pop()}" if len(values) == 1 else f"{preset}: per experiment")
+    return "presets: " + ", ".join(parts)
+
+
 def _options() -> list[tuple[str, Any, str]]:
     """(name, parser, help) of every option: ExperimentConfig's own fields, ``algorithm``, DRQNConfig's fields."""
     configs = _algorithm_configs()
@@ -444,13 +471,14 @@ def _options() -> list[tuple[str, Any, str]]:
     hints = typing.get_type_hints(ExperimentConfig)
     for f in dataclasses.fields(ExperimentConfig):
         if f.name not in _FIXED and f.name != "algo":
-            out.append((f.name, _parser_for(hints[f.name]), f"thesis default: {f.default!r}"))
-    out.append(("algorithm", str, f"one of {', '.join(ALGORITHMS)} (default: the experiment's)"))
+            parse = _device_argument if f.name == "device" else _parser_for(hints[f.name])
+            out.append((f.name, parse, _preset_defaults(f.name)))
+    out.append(("algorithm", str, "the experiment's algorithm: " + _preset_defaults("algorithm")))
     dqn_names = {f.name for f in dataclasses.fields(configs["dqn"])}
     hints = typing.get_type_hints(configs["drqn"])  # DRQNConfig: the DQN's fields and the recurrent ones
     for f in dataclasses.fields(configs["drqn"]):
-        only = "" if f.name in dqn_names else "DRQN only; "
-        out.append((f.name, _parser_for(hints[f.name]), f"{only}thesis default: {f.default!r}"))
+        only = "DRQN only; " if f.name not in dqn_names else ""
+        out.append((f.name, _parser_for(hints[f.name]), only + _preset_defaults(f.name)))
     return out
 
 
@@ -461,14 +489,18 @@ def option_names() -> tuple[str, ...]:
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """Add ``--setting-name VALUE`` for every setting, from the dataclasses' fields (default: the preset's)."""
-    group = parser.add_argument_group("experiment settings (default: the preset's value)")
+    group = parser.add_argument_group(
+        "experiment settings (default: the preset's value, listed per preset; --print-config shows them all)"
+    )
     for name, parse, text in _options():
+        choices = _CHOICES.get(name)
         group.add_argument(
             "--" + name.replace("_", "-"),
             dest=name,
             type=parse,
+            choices=choices,
             default=argparse.SUPPRESS,
-            metavar=name.upper(),
+            metavar="{" + ",".join(choices) + "}" if choices else name.upper(),
             help=text,
         )
 

@@ -1,0 +1,165 @@
+"""Run folders that no failure can damage, checkpoints that resume bit for bit, model metadata."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch as th
+
+from experiments import paths
+from experiments.__main__ import main
+from experiments.config import get_config
+from experiments.lockstep import load_model
+from experiments.train import RunFolderError, TrainingInterrupted, run_status, train
+
+REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def tiny(preset: str = "cpu", experiment: str = "wildfire_dqn_independent", **changes):
+    settings = dict(
+        n_envs=2,
+        episode_steps=60,
+        total_swarm_steps=400,
+        learning_starts=100,
+        train_every=10,
+        target_update_every=40,
+        batch_size=32,
+        buffer_size=1000,
+        eval_every=150,
+        eval_episodes=2,
+    )
+    settings.update(changes)
+    return get_config(experiment, preset).replace(**settings)
+
+
+def same_weights(a: Path, b: Path) -> bool:
+    ma, mb = load_model(a), load_model(b)
+    return all(th.equal(x, y) for x, y in zip(ma.policy.state_dict().values(), mb.policy.state_dict().values()))
+
+
+def table(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path).drop(columns="wall_time_s")
+
+
+@pytest.mark.parametrize("experiment", ["wildfire_dqn_independent", "wildfire_drqn"])
+def test_interrupted_and_resumed_run_equals_the_uninterrupted_one(tmp_path, experiment):
+    cfg = tiny(experiment=experiment)
+    whole = train(cfg, 1, tmp_path / "whole", progress=False, tensorboard=False)
+    split = tmp_path / "split"
+    # interrupted twice: once by the periodic checkpoint's schedule and a later signal, mid-episode
+    with pytest.raises(TrainingInterrupted, match="interrupted at 140 swarm steps"):
+        train(cfg, 1, split, progress=False, tensorboard=False, checkpoint_every=50, stop_at_swarm_steps=135)
+    assert not split.exists() and run_status(split) == "interrupted"
+    with pytest.raises(TrainingInterrupted, match="interrupted at 330"):
+        train(cfg, 1, split, progress=False, tensorboard=False, resume=True, stop_at_swarm_steps=321)
+    train(cfg, 1, split, progress=False, tensorboard=False, resume=True)
+    assert run_status(split) == "finished" and not paths.partial_dir(split).exists()
+    for name in (paths.TRAINING_LOG, paths.EVALUATIONS_CSV):
+        pd.testing.assert_frame_equal(table(split / name), table(whole / name))
+    assert len(table(whole / paths.EVALUATIONS_CSV)) == 3  # at 150, 300 and the end
+    for name in (paths.MODEL_NAME, paths.BEST_MODEL_NAME):
+        assert same_weights(split / name, whole / name)
+    record = json.loads((split / "config.json").read_text())
+    assert record["status"] == "finished" and record["resumed"] == [140, 330]
+
+
+def test_model_files_record_what_they_are(tmp_path):
+    cfg = tiny()
+    run = train(cfg, 3, tmp_path / "run", progress=False, tensorboard=False)
+    last, best = load_model(run / paths.MODEL_NAME).metadata, load_model(run / paths.BEST_MODEL_NAME).metadata
+    for meta in (last, best):
+        assert meta["task"] == "wildfire" and meta["n_drones"] == 2 and meta["experiment"] == cfg.name
+        assert meta["preset"] == "cpu" and meta["reward_scheme"] == "independent" and meta["training_seed"] == 3
+        assert meta["env_params"] == {"episode_steps": 60} and meta["changed_from_preset"]["total_swarm_steps"] == 400
+    assert last["snapshot"] == "last" and last["swarm_steps"] == 400
+    evaluations = pd.read_csv(run / paths.EVALUATIONS_CSV)
+    assert best["snapshot"] == "best" and best["swarm_steps"] == int(
+        evaluations.loc[evaluations.mean_metric.idxmax(), "swarm_steps"]
+    )
+
+
+def test_a_finished_run_is_never_overwritten_unless_asked(tmp_path):
+    cfg = tiny(total_swarm_steps=200, eval_every=None)
+    run = train(cfg, 0, tmp_path / "run", progress=False, tensorboard=False)
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    with pytest.raises(RunFolderError, match="holds a finished run"):
+        train(cfg, 0, run, progress=False, tensorboard=False)
+    # an interrupted second attempt with overwrite leaves the finished run whole
+    with pytest.raises(TrainingInterrupted):
+        train(cfg, 0, run, progress=False, tensorboard=False, overwrite=True, stop_at_swarm_steps=100)
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+    other = tmp_path / "other"
+    with pytest.raises(TrainingInterrupted):
+        train(cfg, 0, other, progress=False, tensorboard=False, stop_at_swarm_steps=100)
+    with pytest.raises(RunFolderError, match="interrupted run with a checkpoint; pass --resume"):
+        train(cfg, 0, other, progress=False, tensorboard=False)
+    # resuming with other settings is refused before anything is written
+    with pytest.raises(RunFolderError, match="other settings"):
+        train(cfg.replace(batch_size=16), 0, other, progress=False, tensorboard=False, resume=True)
+    train(cfg, 0, run, progress=False, tensorboard=False, overwrite=True, resume=True)
+    assert run_status(run) == "finished" and not paths.partial_dir(run).exists()
+
+
+def test_a_run_with_non_preset_settings_goes_to_scratch(tmp_path):
+    results = tmp_path / "results"
+    cfg = tiny(total_swarm_steps=100, eval_every=None)
+    run = train(cfg, 0, progress=False, tensorboard=False, results=results)
+    assert run.parent.parent == results / "scratch" / "training"
+    assert run.name == f"cpu{paths.variant_name(cfg.changes_from_preset())}_seed0"
+    assert not (results / "training").exists()
+    assert paths.run_dir(cfg.name, "cpu", 0, results) != run
+
+
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        ("--net", "huge"),
+        ("--precision", "fp8"),
+        ("--device", "tpu"),
+        ("--reward-scheme", "bogus"),
+        ("--algorithm", "ppo"),
+    ],
+)
+def test_bad_option_values_are_argparse_errors_and_nothing_is_written(tmp_path, capsys, option, value):
+    results = tmp_path / "results"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "wildfire_dqn_independent", "--preset", "cpu", option, value, "--results", str(results)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {option}: " in err and ("invalid choice" in err or "device must be" in err)
+    assert not results.exists()
+
+
+def test_sigint_and_sigterm_save_a_checkpoint_and_exit_without_a_traceback(tmp_path):
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        out = tmp_path / sig.name
+        command = [
+            sys.executable, "-m", "experiments", "train", "wildfire_dqn_independent", "--preset", "cpu",
+            "--n-envs", "2", "--episode-steps", "60", "--total-swarm-steps", "200000", "--learning-starts", "100",
+            "--eval-every", "none", "--batch-size", "16", "--buffer-size", "5000",
+            "--out", str(out), "--no-progress", "--no-tensorboard",
+        ]  # fmt: skip
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        proc = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        progress = paths.partial_dir(out) / paths.PROGRESS_NAME
+        deadline = time.time() + 120
+        while not progress.exists() and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=120)
+        assert proc.returncode == 130, stderr
+        assert "Traceback" not in stderr and f"{sig.name}: run interrupted at" in stderr
+        work = paths.partial_dir(out)
+        record = json.loads((work / "config.json").read_text())
+        assert record["status"] == "interrupted" and record["signal"] == sig.name
+        assert (work / paths.CHECKPOINT_NAME).is_file() and not out.exists()
