@@ -118,9 +118,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from experiments.lockstep import ModelPolicy, baseline, load_model
-    from experiments.validate import run_validation
+    from experiments.lockstep import ModelMismatchError, ModelPolicy, baseline, check_model, load_model
+    from experiments.validate import run_validation, seeds_text
 
+    seeds = _seeds(args)
+    changes: dict = {}
+    if seeds != list(VALIDATION_SEEDS):
+        changes["seeds"] = seeds_text(seeds)
+    if args.episode_steps is not None:
+        changes["episode_steps"] = args.episode_steps
     if args.policy in paths.BASELINES:
         task = args.task or "wildfire"
         policy = baseline(args.policy, args.random_seed)
@@ -131,20 +137,46 @@ def cmd_validate(args: argparse.Namespace) -> int:
             print(f"{args.policy} is a {cfg.task} experiment, not {args.task}", file=sys.stderr)
             return 2
         task = cfg.task
-        model = (
-            Path(args.model)
-            if args.model
-            else paths.model_path(args.policy, args.preset, args.train_seed, args.results)
+        snapshot = args.snapshot
+        if args.model:
+            model_file = Path(args.model)
+        else:
+            if snapshot is None:  # the selected snapshot where the run kept one
+                best = paths.model_path(args.policy, args.preset, args.train_seed, args.results, "best")
+                snapshot = "best" if best.is_file() else "last"
+            model_file = paths.model_path(args.policy, args.preset, args.train_seed, args.results, snapshot)
+        paths.require(model_file, "model file")
+        model = load_model(model_file, args.device)
+        try:
+            check_model(
+                model,
+                model_file,
+                task=cfg.task,
+                n_drones=cfg.n_drones,
+                experiment=args.policy,
+                algorithm=cfg.algorithm,
+                preset=args.preset,
+                training_seed=None if args.model else args.train_seed,
+                snapshot=None if args.model else snapshot,
+            )
+        except ModelMismatchError as err:
+            print(f"python -m experiments validate: error: {err}", file=sys.stderr)
+            return 2
+        meta = model.metadata
+        legacy = args.preset == "quick"  # the single quick run per experiment keeps its folder name
+        name = (
+            paths.policy_name(args.policy, args.preset)
+            if legacy
+            else paths.policy_name(args.policy, args.preset, meta["training_seed"], meta["snapshot"])
         )
-        name = paths.policy_name(args.policy, args.preset)
-        paths.require(model, "model file")
-        policy = ModelPolicy(
-            load_model(model, args.device), name, chunk_rows=args.chunk_rows, source=paths.for_record(model)
-        )
-        n_drones, extra = policy.n_drones, {"experiment": args.policy, "preset": args.preset}
-    out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results)
+        if meta.get("changed_from_preset"):
+            changes["model"] = paths.variant_name(meta["changed_from_preset"])
+        policy = ModelPolicy(model, name, chunk_rows=args.chunk_rows, source=paths.for_record(model_file))
+        n_drones = policy.n_drones
+        extra = {"experiment": args.policy, "preset": args.preset, "model_metadata": meta}
+    out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results, changes)
     df = run_validation(
-        policy, task, out, _seeds(args), n_drones, _env_params(args), progress=not args.no_progress, extra=extra
+        policy, task, out, seeds, n_drones, _env_params(args), progress=not args.no_progress, extra=extra
     )
     print(
         f"{task}/{name}: mean episode metric {df.metric.mean():.1f} (std {df.metric.std():.1f}) over {len(df)} episodes "
@@ -158,7 +190,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from experiments.provenance import run_record, write_config
 
     out = Path(args.out) if args.out else paths.tables_dir(args.results)
-    made = tables.make_tables(args.results, args.preset, out, names=args.tables)
+    try:
+        made = tables.make_tables(args.results, args.preset, out, names=args.tables)
+    except tables.IncomparableError as err:
+        print(f"python -m experiments compare: error: {err}", file=sys.stderr)
+        return 2
     write_config(
         out,
         run_record(
@@ -269,6 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=["wildfire", "flood"], help="task of a baseline (default wildfire)")
     p.add_argument("--model", help="model file (default: the experiment's run folder, see --train-seed)")
     p.add_argument("--train-seed", type=int, default=0, help="training seed of the default model (default 0)")
+    p.add_argument(
+        "--snapshot",
+        choices=paths.SNAPSHOTS,
+        help="which model of the run: best (selected on the held-out evaluation seeds; the default where the "
+        "run kept one) or last (the network at the end of training, what the thesis validated)",
+    )
     p.add_argument("--n-drones", type=int, default=2, help="swarm size for a baseline (default 2)")
     p.add_argument("--random-seed", type=int, default=0, help="seed of the random policy (default 0)")
     p.add_argument("--chunk-rows", type=int, default=50, help="drone rows per network call (default 50)")
@@ -277,7 +319,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="cpu",
         help="torch device the model is loaded on (default cpu); the greedy actions are always computed on the CPU in float64",
     )
-    p.add_argument("--out", help="output folder (default: results/validation/TASK/POLICY)")
+    p.add_argument(
+        "--out",
+        help="output folder (default: results/validation/TASK/POLICY; other seeds or episode lengths go "
+        "under results/scratch/)",
+    )
     _add_validation_options(p)
     common(p)
     p.set_defaults(func=cmd_validate)

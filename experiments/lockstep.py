@@ -84,6 +84,32 @@ def load_model(path: str | Path, device: str = "cpu") -> Any:
     return MultiAgentDQN.load(path, device=device)
 
 
+class ModelMismatchError(ValueError):
+    """A model file that is not the model it is used as (another task, experiment, seed ...)."""
+
+
+def check_model(model: Any, path: str | Path, **expected: Any) -> None:
+    """Raise :class:`ModelMismatchError` unless ``model.metadata`` has every value of ``expected`` (None: any).
+
+    Model files record what they are (:func:`experiments.train.run_metadata`):
+    task, N, experiment, preset, reward scheme, algorithm, training seed,
+    environment parameters, snapshot.
+    """
+    meta = getattr(model, "metadata", None) or {}
+    if not meta:
+        raise ModelMismatchError(
+            f"{Path(path).as_posix()} does not record its task, experiment or training seed "
+            "(written before model files recorded them); train it again"
+        )
+    wrong = [
+        f"its {key} is {meta.get(key)!r}, not {value!r}"
+        for key, value in expected.items()
+        if value is not None and meta.get(key) != value
+    ]
+    if wrong:
+        raise ModelMismatchError(f"{Path(path).as_posix()} is not the model asked for: " + "; ".join(wrong))
+
+
 class ModelPolicy:
     """A trained model acting greedily on float64 Q-values, in fixed-size batches (module docstring).
 

@@ -105,9 +105,20 @@ def training_log(experiment: str, preset: str, seed: int = 0, results: str | Pat
     return run_dir(experiment, preset, seed, results) / TRAINING_LOG
 
 
-def policy_name(experiment: str, preset: str) -> str:
-    """Name of a trained model's validation folder."""
-    return f"{experiment}__{preset}"
+def policy_name(experiment: str, preset: str, seed: int | None = None, snapshot: str | None = None) -> str:
+    """Name of a trained model's validation folder: ``EXP__PRESET__seedS_SNAPSHOT``.
+
+    Without a seed, ``EXP__PRESET``: the single training run (seed 0, last
+    snapshot) of the earlier quick preset.
+
+    >>> policy_name("wildfire_drqn", "cpu", 3, "best"), policy_name("flood_dqn", "quick")
+    ('wildfire_drqn__cpu__seed3_best', 'flood_dqn__quick')
+    """
+    if seed is None:
+        return f"{experiment}__{preset}"
+    if snapshot not in SNAPSHOTS:
+        raise ValueError(f"snapshot must be one of {SNAPSHOTS}, got {snapshot!r}")
+    return f"{experiment}__{preset}__seed{seed}_{snapshot}"
 
 
 def validation_dir(task: str, policy: str, results: str | Path = RESULTS, changes: dict | None = None) -> Path:

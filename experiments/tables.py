@@ -202,14 +202,61 @@ def build_table(spec: TableSpec, episodes: dict[str, pd.DataFrame], preset: str)
     )
 
 
+class IncomparableError(ValueError):
+    """Validation episodes that cannot be compared: other seeds, episode lengths, swarm sizes or environments."""
+
+
+def check_comparable(spec_name: str, csvs: dict[str, Path], episodes: dict[str, pd.DataFrame]) -> None:
+    """Raise :class:`IncomparableError`, naming both files, unless every policy flew the same episodes.
+
+    Same means: the same seeds in the same order, the same episode length
+    (the ``steps`` column), and, from each folder's ``config.json``, the same
+    swarm size and environment parameters.
+    """
+    import json
+
+    def conditions(policy: str) -> dict[str, object]:
+        df, config = episodes[policy], csvs[policy].parent / "config.json"
+        record = json.loads(config.read_text()) if config.is_file() else {}
+        return {
+            "seeds": [int(x) for x in df["seed"]],
+            "episode lengths": sorted({int(x) for x in df["steps"]}),
+            "swarm sizes": record.get("n_drones"),
+            "environment parameters": record.get("env_params"),
+        }
+
+    policies = list(episodes)
+    if not policies:
+        return
+    first = conditions(policies[0])
+    for other in policies[1:]:
+        theirs = conditions(other)
+        for what, value in first.items():
+            if theirs[what] != value:
+                shown = (
+                    f"{len(value)} vs {len(theirs[what])} seeds"  # type: ignore[arg-type]
+                    if what == "seeds" and len(value) != len(theirs[what])  # type: ignore[arg-type]
+                    else f"{value} vs {theirs[what]}"
+                )
+                raise IncomparableError(
+                    f"{spec_name}: cannot compare {paths.for_record(csvs[policies[0]])} with "
+                    f"{paths.for_record(csvs[other])}: their {what} differ ({shown}); validate both under the "
+                    "same conditions"
+                )
+
+
 def load_episodes(spec: TableSpec, preset: str, results: str | Path = paths.RESULTS) -> dict[str, pd.DataFrame]:
-    """The episode CSVs that ``spec`` needs, from ``results/validation/<task>/`` (missing ones absent)."""
-    out = {}
+    """The episode CSVs that ``spec`` needs, from ``results/validation/<task>/`` (missing ones absent).
+
+    Raises :class:`IncomparableError` if they were not flown under the same conditions.
+    """
+    out, csvs = {}, {}
     for row in spec.rows:
         policy = row.policy(preset)
         csv = paths.validation_csv(spec.task, policy, results)
         if csv.is_file():
-            out[policy] = read_episodes(csv)
+            out[policy], csvs[policy] = read_episodes(csv), csv
+    check_comparable(spec.name, csvs, out)
     return out
 
 
@@ -309,11 +356,13 @@ def make_tables(
 
 
 __all__ = [
+    "IncomparableError",
     "Row",
     "TABLES",
     "TableResult",
     "TableSpec",
     "build_table",
+    "check_comparable",
     "load_episodes",
     "make_tables",
     "summarize",

@@ -26,7 +26,7 @@ from experiments.config import (
     get_config,
 )
 from experiments.lockstep import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
-from experiments.tables import TABLES, build_table, make_tables, to_markdown, welch_test
+from experiments.tables import TABLES, IncomparableError, build_table, make_tables, to_markdown, welch_test, write_table
 from experiments.validate import read_episodes, validate_policy, write_validation
 
 REPO = Path(__file__).resolve().parents[1]
@@ -185,7 +185,15 @@ def test_table_7_1_from_synthetic_csvs_matches_a_hand_computed_welch_test(tmp_pa
     _write_episodes(tmp_path, "wildfire", "wildfire_dqn_team__quick", team)
     _write_episodes(tmp_path, "wildfire", "random", [-10.0, -12.0, -11.0])
     _write_episodes(tmp_path, "wildfire", "heuristic", [-5.0, -6.0])
-    (result,) = make_tables(tmp_path, "quick", names=["table_7_1"])
+    with pytest.raises(IncomparableError, match="seeds differ"):  # compare refuses samples of other seeds
+        make_tables(tmp_path, "quick", names=["table_7_1"])
+    spec = TABLES["table_7_1"]
+    episodes = {
+        policy: read_episodes(paths.validation_csv("wildfire", policy, tmp_path))
+        for policy in ("wildfire_dqn_independent__quick", "wildfire_dqn_team__quick", "random", "heuristic")
+    }
+    result = build_table(spec, episodes, "quick")
+    write_table(result, paths.tables_dir(tmp_path))
 
     # by hand: means 2.5 and 4, variances 5/3 and 4, standard error sqrt(5/12 + 4/3) = sqrt(1.75)
     t_hand = (2.5 - 4.0) / math.sqrt(1.75)
@@ -210,7 +218,7 @@ def test_table_7_1_from_synthetic_csvs_matches_a_hand_computed_welch_test(tmp_pa
     again = pd.read_csv(out / "table_7_1_welch.csv")
     assert again["T"].iloc[0] == pytest.approx(t_hand, rel=1e-5)
     # a pure function of the CSVs: the same files give the same table
-    assert to_markdown(make_tables(tmp_path, "quick", names=["table_7_1"])[0]) == md
+    assert to_markdown(build_table(spec, episodes, "quick")) == md
 
 
 def test_tables_note_missing_policies_instead_of_failing():
@@ -463,8 +471,9 @@ def test_module_help_lists_the_commands():
 def test_smoke_train_validate_compare_figures(tmp_path):
     results = tmp_path / "results"
     common = ["--results", str(results), "--no-progress"]
-    assert main(["train", "wildfire_dqn_independent", *TINY, *common]) == 0
+    # shortened runs go under scratch/ unless sent elsewhere: here into the folders compare reads
     run = paths.run_dir("wildfire_dqn_independent", "quick", 0, results)
+    assert main(["train", "wildfire_dqn_independent", *TINY, *common, "--out", str(run)]) == 0
     record = json.loads((run / "config.json").read_text())
     assert record["status"] == "finished" and record["seed"] == 0 and record["package_version"]
     assert "git_commit" in record and record["config"]["algo"]["total_swarm_steps"] == 240
@@ -477,9 +486,14 @@ def test_smoke_train_validate_compare_figures(tmp_path):
     assert any((run / "tensorboard").rglob("events.out.tfevents.*"))
 
     val = ["--n-seeds", "2", "--episode-steps", "40", *common]
-    assert main(["validate", "wildfire_dqn_independent", *val]) == 0
-    assert main(["validate", "random", "--task", "wildfire", *val]) == 0
-    assert main(["validate", "heuristic", "--task", "wildfire", *val]) == 0
+    for policy, name in (("wildfire_dqn_independent", "wildfire_dqn_independent__quick"), ("random", "random")):
+        out = paths.validation_dir("wildfire", name, results)
+        assert main(["validate", policy, *val, "--out", str(out)]) == 0
+    assert main(["validate", "heuristic", "--task", "wildfire", *val]) == 0  # to scratch/: other seeds and length
+    scratch = paths.validation_dir("wildfire", "heuristic", results, {"seeds": "10000:10002", "episode_steps": 40})
+    assert scratch.parts[-4] == "scratch" and (scratch / paths.EPISODES_CSV).is_file()
+    assert not paths.validation_dir("wildfire", "heuristic", results).exists()
+    scratch.rename(paths.validation_dir("wildfire", "heuristic", results))
     for policy in ("wildfire_dqn_independent__quick", "random", "heuristic"):
         df = read_episodes(paths.validation_csv("wildfire", policy, results))
         assert list(df.seed) == [10_000, 10_001]

@@ -163,3 +163,54 @@ def test_sigint_and_sigterm_save_a_checkpoint_and_exit_without_a_traceback(tmp_p
         record = json.loads((work / "config.json").read_text())
         assert record["status"] == "interrupted" and record["signal"] == sig.name
         assert (work / paths.CHECKPOINT_NAME).is_file() and not out.exists()
+
+
+@pytest.mark.parametrize(
+    "policy, model, complaint",
+    [
+        ("wildfire_dqn_independent", "wildfire_drqn", "its algorithm is 'drqn', not 'dqn'"),
+        ("flood_dqn", "wildfire_dqn_independent", "its task is 'wildfire', not 'flood'"),
+        ("wildfire_dqn_team", "wildfire_dqn_independent", "its experiment is 'wildfire_dqn_independent'"),
+    ],
+)
+def test_validate_refuses_a_model_file_of_another_experiment(tmp_path, capsys, policy, model, complaint):
+    model_file = paths.model_path(model, "quick", 0, REPO / "results")
+    args = ["validate", policy, "--model", str(model_file), "--results", str(tmp_path), "--no-progress"]
+    assert main(args) == 2
+    assert complaint in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing validated, nothing written
+
+
+def test_validate_refuses_another_training_seed_or_a_model_without_metadata(tmp_path, capsys, rewrite_model_file):
+    results = tmp_path / "results"
+    run = paths.run_dir("wildfire_dqn_independent", "cpu", 1, results)
+    train(tiny(total_swarm_steps=100, eval_every=None), 1, run, progress=False, tensorboard=False)
+    (run.parent / "cpu_seed2").mkdir()
+    (run.parent / "cpu_seed2" / paths.MODEL_NAME).write_bytes((run / paths.MODEL_NAME).read_bytes())
+    common = ["--preset", "cpu", "--results", str(results), "--no-progress", "--n-seeds", "1"]
+    assert main(["validate", "wildfire_dqn_independent", "--train-seed", "2", *common]) == 2
+    assert "its training_seed is 1, not 2" in capsys.readouterr().err
+
+    bare = tmp_path / "bare.zip"
+    rewrite_model_file(run / paths.MODEL_NAME, bare, edit_header=lambda h: h.pop("metadata"))
+    assert main(["validate", "wildfire_dqn_independent", "--model", str(bare), *common]) == 2
+    assert "does not record its task" in capsys.readouterr().err
+
+
+def test_compare_refuses_episodes_of_other_lengths_or_seeds_naming_the_files(tmp_path, capsys):
+    from experiments.lockstep import baseline
+    from experiments.validate import run_validation
+
+    results = tmp_path / "results"
+    for name, steps, seeds in (("random", 30, [10_000, 10_001]), ("heuristic", 20, [10_000, 10_001])):
+        folder = paths.validation_dir("wildfire", name, results)
+        run_validation(baseline(name), "wildfire", folder, seeds, 2, {"episode_steps": steps}, progress=False)
+    assert main(["compare", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "validation/wildfire/random/episodes.csv" in err and "validation/wildfire/heuristic/episodes.csv" in err
+    assert "episode lengths differ ([30] vs [20])" in err
+    folder = paths.validation_dir("wildfire", "heuristic", results)
+    run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 30}, progress=False)
+    assert main(["compare", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
+    assert "seeds differ (2 vs 1 seeds)" in capsys.readouterr().err
+    assert not paths.tables_dir(results).exists()
