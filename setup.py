@@ -41,7 +41,11 @@ setup(
         "tensorboard>=2.15",
         "tqdm>=4.66",
     ],
-    extras_require={"test": ["pytest>=8", "pytest-timeout>=2", "ruff>=0.5"]},
+    extras_require={
+        "test": ["pytest>=8", "pytest-timeout>=2", "ruff>=0.5"],
+        # sweeps on a local Ray or a Ray cluster: python -m experiments sweep ... --backend ray
+        "cluster": ["ray>=2.40"],
+    },
     classifiers=[
         "Programming Language :: Python :: 3",
         "Topic :: Scientific/Engineering :: Artificial Intelligence",

@@ -225,6 +225,46 @@ def cmd_figures(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from experiments.sweep import SweepInterrupted, parse_seeds, plan, sweep
+
+    overrides = {name: getattr(args, name) for name in option_names() if hasattr(args, name)}
+    try:
+        seeds = parse_seeds(args.seeds)
+        validation_seeds = tuple(VALIDATION_SEEDS[: args.n_seeds] if args.n_seeds else VALIDATION_SEEDS)
+        specs = plan(
+            args.experiments,
+            seeds,
+            args.preset,
+            args.results,
+            overrides=overrides,
+            checkpoint_every=args.checkpoint_every or None,
+            validation_seeds=validation_seeds,
+        )
+    except (TypeError, ValueError) as err:
+        print(f"python -m experiments sweep: error: {err}", file=sys.stderr)
+        return 2
+    try:
+        results = sweep(
+            specs,
+            args.jobs,
+            args.backend,
+            args.address,
+            args.report_every,
+            gpus_per_run=args.gpus_per_run,
+        )
+    except SweepInterrupted:
+        print(
+            "sweep interrupted: the runs in progress saved checkpoints; run the same command to resume", file=sys.stderr
+        )
+        return 130
+    except RuntimeError as err:
+        print(f"python -m experiments sweep: error: {err}", file=sys.stderr)
+        return 1
+    print(f"sweep finished: {len(results)} runs trained and validated under {Path(args.results).as_posix()}/")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from experiments.reproduce import reproduce
 
@@ -250,14 +290,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def common(p: argparse.ArgumentParser, preset: bool = True) -> None:
+    def common(p: argparse.ArgumentParser, preset: bool = True, default_preset: str = "quick") -> None:
         p.add_argument(
             "--results",
             default=paths.RESULTS.as_posix(),
             help="results folder (default: the repository's results/, whatever the working directory)",
         )
         if preset:
-            p.add_argument("--preset", choices=PRESETS, default="quick", help="which preset's models (default: quick)")
+            p.add_argument(
+                "--preset", choices=PRESETS, default=default_preset, help=f"which preset (default: {default_preset})"
+            )
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
     p = sub.add_parser(
@@ -350,6 +392,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-steps", type=int, help="shorten the episodes flown (smoke tests only)")
     common(p)
     p.set_defaults(func=cmd_figures)
+
+    p = sub.add_parser(
+        "sweep",
+        help="train and validate the grid of experiments x training seeds (resumable; local or Ray)",
+        description="Train every (experiment, seed) run that is not finished (interrupted ones resume from "
+        "their checkpoints), then validate each run's best and last snapshots on the validation seeds. "
+        "Run the same command again after an interruption.",
+    )
+    p.add_argument(
+        "experiments", nargs="+", choices=list(EXPERIMENTS), metavar="EXPERIMENT", help=", ".join(EXPERIMENTS)
+    )
+    p.add_argument("--seeds", default="0-4", help="training seeds, e.g. 0-4 or 0,2,5 (default 0-4)")
+    p.add_argument("--jobs", type=int, default=1, help="runs at the same time, one CPU core each (default 1)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local", help="child processes or Ray tasks")
+    p.add_argument("--address", help="Ray cluster to join (e.g. auto or ray://HEAD:10001; default: a local Ray)")
+    p.add_argument("--gpus-per-run", type=float, default=0.0, help="GPUs each Ray task declares (default 0)")
+    p.add_argument(
+        "--checkpoint-every",
+        type=_positive_int,
+        default=50_000,
+        metavar="N",
+        help="checkpoint every N swarm steps (default 50000; 0: only on SIGINT / SIGTERM)",
+    )
+    p.add_argument("--n-seeds", type=int, help="validate on the first N validation seeds only (smoke tests)")
+    p.add_argument("--report-every", type=float, default=60.0, help="seconds between progress lines (default 60)")
+    common(p, default_preset="cpu")
+    add_config_options(p)
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser(
         "reproduce",

@@ -1,0 +1,418 @@
+"""Sweeps: the grid of (experiment, training seed) runs, trained then validated, resumable.
+
+``python -m experiments sweep EXP... --seeds 0-4 --preset cpu --jobs 2`` plans
+one run per experiment and seed, then works through them, ``--jobs`` at a
+time. Each run (:func:`run_one`) is a whole unit of work:
+
+1. train, unless its folder already holds a finished run: an interrupted
+   run resumes from its checkpoint (:func:`experiments.train.train` with
+   ``resume=True``), a new one starts, and a checkpoint is saved every
+   ``checkpoint_every`` swarm steps;
+2. validate its ``best`` snapshot (where the run selected one) and its
+   ``last`` one on the validation seeds, into
+   ``results/validation/TASK/EXP__PRESET__seedS_SNAPSHOT/``, unless that
+   folder already holds the validation of the same model file.
+
+So a sweep can be stopped at any moment (Ctrl-C: every run saves a
+checkpoint) and the same command picks up where it stopped; a finished
+sweep run again does nothing. While it works it prints a line per running
+run every ``report_every`` seconds (swarm steps, updates, best evaluation,
+ETA), read from the ``progress.json`` each run keeps.
+
+Backends
+--------
+``local``
+    Each run is a child process (``python -m experiments.sweep RUN-JSON``),
+    ``--jobs`` of them at a time, one CPU core each.
+``ray``
+    Each run is a Ray task (``pip install -e ".[cluster]"``) that declares
+    the CPUs (and GPU) it needs: on a local Ray started for the sweep, or on
+    an existing cluster with ``--address`` (e.g. ``ray://head:10001`` or
+    ``auto``). The tasks write the same folders as the local backend, so on
+    a cluster the results folder must be on storage that every node and the
+    machine running the sweep share. At most ``--jobs`` runs are in flight.
+
+Settings changed on top of the preset (``--total-swarm-steps 2000``) apply
+to every run of the sweep and, as for ``train``, send them under
+``results/scratch/``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from experiments import paths
+from experiments.config import VALIDATION_SEEDS, get_config
+
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep and how to carry it out (plain values: it crosses process and Ray boundaries)."""
+
+    experiment: str
+    seed: int
+    preset: str
+    results: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    checkpoint_every: int | None = 50_000
+    validation_seeds: tuple[int, ...] = VALIDATION_SEEDS
+    device: str | None = None  # None: the preset's
+
+    @property
+    def label(self) -> str:
+        return f"{self.experiment} seed {self.seed}"
+
+    def config(self) -> Any:
+        cfg = get_config(self.experiment, self.preset)
+        changes = dict(self.overrides)
+        if self.device is not None and self.device != cfg.device:
+            changes["device"] = self.device
+        return cfg.replace(**changes) if changes else cfg
+
+    def folder(self) -> Path:
+        cfg = self.config()
+        return paths.run_dir(cfg.name, cfg.preset, self.seed, self.results, cfg.changes_from_preset())
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,2,5"`` and ``"1-2,7"`` too.
+
+    >>> parse_seeds("0-4"), parse_seeds("1-2,7")
+    ([0, 1, 2, 3, 4], [1, 2, 7])
+    """
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, dash, hi = part.strip().partition("-")
+        try:
+            first, last = int(lo), int(hi) if dash else int(lo)
+        except ValueError:
+            raise ValueError(f"seeds are written like 0-4 or 0,2,5; got {text!r}") from None
+        if first < 0 or last < first:
+            raise ValueError(f"seed range {part!r} is empty or negative")
+        seeds.extend(s for s in range(first, last + 1) if s not in seeds)
+    return seeds
+
+
+def plan(
+    experiments: Sequence[str],
+    seeds: Sequence[int],
+    preset: str,
+    results: str | Path = paths.RESULTS,
+    **options: Any,
+) -> list[RunSpec]:
+    """The sweep's runs, experiment-major; every config is built here, so a bad setting fails before any run."""
+    specs = [
+        RunSpec(experiment, int(seed), preset, Path(results).as_posix(), **options)
+        for experiment in experiments
+        for seed in seeds
+    ]
+    for spec in specs:
+        spec.config()  # raises on an unknown experiment or a bad setting
+    return specs
+
+
+# -- one run: train (or resume, or skip), then validate ------------------------------------
+def _validated_already(folder: Path, model_file: Path, seeds: tuple[int, ...]) -> bool:
+    """Whether ``folder`` holds the validation of this very model file on these seeds."""
+    from experiments.lockstep import load_model
+    from experiments.validate import seeds_text
+
+    config = folder / "config.json"
+    if not (config.is_file() and (folder / paths.EPISODES_CSV).is_file()):
+        return False
+    record = json.loads(config.read_text())
+    return (
+        record.get("seeds") == seeds_text(list(seeds))
+        and record.get("model_metadata") == load_model(model_file).metadata
+        and record.get("policy_details", {}).get("model") == paths.for_record(model_file)
+    )
+
+
+def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str, float]:
+    """Validate the run's ``best`` (if kept) and ``last`` snapshots; returns their mean metrics."""
+    from experiments.lockstep import ModelPolicy, check_model, load_model
+    from experiments.validate import read_episodes, run_validation, seeds_text
+
+    cfg, folder = spec.config(), spec.folder()
+    changes: dict[str, Any] = {}
+    if tuple(spec.validation_seeds) != VALIDATION_SEEDS:
+        changes["seeds"] = seeds_text(list(spec.validation_seeds))
+    if cfg.changes_from_preset():
+        changes["model"] = paths.variant_name(cfg.changes_from_preset())
+    means = {}
+    for snapshot in paths.SNAPSHOTS:
+        model_file = folder / (paths.BEST_MODEL_NAME if snapshot == "best" else paths.MODEL_NAME)
+        if not model_file.is_file():
+            continue
+        name = paths.policy_name(cfg.name, cfg.preset, spec.seed, snapshot)
+        out = paths.validation_dir(cfg.task, name, spec.results, changes)
+        if _validated_already(out, model_file, tuple(spec.validation_seeds)):
+            means[snapshot] = float(read_episodes(out / paths.EPISODES_CSV).metric.mean())
+            continue
+        model = load_model(model_file)
+        check_model(
+            model, model_file, experiment=cfg.name, preset=cfg.preset, training_seed=spec.seed, snapshot=snapshot
+        )
+        log(f"{spec.label}: validating the {snapshot} snapshot on {len(spec.validation_seeds)} seeds")
+        policy = ModelPolicy(model, name, source=paths.for_record(model_file))
+        df = run_validation(
+            policy,
+            cfg.task,
+            out,
+            spec.validation_seeds,
+            cfg.n_drones,
+            cfg.env_params(),
+            progress=False,
+            extra={"experiment": cfg.name, "preset": cfg.preset, "model_metadata": model.metadata},
+        )
+        means[snapshot] = float(df.metric.mean())
+    return means
+
+
+def run_one(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Train (resume, or skip if finished) and validate one run; returns what happened."""
+    from experiments.train import run_status, train
+
+    folder = spec.folder()
+    before = run_status(folder)
+    if before != "finished":
+        log(f"{spec.label}: {'resuming' if before == 'interrupted' else 'training'} -> {folder.as_posix()}/")
+        train(
+            spec.config(),
+            spec.seed,
+            folder,
+            progress=False,
+            checkpoint_every=spec.checkpoint_every,
+            resume=True,
+        )
+    means = validate_run(spec, log)
+    return {"experiment": spec.experiment, "seed": spec.seed, "trained": before != "finished", "validation": means}
+
+
+# -- progress lines -------------------------------------------------------------------------
+def _count(n: int) -> str:
+    return f"{n / 1000:.0f}k" if n >= 10_000 else str(n)
+
+
+def _minutes(seconds: float | None) -> str:
+    return "?" if seconds is None else f"{seconds / 60:.0f} min"
+
+
+def progress_line(spec: RunSpec) -> str:
+    """One line on where a run stands, from its folder (finished, or its partial folder's progress.json)."""
+    from experiments.train import run_status
+
+    folder = spec.folder()
+    status = run_status(folder)
+    if status == "finished":
+        record = json.loads((folder / "config.json").read_text())
+        return f"{spec.label}: trained ({record.get('swarm_steps')} swarm steps, {_minutes(record.get('wall_time_s'))})"
+    progress = paths.partial_dir(folder) / paths.PROGRESS_NAME
+    try:
+        p = json.loads(progress.read_text())
+    except (OSError, ValueError):
+        return f"{spec.label}: {status or 'starting'}"
+    best = "-" if p.get("best_eval") is None else f"{p['best_eval']:.0f}"
+    return (
+        f"{spec.label}: {_count(p['swarm_steps'])}/{_count(p['total_swarm_steps'])} swarm steps, "
+        f"{p['updates']} updates, best evaluation {best}, ETA {_minutes(p.get('eta_s'))}"
+    )
+
+
+# -- backends ----------------------------------------------------------------------------------
+class SweepInterrupted(Exception):
+    """The sweep was stopped by a signal; the interrupted runs hold checkpoints."""
+
+
+def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callable[[str], None]) -> list[dict]:
+    """Child processes, ``jobs`` at a time; each writes its result as the last line of its stdout."""
+    pending, done = list(specs), []
+    running: dict[int, tuple[RunSpec, subprocess.Popen]] = {}  # by position in the plan
+    failed: list[str] = []
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    last_report = time.monotonic()
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                spec = pending.pop(0)
+                key = len(specs) - len(pending) - 1
+                command = [sys.executable, "-m", "experiments.sweep", json.dumps(asdict(spec))]
+                # a session of its own: a Ctrl-C at the terminal reaches the sweep only, which then
+                # asks each run once to stop (a second signal would stop a run before its checkpoint)
+                running[key] = (
+                    spec,
+                    subprocess.Popen(command, env=env, stdout=subprocess.PIPE, text=True, start_new_session=True),
+                )
+            time.sleep(0.2)
+            for key, (spec, proc) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                out = proc.stdout.read() if proc.stdout else ""
+                del running[key]
+                lines = [line for line in out.splitlines() if line.strip()]
+                for line in lines[:-1]:
+                    log(line)
+                if proc.returncode == 0 and lines:
+                    result = json.loads(lines[-1])
+                    done.append(result)
+                    log(f"{spec.label}: done, validation {_means(result['validation'])}")
+                elif proc.returncode == 130:
+                    raise SweepInterrupted
+                else:
+                    failed.append(spec.label)
+                    log(f"{spec.label}: failed (exit code {proc.returncode}); see the run's config.json")
+            if running and time.monotonic() - last_report >= report_every:
+                last_report = time.monotonic()
+                for spec, _ in running.values():
+                    log(progress_line(spec))
+    except (KeyboardInterrupt, SweepInterrupted):
+        for _, proc in running.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)  # each run saves a checkpoint and exits
+        for _, proc in running.values():
+            proc.wait()
+        raise SweepInterrupted from None
+    if failed:
+        raise RuntimeError(f"{len(failed)} run(s) failed: {', '.join(failed)}")
+    return done
+
+
+def _means(means: dict[str, float]) -> str:
+    return ", ".join(f"{k} {v:.1f}" for k, v in means.items()) or "none"
+
+
+def _run_ray(
+    specs: list[RunSpec],
+    jobs: int,
+    report_every: float,
+    log: Callable[[str], None],
+    address: str | None,
+    gpus_per_run: float,
+) -> list[dict]:
+    """Ray tasks, at most ``jobs`` in flight, each declaring 1 CPU (and ``gpus_per_run`` GPUs)."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError('the ray backend needs Ray: pip install -e ".[cluster]"') from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1, num_gpus=gpus_per_run, max_retries=0)(_ray_task)
+    pending, in_flight, done = list(specs), {}, []
+    last_report = time.monotonic()
+    try:
+        while pending or in_flight:
+            while pending and len(in_flight) < jobs:
+                spec = pending.pop(0)
+                in_flight[remote.remote(asdict(spec))] = spec
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=min(report_every, 1.0))
+            for ref in ready:
+                spec = in_flight.pop(ref)
+                result = ray.get(ref)
+                done.append(result)
+                log(f"{spec.label}: done, validation {_means(result['validation'])}")
+            if in_flight and time.monotonic() - last_report >= report_every:
+                last_report = time.monotonic()
+                for spec in in_flight.values():
+                    log(progress_line(spec))
+    except KeyboardInterrupt:
+        for ref in in_flight:
+            ray.cancel(ref)  # KeyboardInterrupt in the task: the run fails; rerun the sweep to redo it
+        raise SweepInterrupted from None
+    finally:
+        if started_here:
+            ray.shutdown()
+    return done
+
+
+def _ray_task(spec_dict: dict[str, Any]) -> dict[str, Any]:
+    os.environ["OMP_NUM_THREADS"] = "1"  # Landlab's threads, for the flood
+    spec = RunSpec(**{**spec_dict, "validation_seeds": tuple(spec_dict["validation_seeds"])})
+    return run_one(spec, log=lambda line: None)
+
+
+def sweep(
+    specs: list[RunSpec],
+    jobs: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    report_every: float = 60.0,
+    log: Callable[[str], None] = print,
+    gpus_per_run: float = 0.0,
+) -> list[dict]:
+    """Carry out ``specs`` (module docstring); returns one result per run, in the order they finished.
+
+    Raises
+    ------
+    SweepInterrupted
+        After SIGINT: the runs in progress saved checkpoints; run the sweep again to resume.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    from experiments.train import run_status
+
+    finished = sum(run_status(spec.folder()) == "finished" for spec in specs)
+    log(f"sweep: {len(specs)} runs ({finished} trained already), {jobs} at a time on the {backend} backend")
+    previous = signal.getsignal(signal.SIGTERM)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)  # SIGTERM stops the sweep as Ctrl-C does
+    try:
+        if backend == "ray":
+            return _run_ray(specs, jobs, report_every, log, address, gpus_per_run)
+        return _run_local(specs, jobs, report_every, log)
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _child_main(argv: list[str]) -> int:
+    """``python -m experiments.sweep RUN-JSON``: one run of the local backend (its result: the last stdout line)."""
+    from experiments.train import TrainingInterrupted
+
+    data = json.loads(argv[0])
+    spec = RunSpec(**{**data, "validation_seeds": tuple(data["validation_seeds"])})
+    try:
+        result = run_one(spec, log=lambda line: print(line, flush=True))
+    except TrainingInterrupted as err:
+        print(err, file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:  # during a validation: it is redone when the sweep runs again
+        print(f"{spec.label}: validation interrupted", file=sys.stderr)
+        return 130
+    print(json.dumps(result), flush=True)
+    return 0
+
+
+__all__ = [
+    "BACKENDS",
+    "RunSpec",
+    "SweepInterrupted",
+    "parse_seeds",
+    "plan",
+    "progress_line",
+    "run_one",
+    "sweep",
+    "validate_run",
+]
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sys.exit(_child_main(sys.argv[1:]))
