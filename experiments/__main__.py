@@ -436,7 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", help="validation seeds as START:STOP or a comma list (default 10000:10100)")
     p.add_argument("--n-seeds", type=int, help="use only the first N seeds (smoke tests)")
     common(p)
-    add_config_options(p)  # with --retrain: settings changed for every experiment (e.g. --total-swarm-steps)
+    add_config_options(
+        p, "retraining settings (with --retrain only: changed for every experiment, e.g. --total-swarm-steps)"
+    )
     p.set_defaults(func=cmd_reproduce)
     return ap
 

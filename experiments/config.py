@@ -28,6 +28,13 @@ Presets
     target copies every 1000, 10000 random swarm steps first, a buffer of
     100000 transitions, epsilon 1 -> 0.1 over 70 %, Adam 5e-4, gamma 0.99,
     one environment. A GPU job (30k updates of ~12 s each on 2 CPU cores).
+``cpu``
+    The quick schedule run longer (480k swarm steps; flood 400k), epsilon
+    reaching 0.1 at 35 % of the run, a step size falling linearly from 5e-4
+    to 1e-4, and checkpoint selection: every 48k swarm steps (flood 80k)
+    the greedy policy flies the 10 held-out :data:`EVALUATION_SEEDS` and the
+    best snapshot is kept (``best.zip``). What was tried and measured:
+    ``results/tuning.md``.
 ``quick``
     The compact network and a budget sized by measurement for 2 CPU cores:
     8 swarms in lockstep, 400k swarm steps, batches of 256 every 32 swarm
@@ -487,10 +494,10 @@ def option_names() -> tuple[str, ...]:
     return tuple(name for name, _, _ in _options())
 
 
-def add_config_options(parser: argparse.ArgumentParser) -> None:
+def add_config_options(parser: argparse.ArgumentParser, title: str | None = None) -> None:
     """Add ``--setting-name VALUE`` for every setting, from the dataclasses' fields (default: the preset's)."""
     group = parser.add_argument_group(
-        "experiment settings (default: the preset's value, listed per preset; --print-config shows them all)"
+        title or "experiment settings (default: the preset's value, listed per preset; --print-config shows them all)"
     )
     for name, parse, text in _options():
         choices = _CHOICES.get(name)
