@@ -189,20 +189,30 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from experiments import tables
     from experiments.provenance import run_record, write_config
 
-    out = Path(args.out) if args.out else paths.tables_dir(args.results)
-    try:
-        made = tables.make_tables(args.results, args.preset, out, names=args.tables)
-    except tables.IncomparableError as err:
-        print(f"python -m experiments compare: error: {err}", file=sys.stderr)
-        return 2
-    write_config(
-        out,
-        run_record(
-            "compare", preset=args.preset, results=paths.for_record(args.results), tables=[r.spec.name for r in made]
-        ),
-    )
-    for result in made:
-        print(tables.to_markdown(result))
+    if args.preset != "quick":  # presets trained on several seeds: tables over seeds
+        from experiments import seed_tables
+
+        out = Path(args.out) if args.out else paths.tables_dir(args.results) / args.preset
+        paths.require(Path(paths.require(args.results, "results folder")) / "validation", "validation folder")
+        try:
+            made_seeds = seed_tables.make_seed_tables(args.results, args.preset, out, names=args.tables)
+        except tables.IncomparableError as err:
+            print(f"python -m experiments compare: error: {err}", file=sys.stderr)
+            return 2
+        names = [t.name for t in made_seeds]
+        texts = [seed_tables.to_markdown(t) for t in made_seeds]
+    else:
+        out = Path(args.out) if args.out else paths.tables_dir(args.results)
+        try:
+            made = tables.make_tables(args.results, args.preset, out, names=args.tables)
+        except tables.IncomparableError as err:
+            print(f"python -m experiments compare: error: {err}", file=sys.stderr)
+            return 2
+        names = [r.spec.name for r in made]
+        texts = [tables.to_markdown(r) for r in made]
+    write_config(out, run_record("compare", preset=args.preset, results=paths.for_record(args.results), tables=names))
+    for text in texts:
+        print(text)
     print(f"tables written to {out.as_posix()}/")
     return 0
 

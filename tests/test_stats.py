@@ -1,0 +1,96 @@
+"""Statistics over training seeds (experiments.stats) and the seed-level tables (experiments.seed_tables)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats as scipy_stats
+
+from experiments import paths
+from experiments.seed_tables import build_seed_table, make_seed_tables
+from experiments.stats import bootstrap_ci, iqm, probability_of_improvement, probability_of_improvement_ci, seed_welch
+
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    assert iqm([5.0, 1.0, 3.0, 2.0, 4.0, 100.0, -50.0, 6.0]) == pytest.approx(np.mean([2.0, 3.0, 4.0, 5.0]))
+    assert iqm([1.0, 2.0, 3.0, 4.0, 1000.0]) == pytest.approx(3.0)  # one of five trimmed at each end
+    with pytest.raises(ValueError):
+        iqm([])
+
+
+def test_bootstrap_interval_holds_the_statistic_and_narrows_with_more_seeds():
+    rng = np.random.default_rng(1)
+    few, many = rng.normal(-2000, 200, 5), rng.normal(-2000, 200, 40)
+    low, high = bootstrap_ci(few)
+    assert low <= iqm(few) <= high
+    low_many, high_many = bootstrap_ci(many)
+    assert high_many - low_many < high - low
+    assert bootstrap_ci(few) == (low, high)  # fixed generator: tables regenerate exactly
+    assert all(np.isnan(bootstrap_ci([1.0])))
+
+
+def test_probability_of_improvement_counts_pairs_and_ties_half():
+    a, b = [1.0, 3.0, 5.0], [2.0, 3.0]
+    # pairs: (1,2) no (1,3) no (3,2) yes (3,3) tie (5,2) yes (5,3) yes -> (3 + 0.5) / 6
+    assert probability_of_improvement(a, b) == pytest.approx(3.5 / 6)
+    assert probability_of_improvement(b, a) == pytest.approx(1 - 3.5 / 6)
+    u = scipy_stats.mannwhitneyu(a, b).statistic
+    assert probability_of_improvement(a, b) == pytest.approx(u / 6)
+    low, high = probability_of_improvement_ci([10.0, 11.0, 12.0], [1.0, 2.0, 3.0])
+    assert low == high == 1.0
+
+
+def test_seed_welch_is_scipys_on_the_seed_means():
+    a, b = [-1800.0, -1900.0, -2000.0], [-2100.0, -2300.0, -2200.0, -2500.0]
+    t, p = seed_welch(a, b)
+    ref = scipy_stats.ttest_ind(a, b, equal_var=False)
+    assert (t, p) == pytest.approx((ref.statistic, ref.pvalue))
+
+
+def _episodes(results: Path, task: str, policy: str, metrics) -> None:
+    m = np.asarray(metrics, dtype=float)
+    folder = paths.validation_dir(task, policy, results)
+    folder.mkdir(parents=True)
+    pd.DataFrame(
+        {"seed": 10_000 + np.arange(len(m)), "metric": m, "r1": m, "r2": 0.0, "r3": 0.0, "r4": 0.0, "steps": 5000}
+    ).to_csv(folder / paths.EPISODES_CSV, index=False)
+
+
+def test_seed_table_has_a_row_per_seed_aggregates_tests_and_verdicts(tmp_path):
+    rng = np.random.default_rng(0)
+    independent = {0: -1900.0, 1: -1950.0, 2: -1995.0, 3: -1800.0, 4: -2600.0}
+    team = {0: -2000.0, 1: -2050.0, 2: -1990.0, 3: -2010.0, 4: -2040.0}
+    for name, means in (("wildfire_dqn_independent", independent), ("wildfire_dqn_team", team)):
+        for seed, mean in means.items():
+            for snapshot, shift in (("best", 0.0), ("last", -300.0)):
+                noise = rng.normal(0, 10, 20)
+                _episodes(
+                    tmp_path,
+                    "wildfire",
+                    paths.policy_name(name, "cpu", seed, snapshot),
+                    mean + shift + noise - noise.mean(),
+                )
+    _episodes(tmp_path, "wildfire", "random", np.full(20, -3800.0))
+    _episodes(tmp_path, "wildfire", "heuristic", np.full(20, -2570.0))
+    table = build_seed_table("table_7_1", "cpu", tmp_path)
+    assert len(table.seeds) == 20 and set(table.seeds.snapshot) == {"best", "last"}
+    agg = table.aggregates.set_index(["experiment", "snapshot"])
+    ind = agg.loc[("wildfire_dqn_independent", "best")]
+    assert ind.seeds == 5 and ind.iqm == pytest.approx(np.mean([-1900.0, -1950.0, -1995.0]))
+    assert ind.worst_seed == pytest.approx(-2600.0) and ind.thesis == -1837.0
+    assert ind.iqm_low <= ind.iqm <= ind.iqm_high
+    assert agg.loc[("wildfire_dqn_independent", "last")].iqm == pytest.approx(ind.iqm - 300.0)
+    test = table.tests[(table.tests.snapshot == "best")].iloc[0]
+    seed_means_a, seed_means_b = list(independent.values()), list(team.values())
+    assert test.p_improvement == pytest.approx(probability_of_improvement(seed_means_a, seed_means_b))
+    assert (test.seed_T, test.seed_p) == pytest.approx(seed_welch(seed_means_a, seed_means_b), rel=1e-6)
+    assert test.thesis_T == 1.07
+    text = " ".join(table.verdicts)
+    assert "Reproduced: no significant difference" in text
+    assert "every seed >= -2100: not met (worst -2600)" in text and "IQM >= -2020: met (-1948)" in text
+    written = make_seed_tables(tmp_path, "cpu", names=["table_7_1"])
+    md = (paths.tables_dir(tmp_path) / "cpu" / "table_7_1.md").read_text()
+    assert "| DQN, independent reward | best | 5 | -1948 [" in md and "-1837" in md and written
