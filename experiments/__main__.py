@@ -229,6 +229,10 @@ def cmd_figures(args: argparse.Namespace) -> int:
         env_params=_env_params(args),
         progress=not args.no_progress,
     )
+    if args.preset != "quick" and not args.only:  # presets trained on several seeds: the figures over seeds
+        from experiments.seed_figures import make_seed_figures
+
+        written += make_seed_figures(args.results, args.out, args.preset)
     write_config(args.out, run_record("figures", preset=args.preset, figures=[p.name for p in written]))
     for p in written:
         print(p.as_posix())

@@ -94,3 +94,34 @@ def test_seed_table_has_a_row_per_seed_aggregates_tests_and_verdicts(tmp_path):
     written = make_seed_tables(tmp_path, "cpu", names=["table_7_1"])
     md = (paths.tables_dir(tmp_path) / "cpu" / "table_7_1.md").read_text()
     assert "| DQN, independent reward | best | 5 | -1948 [" in md and "-1837" in md and written
+
+
+def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
+    from experiments.seed_figures import fig_seed_validation, fig_training_seeds
+
+    rng = np.random.default_rng(0)
+    for experiment in ("wildfire_dqn_independent", "wildfire_dqn_team"):
+        for seed in range(3):
+            run = paths.run_dir(experiment, "cpu", seed, tmp_path)
+            run.mkdir(parents=True)
+            (run / paths.MODEL_NAME).write_bytes(b"")
+            steps = np.repeat(np.arange(1, 11) * 5000, 8)
+            pd.DataFrame(
+                {
+                    "episode": np.arange(1, 81),
+                    "swarm_steps": steps,
+                    "episode_metric": -4000 + steps / 30 + rng.normal(0, 200, 80),
+                }
+            ).to_csv(run / paths.TRAINING_LOG, index=False)
+            pd.DataFrame({"swarm_steps": [10_000, 20_000, 30_000], "mean_metric": rng.normal(-2500, 300, 3)}).to_csv(
+                run / paths.EVALUATIONS_CSV, index=False
+            )
+            _episodes(
+                tmp_path, "wildfire", paths.policy_name(experiment, "cpu", seed, "best"), rng.normal(-2000, 300, 20)
+            )
+    _episodes(tmp_path, "wildfire", "heuristic", rng.normal(-2570, 200, 20))
+    a = fig_training_seeds(tmp_path / "a.png", tmp_path, "cpu")
+    b = fig_seed_validation(tmp_path / "b.png", tmp_path, "cpu")
+    assert a.stat().st_size > 20_000 and b.stat().st_size > 20_000
+    empty = fig_seed_validation(tmp_path / "c.png", tmp_path / "nothing", "cpu")  # says what is missing
+    assert empty.stat().st_size > 5_000

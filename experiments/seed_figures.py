@@ -1,0 +1,169 @@
+"""Figures over training seeds: training and evaluation curves with bands, validation per seed.
+
+``fig_training_seeds`` (Fig 7.1 over seeds)
+    Left: each wildfire DQN experiment's training curve (episode metric,
+    21-episode running average, against swarm steps), the mean over seeds
+    with a band from the lowest to the highest seed. Right: the greedy
+    evaluations on the held-out seeds that checkpoint selection used, mean
+    and band the same way; a marker where each seed's best snapshot was.
+``fig_seed_validation``
+    Every seed's 100 validation episodes (selected snapshot) as a box, per
+    experiment, beside the random policy and the hand-written controller,
+    with the thesis's validation mean where it gives one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from experiments import paths
+from experiments.figures import RUNNING_WINDOW, _missing, _plt, _save, running_average
+from experiments.seed_tables import THESIS_MEANS, find_runs
+from experiments.validate import read_episodes
+
+WILDFIRE = (
+    ("wildfire_dqn_independent", "DQN, independent reward", "#1f77b4"),
+    ("wildfire_dqn_team", "DQN, team reward", "#d62728"),
+    ("wildfire_drqn", "DRQN, independent reward", "#2ca02c"),
+)
+
+
+def _training_runs(experiment: str, preset: str, results: Path) -> dict[int, Path]:
+    """``{seed: run folder}`` of the finished runs of ``experiment`` under ``preset``."""
+    root = Path(results) / "training" / experiment
+    runs = {}
+    if root.is_dir():
+        for folder in root.glob(f"{preset}_seed*"):
+            tail = folder.name[len(preset) + len("_seed") :]
+            if tail.isdigit() and (folder / paths.MODEL_NAME).is_file():
+                runs[int(tail)] = folder
+    return dict(sorted(runs.items()))
+
+
+def _band(ax: Any, curves: list[pd.Series], colour: str, label: str) -> None:
+    """Mean over the seeds' curves (aligned on their common x) and a min-max band."""
+    table = pd.concat(curves, axis=1).sort_index().dropna()
+    if table.empty:
+        return
+    ax.fill_between(table.index, table.min(axis=1), table.max(axis=1), color=colour, alpha=0.18, lw=0)
+    ax.plot(table.index, table.mean(axis=1), "-", color=colour, lw=2, label=f"{label} ({table.shape[1]} seeds)")
+
+
+def fig_training_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
+    """Training curves and evaluation curves over seeds (module docstring)."""
+    plt = _plt()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12.0, 4.6), constrained_layout=True)
+    shown = 0
+    for experiment, label, colour in WILDFIRE[:2]:
+        runs = _training_runs(experiment, preset, results)
+        curves, evals = [], []
+        for folder in runs.values():
+            log = pd.read_csv(folder / paths.TRAINING_LOG)
+            per_round = log.groupby("swarm_steps").episode_metric.mean()  # the swarms of one round end together
+            curves.append(
+                pd.Series(running_average(per_round.to_numpy(), max(1, RUNNING_WINDOW // 8)), per_round.index)
+            )
+            ev = folder / paths.EVALUATIONS_CSV
+            if ev.is_file():
+                e = pd.read_csv(ev)
+                evals.append(pd.Series(e.mean_metric.to_numpy(), e.swarm_steps.to_numpy()))
+                best = e.loc[e.mean_metric.idxmax()]
+                right.plot(best.swarm_steps, best.mean_metric, "*", color=colour, ms=9, alpha=0.8)
+        if curves:
+            _band(left, curves, colour, label)
+            shown += 1
+        if evals:
+            _band(right, evals, colour, label)
+    if not shown:
+        _missing(left, f"no finished {preset} runs in {Path(results).as_posix()}/training/")
+    for ax in (left, right):
+        ax.set_xlabel("swarm steps (0.1 s each)")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8.5, loc="lower right")
+    left.set_ylabel("episode metric (training, epsilon-greedy)")
+    left.set_title(f"training episodes, running average over ~{RUNNING_WINDOW} episodes", fontsize=10)
+    right.set_ylabel("greedy mean metric on the 10 evaluation seeds")
+    right.set_title("evaluations for checkpoint selection (stars: each seed's best)", fontsize=10)
+    fig.suptitle(
+        f"Fig 7.1 over training seeds: wildfire DQN, 2 drones ({preset} preset; bands: lowest to highest seed)"
+    )
+    return _save(fig, out)
+
+
+def fig_seed_validation(out: Path, results: Path, preset: str = "cpu", snapshot: str = "best") -> Path:
+    """Validation episodes per training seed, per experiment, beside the baselines (module docstring)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(12.0, 4.8), constrained_layout=True)
+    data, labels, colours, position = [], [], [], 0
+    ticks = []
+    for experiment, label, colour in WILDFIRE:
+        runs = {
+            seed: csv
+            for (snap, seed), csv in find_runs("wildfire", experiment, preset, results).items()
+            if snap == snapshot
+        }
+        if not runs:
+            continue
+        start = position
+        for seed, csv in sorted(runs.items()):
+            data.append(read_episodes(csv).metric.to_numpy())
+            labels.append(f"s{seed}")
+            colours.append(colour)
+            position += 1
+        ticks.append(((start + position - 1) / 2, label))
+        if experiment in THESIS_MEANS:
+            ax.hlines(THESIS_MEANS[experiment], start + 0.6, position + 0.4, colors=colour, linestyles="--", lw=1.2)
+        position += 1
+        data.append(np.array([]))
+        labels.append("")
+        colours.append("white")
+    for name, label, colour in (("random", "random", "0.5"), ("heuristic", "hand-written", "0.2")):
+        csv = paths.validation_csv("wildfire", name, results)
+        if csv.is_file():
+            data.append(read_episodes(csv).metric.to_numpy())
+            labels.append(label)
+            colours.append(colour)
+            position += 1
+    if not data:
+        _missing(ax, f"no validated {preset} runs in {Path(results).as_posix()}/validation/wildfire/")
+    else:
+        boxes = ax.boxplot(
+            [d if d.size else [np.nan] for d in data],
+            patch_artist=True,
+            widths=0.7,
+            showfliers=True,
+            flierprops={"ms": 2},
+        )
+        for patch, colour in zip(boxes["boxes"], colours):
+            patch.set_facecolor(colour)
+            patch.set_alpha(0.55)
+        ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
+        for x, label in ticks:
+            ax.text(x + 1, 1.01, label, transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=9)
+    ax.set_ylabel("episode metric (100 validation episodes per box)")
+    ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(
+        f"Validation per training seed ({snapshot} snapshot, {preset} preset) beside the baselines; "
+        "dashed: the thesis's validation mean",
+        fontsize=10,
+    )
+    return _save(fig, out)
+
+
+SEED_FIGURES = {"7.1-seeds": "fig_7_1_training_seeds.png", "validation-seeds": "fig_validation_seeds.png"}
+
+
+def make_seed_figures(results: str | Path, out: str | Path, preset: str = "cpu") -> list[Path]:
+    results, out = Path(results), Path(out)
+    return [
+        fig_training_seeds(out / SEED_FIGURES["7.1-seeds"], results, preset),
+        fig_seed_validation(out / SEED_FIGURES["validation-seeds"], results, preset),
+    ]
+
+
+__all__ = ["SEED_FIGURES", "fig_seed_validation", "fig_training_seeds", "make_seed_figures"]
