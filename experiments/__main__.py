@@ -187,7 +187,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from experiments import tables
-    from experiments.provenance import run_record, write_config
+    from experiments.provenance import digests, run_record, write_config
+
+    seed_level = args.preset != "quick"
+    out_dir = Path(args.out) if args.out else paths.tables_dir(args.results) / (args.preset if seed_level else "")
+    endings = (".csv", "_seeds.csv", "_tests.csv", ".md") if seed_level else (".csv", "_welch.csv", ".md")
+    before = digests(out_dir / f"{name}{end}" for name in (args.tables or tables.TABLES) for end in endings)
 
     if args.preset != "quick":  # presets trained on several seeds: tables over seeds
         from experiments import seed_tables
@@ -210,7 +215,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
             return 2
         names = [r.spec.name for r in made]
         texts = [tables.to_markdown(r) for r in made]
-    write_config(out, run_record("compare", preset=args.preset, results=paths.for_record(args.results), tables=names))
+    record = run_record("compare", preset=args.preset, results=paths.for_record(args.results), tables=names)
+    write_config(out, record, outputs_before=before)
     for text in texts:
         print(text)
     print(f"tables written to {out.as_posix()}/")
@@ -218,8 +224,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
-    from experiments.figures import make_figures
-    from experiments.provenance import run_record, write_config
+    from experiments.figures import FIGURES, make_figures
+    from experiments.provenance import digests, run_record, write_config
+    from experiments.seed_figures import SEED_FIGURES
+
+    shown = {**FIGURES, **SEED_FIGURES} if args.preset != "quick" and not args.only else FIGURES
+    before = digests(Path(args.out) / shown[k] for k in (args.only or shown) if k in shown)
 
     written = make_figures(
         args.results,
@@ -233,7 +243,9 @@ def cmd_figures(args: argparse.Namespace) -> int:
         from experiments.seed_figures import make_seed_figures
 
         written += make_seed_figures(args.results, args.out, args.preset)
-    write_config(args.out, run_record("figures", preset=args.preset, figures=[p.name for p in written]))
+    write_config(
+        args.out, run_record("figures", preset=args.preset, figures=[p.name for p in written]), outputs_before=before
+    )
     for p in written:
         print(p.as_posix())
     return 0

@@ -132,11 +132,33 @@ def run_record(command: str, **fields: Any) -> dict[str, Any]:
     }
 
 
-def write_config(folder: str | Path, record: dict[str, Any]) -> Path:
-    """Write ``record`` as ``folder/config.json``; returns the path."""
+def digests(files: Any) -> dict[str, str | None]:
+    """SHA-256 of each file's bytes (None for a missing file), to tell later whether a command changed them."""
+    import hashlib
+
+    out: dict[str, str | None] = {}
+    for f in files:
+        f = Path(f)
+        out[f.as_posix()] = hashlib.sha256(f.read_bytes()).hexdigest() if f.is_file() else None
+    return out
+
+
+def write_config(
+    folder: str | Path, record: dict[str, Any], outputs_before: dict[str, str | None] | None = None
+) -> Path:
+    """Write ``record`` as ``folder/config.json``; returns the path.
+
+    With ``outputs_before`` (:func:`digests` of the command's output files
+    taken before it wrote them), an existing ``config.json`` is kept when
+    every output came out byte for byte as it was: the record then still
+    names the commit and time that made those outputs, and a command that
+    changed nothing leaves ``git status`` clean.
+    """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / CONFIG_NAME
+    if outputs_before is not None and path.is_file() and digests(outputs_before) == outputs_before:
+        return path
     path.write_text(json.dumps(_jsonable(record), indent=2, sort_keys=False) + "\n")
     return path
 
@@ -163,6 +185,7 @@ __all__ = [
     "CONFIG_NAME",
     "OUTPUT_FOLDERS",
     "git_commit",
+    "digests",
     "git_dirty",
     "package_version",
     "read_config",

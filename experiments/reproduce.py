@@ -30,7 +30,7 @@ from typing import Any
 
 from experiments import paths
 from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, ExperimentConfig, get_config
-from experiments.provenance import run_record, write_config
+from experiments.provenance import digests, run_record, write_config
 
 
 @dataclass(frozen=True)
@@ -213,8 +213,16 @@ def reproduce(
             log(line)
 
     table_names = [n for n, spec in tables.TABLES.items() if spec.task in tasks]
+    table_files = [
+        paths.tables_dir(results) / f"{n}{ext}" for n in table_names for ext in (".csv", "_welch.csv", ".md")
+    ]
+    before = digests(table_files)
     made = tables.make_tables(results, preset, names=table_names)
-    write_config(paths.tables_dir(results), run_record("compare", preset=preset, tables=table_names, seeds=len(seeds)))
+    write_config(
+        paths.tables_dir(results),
+        run_record("compare", preset=preset, tables=table_names, seeds=len(seeds)),
+        outputs_before=before,
+    )
     for result in made:
         summary = tables.welch_summary(result)
         if summary:
@@ -223,10 +231,13 @@ def reproduce(
             log(f"{result.spec.name}: {n}")
 
     fig_names = [k for k, f in figures.FIGURES.items() if "flood" in tasks or "flood" not in f]
+    before = digests(Path(figures_out) / figures.FIGURES[k] for k in fig_names)
     written = figures.make_figures(
         results, figures_out, preset, names=fig_names, env_params=env_params, progress=progress
     )
-    write_config(figures_out, run_record("figures", preset=preset, figures=[p.name for p in written]))
+    write_config(
+        figures_out, run_record("figures", preset=preset, figures=[p.name for p in written]), outputs_before=before
+    )
     animations = episode_gifs(Path(figures_out) / "episodes", tasks, seeds[0], env_params, progress) if gifs else []
     wall = time.perf_counter() - t_start
     for p in [*written, *animations]:

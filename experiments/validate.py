@@ -141,9 +141,12 @@ def write_validation(
     extra: dict[str, Any] | None = None,
 ) -> Path:
     """Write ``episodes.csv`` and ``config.json`` into ``folder``; returns the CSV path."""
+    from experiments.provenance import digests
+
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     csv = folder / paths.EPISODES_CSV
+    before = digests([csv])
     # repr-exact floats: a re-run must be comparable bit for bit with the file
     df.to_csv(csv, index=False, float_format="%.17g")
     record = run_record(
@@ -159,7 +162,7 @@ def write_validation(
         wall_time_s=round(wall_time_s, 1),
         **(extra or {}),
     )
-    write_config(folder, record)
+    write_config(folder, record, outputs_before=before)  # the same episodes: the record that made them stays
     return csv
 
 

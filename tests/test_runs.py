@@ -214,3 +214,32 @@ def test_compare_refuses_episodes_of_other_lengths_or_seeds_naming_the_files(tmp
     assert main(["compare", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
     assert "seeds differ (2 vs 1 seeds)" in capsys.readouterr().err
     assert not paths.tables_dir(results).exists()
+
+
+def test_a_command_that_changes_no_output_keeps_its_record(tmp_path):
+    from experiments.lockstep import baseline
+    from experiments.validate import run_validation
+
+    results = tmp_path / "results"
+    folder = paths.validation_dir("wildfire", "heuristic", results)
+    run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 20}, progress=False)
+    run_validation(
+        baseline("random"),
+        "wildfire",
+        paths.validation_dir("wildfire", "random", results),
+        [10_000],
+        2,
+        {"episode_steps": 20},
+        progress=False,
+    )
+    record = (folder / "config.json").read_bytes()
+    assert main(["compare", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
+    tables_record = (paths.tables_dir(results) / "config.json").read_bytes()
+    time.sleep(1.1)  # the records hold a time stamp to the second
+    run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 20}, progress=False)
+    assert main(["compare", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
+    assert (folder / "config.json").read_bytes() == record
+    assert (paths.tables_dir(results) / "config.json").read_bytes() == tables_record
+    # other episodes: a new record
+    run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 21}, progress=False)
+    assert (folder / "config.json").read_bytes() != record
