@@ -240,6 +240,7 @@ def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callab
     """Child processes, ``jobs`` at a time; each writes its result as the last line of its stdout."""
     pending, done = list(specs), []
     running: dict[int, tuple[RunSpec, subprocess.Popen]] = {}  # by position in the plan
+    lines_of: dict[int, list[str]] = {}
     failed: list[str] = []
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     last_report = time.monotonic()
@@ -251,19 +252,18 @@ def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callab
                 command = [sys.executable, "-m", "experiments.sweep", json.dumps(asdict(spec))]
                 # a session of its own: a Ctrl-C at the terminal reaches the sweep only, which then
                 # asks each run once to stop (a second signal would stop a run before its checkpoint)
-                running[key] = (
-                    spec,
-                    subprocess.Popen(command, env=env, stdout=subprocess.PIPE, text=True, start_new_session=True),
-                )
+                proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, text=True, start_new_session=True)
+                running[key] = (spec, proc)
+                lines_of[key] = []
+                threading.Thread(target=_forward, args=(proc, lines_of[key], log), daemon=True).start()
             time.sleep(0.2)
             for key, (spec, proc) in list(running.items()):
                 if proc.poll() is None:
                     continue
-                out = proc.stdout.read() if proc.stdout else ""
+                proc.wait()
+                time.sleep(0.05)  # let the reader take the last line
                 del running[key]
-                lines = [line for line in out.splitlines() if line.strip()]
-                for line in lines[:-1]:
-                    log(line)
+                lines = lines_of.pop(key)
                 if proc.returncode == 0 and lines:
                     result = json.loads(lines[-1])
                     done.append(result)
@@ -287,6 +287,18 @@ def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callab
     if failed:
         raise RuntimeError(f"{len(failed)} run(s) failed: {', '.join(failed)}")
     return done
+
+
+def _forward(proc: subprocess.Popen, lines: list[str], log: Callable[[str], None]) -> None:
+    """Log a child's lines as they come, keeping them; its last line is its JSON result, not logged."""
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        line = line.rstrip("\n")
+        if not line.strip():
+            continue
+        lines.append(line)
+        if not line.startswith("{"):
+            log(line)
 
 
 def _means(means: dict[str, float]) -> str:

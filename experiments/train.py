@@ -269,6 +269,7 @@ class EvaluationCallback(BestSnapshotCallback):
         self.cfg, self.csv_path, self.seeds, self.tensorboard_dir = cfg, Path(csv_path), tuple(seeds), tensorboard_dir
         self._t0 = time.perf_counter()
         self._resumed: dict[str, Any] | None = None
+        self._writer: Any = None
 
     def _evaluate(self, model: Any) -> float:
         from experiments.lockstep import ModelPolicy
@@ -287,11 +288,22 @@ class EvaluationCallback(BestSnapshotCallback):
                 writer.writerow(EVAL_COLUMNS)
             writer.writerow([steps, repr(mean), repr(std), len(df), round(time.perf_counter() - self._t0, 2)])
         if self.tensorboard_dir is not None:
-            from torch.utils.tensorboard import SummaryWriter
+            if self._writer is None:  # one events file for all the evaluations of this process
+                from torch.utils.tensorboard import SummaryWriter
 
-            with SummaryWriter(str(self.tensorboard_dir)) as writer:
-                writer.add_scalar("eval/mean_metric", mean, steps)
+                self._writer = SummaryWriter(str(self.tensorboard_dir))
+            self._writer.add_scalar("eval/mean_metric", mean, steps)
+            self._writer.flush()
         return mean
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def _on_training_end(self) -> None:
+        super()._on_training_end()  # the final evaluation
+        self.close()
 
     def state(self) -> dict[str, Any]:
         return {
@@ -618,6 +630,8 @@ def train(
             for callback in callbacks:  # close files; nothing is scored or moved
                 if isinstance(callback, (EpisodeLogCallback, ProgressBarCallback)):
                     callback._on_training_end()
+                elif isinstance(callback, EvaluationCallback):
+                    callback.close()
             env.close()
             record.update(status="interrupted", interrupted_at_swarm_steps=model.swarm_steps, signal=stop.signal_name)
             write_config(work, record)
