@@ -51,6 +51,9 @@ BARS = {
     "wildfire_drqn": (-2100.0, None),
 }
 
+#: Training seeds per wildfire experiment that the results aim for.
+PLANNED_SEEDS = 5
+
 SEED_COLUMNS = ["method", "experiment", "snapshot", "seed", "episodes", "mean_metric", "std_metric"]
 AGGREGATE_COLUMNS = [
     "method",
@@ -236,6 +239,13 @@ def verdicts(table: SeedTable) -> list[str]:
         thesis = THESIS_TESTS.get((table.name, t.experiment_a, t.experiment_b))
         if thesis is None:
             continue
+        if t.seeds_a < 2 or t.seeds_b < 2:
+            lines.append(
+                f"Thesis: {thesis[2]} between {t.a} and {t.b} (T = {thesis[0]}, p = {thesis[1]}). "
+                f"Not decided here yet: {t.seeds_a} and {t.seeds_b} training seed(s); a test over seeds needs at "
+                f"least 2 a side ({PLANNED_SEEDS} planned)."
+            )
+            continue
         differ = t.seed_p < 0.05
         lines.append(
             f"Thesis: {thesis[2]} between {t.a} and {t.b} (T = {thesis[0]}, p = {thesis[1]}). "
@@ -254,7 +264,8 @@ def verdicts(table: SeedTable) -> list[str]:
             ]
             if iqm_bar is not None:
                 parts.append(f"IQM >= {iqm_bar:.0f}: {'met' if a.iqm >= iqm_bar else 'not met'} ({a.iqm:.0f})")
-            lines.append(f"Bars for {a.method} ({a.seeds} seeds, selected snapshots): " + "; ".join(parts) + ".")
+            seeds = f"{a.seeds} of {PLANNED_SEEDS} planned seeds" if a.seeds < PLANNED_SEEDS else f"{a.seeds} seeds"
+            lines.append(f"Bars for {a.method} ({seeds}, selected snapshots): " + "; ".join(parts) + ".")
         if table.name == "table_flood" and heuristic is not None:
             worst = a.worst_seed
             lines.append(
