@@ -244,7 +244,10 @@ class ModelPolicy:
             "model": self.source,
             "net": getattr(self.model, "net", None),
             "precision": getattr(self.model, "precision", None),
-            "swarm_steps_trained": int(getattr(self.model, "swarm_steps", 0)),
+            # a best snapshot's own step count (its file's counters are those of the end of training)
+            "swarm_steps_trained": int(
+                (getattr(self.model, "metadata", None) or {}).get("swarm_steps", getattr(self.model, "swarm_steps", 0))
+            ),
             "chunk_rows": self.chunk_rows,
             "q_values": f"{self.Q_DTYPE}, cpu",
         }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import dataclasses
 import json
 import math
@@ -431,6 +432,30 @@ def test_committed_baseline_validation_is_reproduced_exactly(baseline):
     seeds = list(stored.index[:2])
     again = validate_policy(policy, "wildfire", seeds, progress=False).set_index("seed")
     pd.testing.assert_frame_equal(again, stored.loc[seeds], check_exact=True)
+
+
+def _committed_seed_validations() -> list[str]:
+    """Validation folders of the committed runs of presets trained on several seeds (EXP__PRESET__seedS_SNAP)."""
+    root = REPO / "results" / "validation"
+    return sorted(p.parent.relative_to(root).as_posix() for p in root.glob("*/*__*__seed*_*/config.json"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("folder", _committed_seed_validations())
+def test_committed_seed_run_validation_is_reproduced_exactly(folder):
+    """A sampled episode of every committed seed run's validation, flown again, equals the committed row.
+
+    One episode per model keeps the test to seconds per model as the seed runs accumulate; which
+    episode moves with the folder (a different validation seed for each model).
+    """
+    folder = REPO / "results" / "validation" / folder
+    record = json.loads((folder / "config.json").read_text())
+    stored = read_episodes(folder / paths.EPISODES_CSV).set_index("seed")
+    pick = int(hashlib.sha256(folder.name.encode()).hexdigest(), 16) % len(stored)
+    seeds = [int(stored.index[pick])]
+    policy = ModelPolicy(load_model(REPO / record["policy_details"]["model"]), record["policy"])
+    again = validate_policy(policy, record["task"], seeds, record["n_drones"], record["env_params"], progress=False)
+    pd.testing.assert_frame_equal(again.set_index("seed"), stored.loc[seeds], check_exact=True)
 
 
 @pytest.mark.slow
