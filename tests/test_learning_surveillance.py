@@ -20,23 +20,29 @@ evaluations on the selection seeds went 0.12, 0.15, 0.31, 0.77, 0.78, 0.22),
 so the last one is a poor summary of a run: the selection, on seeds that the
 test then does not use, keeps what the run learned.
 
-Measured with this budget on one machine (fractions on the held-out seeds;
+Measured on one machine (fractions on the held-out seeds;
 ``benchmarks/learning_test_margins.py`` regenerates them), on the thesis
-terrain for the flood from training seed 0 on:
+terrain for the flood. The first two columns are from before the training
+environments drew from per-swarm SeedSequence streams (integer seeds s + e * N
+then); the last column is with those streams, the tests' set-up now:
 
-==============  ==================================  ===========
-test            selected snapshot, seeds 0 / 1       untrained
-==============  ==================================  ===========
-wildfire, DQN   0.87 / 0.35                          0.21
-flood, DQN      0.52 / (0.53 on the earlier terrain) (0.195)
-wildfire, DRQN  0.98 / not measured                  0.21
-==============  ==================================  ===========
+==============  ==================================  ===========  ==========================
+test            selected snapshot, seeds 0 / 1       untrained    seed 0, SeedSequence streams
+==============  ==================================  ===========  ==========================
+wildfire, DQN   0.87 / 0.35                          0.21         passed (not recorded)
+flood, DQN      0.52 / (0.53 on the earlier terrain) (0.195)      passed (not recorded)
+wildfire, DRQN  0.98 / not measured                  0.21         0.32 at 30k, 0.96 at 45k
+==============  ==================================  ===========  ==========================
+
+The DRQN trains for :data:`DRQN_SWARM_STEPS` (45k swarm steps): with the DQN's
+30k its seed-0 run on the new streams stayed at 0.32.
 
 The tests train with seed 0. Another CPU rounds float32 differently and the
 run then takes another path, as another seed would: at this budget one DQN
 seed of two stayed below the bar on the wildfire, so the budget, not the bar,
-is what a faster machine should raise first. Each test took 4-6 minutes here
-with other jobs on the 2 cores.
+is what a faster machine should raise first. The DQN tests took 4-6 minutes
+each here with other jobs on the 2 cores, the 45k-step DRQN test 11 minutes
+alone.
 """
 
 from __future__ import annotations
@@ -79,6 +85,8 @@ BUDGET = dict(
     learning_rate=1e-3,  # 2e-3 left 2 seeds of 3 circling; 5e-4 was slower on the seed tried
 )
 N_ENVS = 4
+#: The DRQN's budget: 1.5 times the DQN's (with 30k swarm steps, training seed 0 closed 0.32 of the gap).
+DRQN_SWARM_STEPS = 45_000
 #: Swarm steps between two scores of the snapshot selection (6 snapshots, the last one included).
 SNAPSHOT_EVERY = 5000
 
@@ -140,13 +148,14 @@ def train_and_select(task: str, algorithm: type, seed: int = TRAINING_SEED, **kw
     """Train with :data:`BUDGET`, scoring the greedy policy on :data:`SELECTION_SEEDS` every
     :data:`SNAPSHOT_EVERY` swarm steps; return the model with the best snapshot's weights."""
     greedy = greedy_drqn if algorithm is DRQN else greedy_dqn
-    model = algorithm(training_env(task, seed), net="compact", seed=seed, device="cpu", **kwargs, **BUDGET)
+    schedule = {**BUDGET, **kwargs}
+    model = algorithm(training_env(task, seed), net="compact", seed=seed, device="cpu", **schedule)
     selection = BestSnapshotCallback(
         lambda m: float(episode_metrics(task, greedy(m), SELECTION_SEEDS).mean()), SNAPSHOT_EVERY
     )
     model.learn(callback=selection)
     assert model._n_updates > 3000
-    assert len(selection.history) == BUDGET["total_swarm_steps"] // SNAPSHOT_EVERY
+    assert len(selection.history) == schedule["total_swarm_steps"] // SNAPSHOT_EVERY
     model.policy.load_state_dict(selection.best_state)
     return model, greedy
 
@@ -175,7 +184,7 @@ def test_short_dqn_training_closes_045_of_the_random_to_heuristic_gap(task):
 
 @pytest.mark.slow
 def test_short_drqn_training_closes_045_of_the_random_to_heuristic_gap():
-    model, greedy = train_and_select("wildfire", DRQN, trace_length=8)
+    model, greedy = train_and_select("wildfire", DRQN, trace_length=8, total_swarm_steps=DRQN_SWARM_STEPS)
     fraction, summary = gap_closed("wildfire", greedy(model))
     print(summary)
     assert fraction >= GAP_FRACTION, summary
