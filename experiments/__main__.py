@@ -63,7 +63,7 @@ def _seeds(args: argparse.Namespace) -> list[int]:
     return seeds
 
 
-def _positive_int(text: str) -> int:
+def _count_argument(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -190,14 +190,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from experiments.provenance import digests, run_record, write_config
 
     seed_level = args.preset != "quick"
-    out_dir = Path(args.out) if args.out else paths.tables_dir(args.results) / (args.preset if seed_level else "")
+    out = Path(args.out) if args.out else paths.tables_dir(args.results) / (args.preset if seed_level else "")
     endings = (".csv", "_seeds.csv", "_tests.csv", ".md") if seed_level else (".csv", "_welch.csv", ".md")
-    before = digests(out_dir / f"{name}{end}" for name in (args.tables or tables.TABLES) for end in endings)
+    before = digests(out / f"{name}{end}" for name in (args.tables or tables.TABLES) for end in endings)
 
-    if args.preset != "quick":  # presets trained on several seeds: tables over seeds
+    if seed_level:  # presets trained on several seeds: tables over seeds
         from experiments import seed_tables
 
-        out = Path(args.out) if args.out else paths.tables_dir(args.results) / args.preset
         paths.require(Path(paths.require(args.results, "results folder")) / "validation", "validation folder")
         try:
             made_seeds = seed_tables.make_seed_tables(args.results, args.preset, out, names=args.tables)
@@ -207,7 +206,6 @@ def cmd_compare(args: argparse.Namespace) -> int:
         names = [t.name for t in made_seeds]
         texts = [seed_tables.to_markdown(t) for t in made_seeds]
     else:
-        out = Path(args.out) if args.out else paths.tables_dir(args.results)
         try:
             made = tables.make_tables(args.results, args.preset, out, names=args.tables)
         except tables.IncomparableError as err:
@@ -342,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--checkpoint-every",
-        type=_positive_int,
+        type=_count_argument,
         default=100_000,
         metavar="N",
         help="save a checkpoint every N swarm steps (default 100000; 0: only on SIGINT / SIGTERM)",
@@ -436,7 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gpus-per-run", type=float, default=0.0, help="GPUs each Ray task declares (default 0)")
     p.add_argument(
         "--checkpoint-every",
-        type=_positive_int,
+        type=_count_argument,
         default=50_000,
         metavar="N",
         help="checkpoint every N swarm steps (default 50000; 0: only on SIGINT / SIGTERM)",

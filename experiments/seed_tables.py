@@ -182,10 +182,10 @@ def build_seed_table(name: str, preset: str, results: str | Path = paths.RESULTS
             }
         )
     tests = []
-    pairs = [(ra.experiment, rb.experiment) for ra in spec.rows for rb in spec.rows if ra.experiment and rb.experiment]
     by_method = {row.method: row.experiment for row in spec.rows}
-    wanted = [(by_method[a], by_method[b]) for a, b in spec.tests if by_method.get(a) and by_method.get(b)]
-    for a, b in (p for p in pairs if p in wanted):
+    # the table's tests between two trained methods (those against a baseline are in the baseline rows)
+    pairs = [(by_method[a], by_method[b]) for a, b in spec.tests if by_method.get(a) and by_method.get(b)]
+    for a, b in pairs:
         for snapshot in paths.SNAPSHOTS:
             sa, sb = per_seed.get((a, snapshot)), per_seed.get((b, snapshot))
             if not sa or not sb:
