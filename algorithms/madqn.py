@@ -666,6 +666,7 @@ class MultiAgentDQN(DQN):
             device=device,
             seed=seed,
             **options,
+            **cls._extra_init_kwargs(header),
         )
         if env is not None:
             probe = env if isinstance(env, VecEnv) else cls._wrap_env(env)
@@ -699,6 +700,11 @@ class MultiAgentDQN(DQN):
         model.exploration_rate = float(counters["exploration_rate"])
         model.metadata = saved.metadata
         return model
+
+    @classmethod
+    def _extra_init_kwargs(cls, header: dict[str, Any]) -> dict[str, Any]:
+        """Constructor arguments a subclass reads from its own header fields (none here)."""
+        return {}
 
     @classmethod
     def _read_header(cls, header: dict[str, Any], state_dicts: dict[str, Any]) -> _SavedModel:

@@ -29,6 +29,13 @@ action 0.
 Training is unaffected: it runs the network at the precision it is
 configured with (fp32 or bf16).
 
+With ``coverage=True`` each row also gets, after ``r4``, the episode's mean
+camera coverage (:class:`surveillance_env.coverage.CoverageMeter`: the share
+of the active cells inside some drone's camera footprint, averaged over the
+steps 1..T that have an active cell; :data:`COVERAGE_COLUMNS`). It only
+watches the episodes: every other column keeps its value bit for bit, and
+without it the rows are exactly :data:`COLUMNS`, as in the committed CSVs.
+
 Examples
 --------
 >>> from experiments.lockstep import HeuristicLockstep
@@ -38,6 +45,9 @@ Examples
 ['seed', 'metric', 'r1', 'r2', 'r3', 'r4', 'steps']
 >>> bool(((df.metric - df[["r1", "r2", "r3", "r4"]].sum(axis=1)).abs() < 1e-9).all())
 True
+>>> list(validate_policy(HeuristicLockstep(), "wildfire", seeds=[10_000], env_params={"episode_steps": 20},
+...                      progress=False, coverage=True).columns)
+['seed', 'metric', 'r1', 'r2', 'r3', 'r4', 'coverage', 'steps']
 """
 
 from __future__ import annotations
@@ -55,6 +65,8 @@ from experiments.lockstep import ValidatedPolicy
 from experiments.provenance import run_record, write_config
 
 COLUMNS = ["seed", "metric", "r1", "r2", "r3", "r4", "steps"]
+#: The columns with ``coverage=True``: the episode's mean coverage after r4.
+COVERAGE_COLUMNS = [*COLUMNS[:6], "coverage", *COLUMNS[6:]]
 
 
 def validate_policy(
@@ -65,6 +77,7 @@ def validate_policy(
     env_params: dict[str, Any] | None = None,
     episodes_per_batch: int | None = None,
     progress: bool = True,
+    coverage: bool = False,
 ) -> pd.DataFrame:
     """Fly one episode per seed with ``policy``; one row per episode (:data:`COLUMNS`).
 
@@ -84,10 +97,18 @@ def validate_policy(
         results do not depend on it.
     progress : bool
         Show a tqdm bar over the steps.
+    coverage : bool
+        Add the column ``coverage`` (:data:`COVERAGE_COLUMNS`): per episode, the
+        mean share of the active cells in view of the cameras over steps 1..T
+        (:class:`~surveillance_env.coverage.CoverageMeter`). Costs some tens of
+        microseconds per step and episode; the other columns do not change.
     """
     from surveillance_env import SurveillanceEnv
+    from surveillance_env._validation import require_bool
+    from surveillance_env.coverage import CoverageMeter
     from surveillance_env.rollout import ProgressBar, rollout
 
+    coverage = require_bool(coverage, "coverage")
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("no seeds to validate on")
@@ -105,22 +126,26 @@ def validate_policy(
                 bar = ProgressBar(
                     envs[0].world.episode_steps * len(seeds), f"validating {policy.name} on {task}", unit_scale=True
                 )
-            result = rollout(envs, policy, group, hooks=[bar] if bar is not None else [])
-            for seed, terms, metric in zip(group, result.reward_terms, result.metrics):
-                rows.append(
-                    {
-                        "seed": seed,
-                        "metric": float(metric),
-                        **{f"r{k + 1}": float(terms[k]) for k in range(4)},
-                        "steps": result.steps,
-                    }
-                )
+            meter = CoverageMeter() if coverage else None
+            hooks = [h for h in (bar, meter) if h is not None]
+            result = rollout(envs, policy, group, hooks=hooks)
+            covered = meter.values() if meter is not None else [None] * len(group)
+            for seed, terms, metric, cov in zip(group, result.reward_terms, result.metrics, covered):
+                row = {
+                    "seed": seed,
+                    "metric": float(metric),
+                    **{f"r{k + 1}": float(terms[k]) for k in range(4)},
+                    "steps": result.steps,
+                }
+                if cov is not None:
+                    row["coverage"] = float(cov)
+                rows.append(row)
             for env in envs:
                 env.close()
     finally:
         if bar is not None:
             bar.close()
-    return pd.DataFrame(rows, columns=COLUMNS)
+    return pd.DataFrame(rows, columns=COVERAGE_COLUMNS if coverage else COLUMNS)
 
 
 def seeds_text(seeds: Sequence[int]) -> str:
@@ -180,15 +205,30 @@ def run_validation(
     env_params: dict[str, Any] | None = None,
     progress: bool = True,
     extra: dict[str, Any] | None = None,
+    coverage: bool = False,
 ) -> pd.DataFrame:
-    """:func:`validate_policy` then :func:`write_validation`."""
+    """:func:`validate_policy` then :func:`write_validation`.
+
+    With ``coverage=True`` the CSV has the ``coverage`` column and the run
+    record says ``"coverage": true``; without it both are as before.
+    """
     import torch as th
 
     th.set_num_threads(1)  # one thread always: fastest here (measured), and part of the fixed conditions
     t0 = time.perf_counter()
-    df = validate_policy(policy, task, seeds, n_drones, env_params, progress=progress)
+    df = validate_policy(policy, task, seeds, n_drones, env_params, progress=progress, coverage=coverage)
+    if coverage:
+        extra = {**(extra or {}), "coverage": True}
     write_validation(df, folder, policy, task, n_drones, env_params or {}, time.perf_counter() - t0, extra)
     return df
 
 
-__all__ = ["COLUMNS", "read_episodes", "run_validation", "seeds_text", "validate_policy", "write_validation"]
+__all__ = [
+    "COLUMNS",
+    "COVERAGE_COLUMNS",
+    "read_episodes",
+    "run_validation",
+    "seeds_text",
+    "validate_policy",
+    "write_validation",
+]

@@ -42,14 +42,22 @@ class AircraftParams:
         Start positions are drawn uniformly in [start_low_m, start_high_m]^2
         (0 <= low < high; the square must lie on the map).
     camera_n_azimuths : int
-        Image columns (>= 1): azimuths evenly spread over 360 degrees. Column 0
-        looks straight ahead; column j looks 360*j/n degrees counter-clockwise
-        from the heading (to the left: the side a positive bank turns to).
+        Image columns (>= 1), n azimuths evenly spread over the field of view
+        (see ``camera_fov_deg``), counter-clockwise: towards the left, the side
+        a positive bank turns to.
     camera_n_ranges : int
         Image rows (>= 1): range rings. Row k-1 samples range
         ``R * tan(k*D) / tan(n*D)`` for k = 1..n, denser right below the drone.
     camera_max_range_m : float
         R, the range of the outermost ring, in m.
+    camera_fov_deg : float
+        Field of view F, in degrees, in (0, 360]. At 360 (the thesis's camera)
+        column j looks ``2 pi j / n`` rad counter-clockwise from the heading:
+        column 0 straight ahead, column n/4 to the left. Below 360 the columns
+        cover the sector of width F centred on the heading, column j at
+        ``radians(F) * ((j + 0.5) / n - 0.5)`` rad from it: column 0 at the
+        right edge, the last column at the left edge, straight ahead between
+        the two middle columns (for even n).
     camera_ring_step_deg : float
         D, the angular step between rings seen from the drone, in degrees
         (n * D must stay below 90: the outermost ring below the horizon).
@@ -58,6 +66,16 @@ class AircraftParams:
         behaviour). If False they read "nothing of interest" (0).
     feature_range_m : float
         The range to another drone is divided by this in the features (500 m).
+
+    Notes
+    -----
+    ``camera_max_range_m`` and ``camera_fov_deg`` are the two knobs of reduced
+    observability: a smaller R pulls every ring in (the tangent law scales
+    with R), a smaller F narrows the columns onto a forward sector. Neither
+    changes the image's shape (1, camera_n_ranges, camera_n_azimuths), so a
+    network built for the thesis's camera takes either; the samples only get
+    denser. :func:`surveillance_env.coverage.coverage` measures the footprint
+    (range <= R and bearing within +-F/2 of the heading).
     """
 
     speed_mps: float = 20.0
@@ -70,6 +88,7 @@ class AircraftParams:
     camera_n_azimuths: int = 40
     camera_n_ranges: int = 30
     camera_max_range_m: float = 500.0
+    camera_fov_deg: float = 360.0
     camera_ring_step_deg: float = 2.635
     camera_clamp_to_edge: bool = True
     feature_range_m: float = 500.0
@@ -89,6 +108,7 @@ class AircraftParams:
                 "camera_n_azimuths": integer(1),
                 "camera_n_ranges": integer(1),
                 "camera_max_range_m": positive(),
+                "camera_fov_deg": positive(360.0),
                 "camera_ring_step_deg": below_right_angle,
                 "camera_clamp_to_edge": boolean(),
                 "feature_range_m": positive(),
@@ -101,6 +121,27 @@ class AircraftParams:
                 "camera_n_ranges * camera_ring_step_deg must stay below 90 degrees "
                 "(the outermost ring would be at the horizon)"
             )
+
+
+def camera_azimuths_rad(n_azimuths: int, fov_deg: float = 360.0) -> np.ndarray:
+    """Angles of the image columns from the heading, in rad, counter-clockwise, shape (n,).
+
+    Over the full circle (``fov_deg == 360``) column j looks ``2 pi j / n``
+    (column 0 straight ahead; computed exactly as the thesis's camera always
+    has, so that its images stay bit for bit the same). Over a sector of F
+    degrees the columns sit at the centres of n equal slices of the sector
+    centred on the heading, ``radians(F) * ((j + 0.5) / n - 0.5)``.
+
+    Examples
+    --------
+    >>> np.degrees(camera_azimuths_rad(4)).tolist()
+    [0.0, 90.0, 180.0, 270.0]
+    >>> np.degrees(camera_azimuths_rad(4, 90.0)).round(6).tolist()
+    [-33.75, -11.25, 11.25, 33.75]
+    """
+    if fov_deg == 360.0:
+        return 2.0 * np.pi * np.arange(n_azimuths) / n_azimuths
+    return math.radians(fov_deg) * ((np.arange(n_azimuths) + 0.5) / n_azimuths - 0.5)
 
 
 class Aircraft:
@@ -120,7 +161,10 @@ class Aircraft:
     50 degrees) with its centre on that side.
 
     The camera samples, for every drone, a polar grid of ``n_ranges x n_azimuths``
-    points on the ground (see :class:`AircraftParams`).
+    points on the ground (see :class:`AircraftParams`): ring k at range
+    ``ranges_m[k]``, column j at ``azimuths_rad[j]`` from the heading
+    (:func:`camera_azimuths_rad`), which the compiled camera reads as cosines
+    and sines (see :class:`~surveillance_env.world.ActiveCellWorld`).
 
     Parameters
     ----------
@@ -140,7 +184,7 @@ class Aircraft:
         k = np.arange(1, p.camera_n_ranges + 1, dtype=np.float64)
         d = math.radians(p.camera_ring_step_deg)
         self.ranges_m = p.camera_max_range_m * np.tan(k * d) / math.tan(p.camera_n_ranges * d)
-        self.azimuths_rad = 2.0 * np.pi * np.arange(p.camera_n_azimuths) / p.camera_n_azimuths
+        self.azimuths_rad = camera_azimuths_rad(p.camera_n_azimuths, p.camera_fov_deg)
         self.max_bank_rad = math.radians(p.max_bank_deg)
         self.bank_step_rad = math.radians(p.bank_step_deg)
         self.image_shape = (1, p.camera_n_ranges, p.camera_n_azimuths)

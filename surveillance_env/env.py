@@ -91,6 +91,10 @@ class SurveillanceEnv(ParallelEnv):
         What :meth:`render` does: nothing, draw in a window, or return a frame.
     track_steps : int
         How many recent positions per drone :meth:`render` draws (>= 1).
+    state_blocks : int
+        Side, in blocks, of the map summary in the global :meth:`state`
+        (default 10: blocks of 10 x 10 cells, 100 m x 100 m); it must divide
+        the grid's side (100 cells).
     **params
         Any field of :class:`AircraftParams`, :class:`RewardParams` and the task's
         params (:class:`WildfireParams` or :class:`FloodParams`), e.g.
@@ -107,6 +111,16 @@ class SurveillanceEnv(ParallelEnv):
     >>> obs, rewards, terms, truncs, infos = env.step({"drone_0": 0, "drone_1": 1})
     >>> sorted(infos["drone_0"])
     ['reward_terms']
+
+    **Global state** (PettingZoo's :meth:`state` and :attr:`state_space`),
+    for centralized training (e.g. :class:`algorithms.qmix.QMIX`'s mixer); the
+    drones never see it. A float32 vector of length 5N + B^2 (B =
+    ``state_blocks``): for every drone, in index order, x / side, y / side,
+    cos(heading), sin(heading), bank / max bank; then the share of active
+    cells in each B x B block of the map (row-major, rows from the south).
+
+    >>> env.state().shape, env.state_space.shape
+    ((110,), (110,))
     """
 
     metadata = {
@@ -123,6 +137,7 @@ class SurveillanceEnv(ParallelEnv):
         reward_scheme: str = "independent",
         render_mode: str | None = None,
         track_steps: int = 600,
+        state_blocks: int = 10,
         **params: Any,
     ) -> None:
         task_params_cls, world_cls = _task_classes(task)
@@ -156,6 +171,11 @@ class SurveillanceEnv(ParallelEnv):
         self._seed_rng = np.random.default_rng()
         self.track_steps = require_int(track_steps, "track_steps", 1)
         self._track = np.full((self.track_steps, n, 2), np.nan)
+        self.state_blocks = require_int(state_blocks, "state_blocks", 1)
+        side = self.world.active.shape[0]
+        if side % self.state_blocks:
+            raise ValueError(f"state_blocks must divide the grid's side ({side} cells), got {state_blocks}")
+        self.state_space = spaces.Box(-1.0, 1.0, (5 * n + self.state_blocks**2,), dtype=np.float32)
         self._last: SwarmObservation | None = None
         self._fig = None
 
@@ -203,6 +223,22 @@ class SurveillanceEnv(ParallelEnv):
         if truncated:
             self.agents = []
         return obs, combine(obs.reward_terms, self.reward_scheme), truncated
+
+    def state(self) -> np.ndarray:
+        """The swarm's global state now (class docstring, **Global state**), float32 (5N + B^2,)."""
+        world = self.world
+        out = np.empty(self.state_space.shape, dtype=np.float32)
+        n = self.n_drones
+        drones = out[: 5 * n].reshape(n, 5)
+        drones[:, 0:2] = world.positions / world.size_m
+        drones[:, 2] = np.cos(world.headings)
+        drones[:, 3] = np.sin(world.headings)
+        drones[:, 4] = world.banks / world.aircraft.max_bank_rad
+        b = self.state_blocks
+        side = world.active.shape[0]
+        blocks = world.active.reshape(b, side // b, b, side // b).mean(axis=(1, 3))
+        out[5 * n :] = blocks.ravel()
+        return out
 
     def reset(
         self, seed: int | None = None, options: dict | None = None

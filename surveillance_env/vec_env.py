@@ -54,6 +54,14 @@ class SwarmVecEnv(VecEnv):
     seeds), whose entropy lacks the tag. (SB3's convention, ``s + e``, made
     training seeds 0 and 2 fly the same episodes in most swarms.)
 
+    Global state (``global_state=True``, for centralized training such as
+    :class:`algorithms.qmix.QMIX`): every step's infos carry, for every
+    drone k of swarm e, ``info["state"]``, swarm e's
+    :meth:`SurveillanceEnv.state` when the actions were chosen, and
+    ``info["next_state"]``, its state after the step (the episode's last
+    state at a time limit, before the restart). The drones of a swarm share
+    the two arrays; :attr:`state_dim` is their length.
+
     Parameters
     ----------
     task, n_drones, reward_scheme, **params
@@ -62,6 +70,8 @@ class SwarmVecEnv(VecEnv):
         E, the number of swarms.
     seed : int, optional
         Seeds the first :meth:`reset` as :meth:`seed` does (unseeded when left out).
+    global_state : bool
+        Add the swarms' global states to the infos (above).
     """
 
     def __init__(
@@ -71,8 +81,11 @@ class SwarmVecEnv(VecEnv):
         n_drones: int = 2,
         reward_scheme: str = "independent",
         seed: int | None = None,
+        global_state: bool = False,
         **params: Any,
     ) -> None:
+        if not isinstance(global_state, (bool, np.bool_)):
+            raise ValueError(f"global_state must be True or False, got {global_state!r}")
         if not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
         self.envs = [
@@ -94,6 +107,10 @@ class SwarmVecEnv(VecEnv):
         self._lengths = np.zeros(n, dtype=np.int64)
         self._t0 = [time.time()] * self.n_envs
         self._actions: np.ndarray | None = None
+        self.global_state = bool(global_state)
+        #: Length of a swarm's global state (:meth:`SurveillanceEnv.state`).
+        self.state_dim = int(first.state_space.shape[0])
+        self._states: list[np.ndarray | None] = [None] * self.n_envs
         if seed is not None:
             self.seed(seed)
 
@@ -114,7 +131,10 @@ class SwarmVecEnv(VecEnv):
         self._terms[sl] = 0.0
         self._lengths[sl] = 0
         self._t0[e] = time.time()
-        return self.envs[e].reset_swarm(seed)
+        obs = self.envs[e].reset_swarm(seed)
+        if self.global_state:
+            self._states[e] = self.envs[e].state()
+        return obs
 
     # -- VecEnv API ------------------------------------------------------------------------
     def seed(self, seed: int | None = None) -> list[np.random.SeedSequence | None]:  # type: ignore[override]
@@ -152,6 +172,9 @@ class SwarmVecEnv(VecEnv):
         for e, env in enumerate(self.envs):
             sl = self._slice(e)
             o, r, truncated = env.step_swarm(actions[sl])
+            if self.global_state:
+                state, next_state = self._states[e], env.state()
+                self._states[e] = next_state
             rewards[sl] = r
             self._returns[sl] += r
             self._terms[sl] += o.reward_terms
@@ -177,6 +200,10 @@ class SwarmVecEnv(VecEnv):
                         },
                     }
                 o = self._reset_env(e, None)
+            if self.global_state:
+                for k in range(e * n, (e + 1) * n):
+                    infos[k]["state"] = state
+                    infos[k]["next_state"] = next_state
             obs["image"][sl] = o.images
             obs["features"][sl] = o.features
         self._actions = None

@@ -148,9 +148,10 @@ def _camera_from_sample_points(ac, position, heading, active, cell, clamp):
     return image.astype(np.uint8), pts, on_map
 
 
+@pytest.mark.parametrize("camera", [{}, {"camera_fov_deg": 90.0, "camera_max_range_m": 120.0}])
 @pytest.mark.parametrize("clamp", [True, False])
-def test_compiled_camera_matches_sample_points(clamp):
-    world = WildfireWorld(1, aircraft=AircraftParams(camera_clamp_to_edge=clamp))
+def test_compiled_camera_matches_sample_points(clamp, camera):
+    world = WildfireWorld(1, aircraft=AircraftParams(camera_clamp_to_edge=clamp, **camera))
     world.reset(np.random.default_rng(0))
     # a salt-and-pepper map: reading any neighbouring cell instead would show
     world.active = np.random.default_rng(1).random(world.active.shape) < 0.5
@@ -240,3 +241,88 @@ def test_features_equal_a_plain_loop_over_ordered_pairs_bit_for_bit(n):
             world.state[1, :2] = world.state[0, :2]  # two drones at one point
         expected = _features_plain_loop(world.state, world.aircraft.max_bank_rad, 500.0)
         np.testing.assert_array_equal(world.observe().features, expected)
+
+
+# -- reduced observability: field of view and range ----------------------------------------------
+
+
+@pytest.mark.parametrize("n", [1, 7, 40])
+def test_full_circle_azimuths_are_the_thesis_formula_bit_for_bit(n):
+    # committed results were made with these images: the 360-degree camera must not move by one ulp
+    ac = Aircraft(AircraftParams(camera_n_azimuths=n, camera_fov_deg=360.0))
+    np.testing.assert_array_equal(ac.azimuths_rad, 2.0 * np.pi * np.arange(n) / n)
+    np.testing.assert_array_equal(Aircraft(AircraftParams(camera_n_azimuths=n)).azimuths_rad, ac.azimuths_rad)
+    world = WildfireWorld(1, aircraft=AircraftParams(camera_n_azimuths=n))
+    np.testing.assert_array_equal(world._azimuths, [np.cos(ac.azimuths_rad), np.sin(ac.azimuths_rad)])
+
+
+@pytest.mark.parametrize("fov", [1.0, 90.0, 200.0, 359.0])
+def test_a_sector_camera_spreads_its_columns_evenly_around_the_heading(fov):
+    ac = Aircraft(AircraftParams(camera_fov_deg=fov))
+    assert ac.image_shape == (1, 30, 40)
+    j = np.arange(40)
+    np.testing.assert_allclose(ac.azimuths_rad, math.radians(fov) * ((j + 0.5) / 40 - 0.5), rtol=0, atol=1e-15)
+    step = math.radians(fov) / 40
+    np.testing.assert_allclose(np.diff(ac.azimuths_rad), step)
+    # half a column inside either edge, symmetric about straight ahead, right (clockwise) edge first
+    assert ac.azimuths_rad[0] == pytest.approx(-math.radians(fov) / 2 + step / 2)
+    np.testing.assert_allclose(ac.azimuths_rad + ac.azimuths_rad[::-1], 0.0, atol=1e-15)
+
+
+def _single_cell_image(aircraft, drone_xy, heading, cell_xy):
+    world = WildfireWorld(1, aircraft=aircraft)
+    world.reset(np.random.default_rng(0))
+    world.positions[:] = [drone_xy]
+    world.headings[:] = [heading]
+    world.active = np.zeros_like(world.active)
+    world.active[int(cell_xy[1] // 10), int(cell_xy[0] // 10)] = True
+    return world.observe().images[0, 0]
+
+
+@pytest.mark.parametrize("heading", [0.0, 2.0, 5.0])
+def test_a_cell_behind_the_drone_is_out_of_a_forward_field_of_view(heading):
+    drone = np.array([505.0, 505.0])
+    behind = drone - 100.0 * np.array([math.cos(heading), math.sin(heading)])
+    assert _single_cell_image(AircraftParams(camera_fov_deg=360.0), drone, heading, behind).sum() > 0
+    assert _single_cell_image(AircraftParams(camera_fov_deg=90.0), drone, heading, behind).sum() == 0
+    # straight ahead it is in view of the narrow camera, in its two middle columns
+    ahead = drone + 100.0 * np.array([math.cos(heading), math.sin(heading)])
+    image = _single_cell_image(AircraftParams(camera_fov_deg=90.0), drone, heading, ahead)
+    assert image.sum() > 0 and set(np.nonzero(image)[1]) <= {19, 20}
+
+
+def test_a_sector_camera_column_looks_along_its_azimuth():
+    params = AircraftParams(camera_fov_deg=90.0)
+    ac = Aircraft(params)
+    drone, heading, ring, col = np.array([503.0, 497.0]), 1.0, 25, 33  # column 33: 30.4 deg left
+    angle = heading + ac.azimuths_rad[col]
+    cell = drone + ac.ranges_m[ring] * np.array([math.cos(angle), math.sin(angle)])
+    image = _single_cell_image(params, drone, heading, cell)
+    assert image[ring, col] == 1
+    assert set(np.nonzero(image)[1]) <= {col - 1, col, col + 1}
+
+
+def test_a_short_range_camera_sees_near_cells_only():
+    drone, heading = np.array([505.0, 505.0]), 0.0
+    near, far = drone + [50.0, 0.0], drone + [300.0, 0.0]
+    short = AircraftParams(camera_max_range_m=120.0)
+    assert _single_cell_image(short, drone, heading, near).sum() > 0
+    assert _single_cell_image(short, drone, heading, far).sum() == 0
+    # the 500 m camera sees a cell that far out where one of its rings crosses it (ring 27, 283 m)
+    on_ring = drone + [Aircraft().ranges_m[26], 0.0]
+    assert _single_cell_image(AircraftParams(), drone, heading, on_ring).sum() > 0
+    assert _single_cell_image(short, drone, heading, on_ring).sum() == 0
+    assert Aircraft(short).ranges_m[-1] == pytest.approx(120.0)
+    assert Aircraft(short).image_shape == Aircraft().image_shape
+
+
+@pytest.mark.parametrize("fov", [0, 0.0, -5, 400, 360.0001, math.nan, math.inf, True, "90", None])
+def test_bad_field_of_view_is_rejected_by_name(fov):
+    with pytest.raises(ValueError, match=r"camera_fov_deg must be a finite number in \(0, 360\], got"):
+        AircraftParams(camera_fov_deg=fov)
+
+
+def test_field_of_view_accepts_the_whole_range():
+    assert AircraftParams(camera_fov_deg=np.float32(90.0)).camera_fov_deg == 90.0
+    assert type(AircraftParams(camera_fov_deg=np.int64(360)).camera_fov_deg) is float
+    assert AircraftParams(camera_fov_deg=1e-3).camera_fov_deg == 1e-3

@@ -1,4 +1,4 @@
-"""Checkpoints resume training bit for bit (algorithms.checkpoint), for DQN and DRQN."""
+"""Checkpoints resume training bit for bit (algorithms.checkpoint), for DQN, DRQN and QMIX."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import torch as th
 from algorithms import MultiAgentDQN
 from algorithms.checkpoint import CheckpointError, StopTraining, load_checkpoint, remaining_timesteps, save_checkpoint
 from algorithms.drqn import DRQN
-from algorithms.testing.envs import CorridorSwarmVecEnv, CueMemorySwarmVecEnv
+from algorithms.qmix import QMIX
+from algorithms.testing.envs import CorridorSwarmVecEnv, CueMemorySwarmVecEnv, TwoStepGameVecEnv
 
 SCHEDULE = dict(
     total_swarm_steps=300,
@@ -26,6 +27,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def build(algorithm: str, seed: int = 3):
     if algorithm == "dqn":
         return MultiAgentDQN(CorridorSwarmVecEnv(n_envs=2, n_drones=2), net="compact", seed=seed, **SCHEDULE)
+    if algorithm == "qmix":  # the mixer, its target and the buffer's global states are state too
+        return QMIX(TwoStepGameVecEnv(n_envs=2), net="compact", seed=seed, **SCHEDULE)
     return DRQN(CueMemorySwarmVecEnv(n_envs=2, n_drones=2), net="compact", seed=seed, trace_length=4, **SCHEDULE)
 
 
@@ -65,7 +68,7 @@ def learn_with_stops(algorithm: str, stops: list[int], tmp_path) -> tuple[object
             fresh = False
 
 
-@pytest.mark.parametrize("algorithm", ["dqn", "drqn"])
+@pytest.mark.parametrize("algorithm", ["dqn", "drqn", "qmix"])
 def test_a_run_stopped_and_resumed_twice_equals_the_uninterrupted_run_bit_for_bit(algorithm, tmp_path):
     np.random.seed(0)
     reference = build(algorithm).learn()

@@ -14,6 +14,9 @@ as one SB3 ``VecEnv`` of E * N sub-environments with ``n_envs`` and
     A task no memoryless policy can score on (for the DRQN), as sb3-contrib's
     CartPole without velocities is for ``RecurrentPPO``;
     :func:`best_memoryless_return` measures that bound.
+:class:`TwoStepGameVecEnv`
+    QMIX's two-step cooperative game, with a global state (for QMIX), where
+    independent learners settle for 7 and the optimum is 8.
 """
 
 from __future__ import annotations
@@ -345,6 +348,105 @@ class CueMemorySwarmVecEnv(ToyVecEnv):
         return self._end_step(rewards, terminated=last, truncated=np.zeros_like(last))
 
 
+class TwoStepGameVecEnv(ToyVecEnv):
+    """The two-step cooperative game of the QMIX paper (Rashid et al. 2018, section 6.1), for 2 drones.
+
+    Both drones of an environment play one game per episode and get the same
+    (team) reward. At the first step (state 1) only drone 0's action counts:
+    0 leads to state 2A, 1 to state 2B. In 2A every joint action pays 7; in 2B
+    the payoff is ``[[0, 1], [1, 8]]`` (row: drone 0's action, column: drone 1's).
+    The episode terminates after the second step.
+
+    ========  =================================================================
+    Action    0 or 1
+    Image     ``image_shape`` uint8, blank (the state is in the features)
+    Features  5 float32: one-hot of the state (1, 2A, 2B), the drone's index
+              (0 or 1), 0
+    Reward    0 at the first step; the state's payoff at the second
+    End       terminated after two steps
+    Global    ``info["state"]`` / ``info["next_state"]``: the one-hot of the
+              state (``state_dim`` 3; after the last step, that of the state
+              played), as ``surveillance_env.SwarmVecEnv(global_state=True)``
+    ========  =================================================================
+
+    The optimal joint policy (2B, then both 1) scores 8. Learners that value
+    their own actions against a partner acting at random, as independent
+    Q-learners on uniformly explored data do, value 2B at most 4.5 (the mean
+    of its row or column 1) and choose 2A, scoring 7; a factorization that
+    represents the joint value of 2B, as QMIX's mixer can, finds 8.
+
+    Parameters
+    ----------
+    n_envs : int
+        E, games played side by side (2 drones each).
+    image_shape : tuple of int
+        ``(channels, rows, columns)`` of the blank image.
+    seed : int, optional
+        Unused by the game (it is deterministic); kept for the VecEnv API.
+
+    Examples
+    --------
+    >>> env = TwoStepGameVecEnv(n_envs=1)
+    >>> _ = env.reset()
+    >>> _, rewards, dones, _ = env.step(np.array([1, 0]))  # drone 0 picks 2B
+    >>> _, rewards, dones, infos = env.step(np.array([1, 1]))
+    >>> rewards.tolist(), dones.tolist(), infos[0]["state"].tolist()
+    ([8.0, 8.0], [True, True], [0.0, 0.0, 1.0])
+    """
+
+    PAYOFF_2A = np.full((2, 2), 7.0)
+    PAYOFF_2B = np.array([[0.0, 1.0], [1.0, 8.0]])
+    OPTIMAL_RETURN = 8.0
+    global_state = True
+    state_dim = 3
+
+    def __init__(self, n_envs: int = 8, image_shape: tuple[int, int, int] = (1, 4, 4), seed: int | None = None) -> None:
+        super().__init__(n_envs, 2, image_shape, seed)
+        self._state = np.zeros(self.n_envs, dtype=np.int64)  # 0: state 1, 1: 2A, 2: 2B
+
+    def _start(self, idx: np.ndarray) -> None:
+        self._state[np.unique(idx // self.n_drones)] = 0
+        self._t[idx] = 0
+        self._return[idx] = 0.0
+
+    def _one_hot(self, states: np.ndarray) -> np.ndarray:
+        return np.eye(3, dtype=np.float32)[states]
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        image = np.zeros((self.num_envs, *self.observation_space["image"].shape), dtype=np.uint8)
+        features = np.zeros((self.n_envs, 2, 5), dtype=np.float32)
+        features[:, :, :3] = self._one_hot(self._state)[:, None, :]
+        features[:, 1, 3] = 1.0
+        return {"image": image, "features": features.reshape(self.num_envs, 5)}
+
+    def step_wait(self) -> VecEnvStepReturn:
+        actions = self._actions.reshape(self.n_envs, 2)
+        before = self._state.copy()
+        first = before == 0
+        payoff = np.where(before == 1, self.PAYOFF_2A[actions[:, 0], actions[:, 1]], 0.0)
+        payoff = np.where(before == 2, self.PAYOFF_2B[actions[:, 0], actions[:, 1]], payoff)
+        after = np.where(first, 1 + actions[:, 0], before)
+        self._state = after
+        self._t += 1
+        rewards = np.repeat(payoff, 2).astype(np.float32)
+        terminated = np.repeat(~first, 2)
+        states, next_states = self._one_hot(before), self._one_hot(after)
+        obs, rewards, dones, infos = self._end_step(rewards, terminated, np.zeros_like(terminated))
+        for k, info in enumerate(infos):
+            info["state"], info["next_state"] = states[k // 2], next_states[k // 2]
+        return obs, rewards, dones, infos
+
+
+def greedy_joint_return(model: Any, env: TwoStepGameVecEnv) -> float:
+    """Return of one game of ``env`` with every drone greedy (``model.predict(..., deterministic=True)``)."""
+    obs, total = env.reset(), 0.0
+    for _ in range(2):
+        actions, _ = model.predict(obs, deterministic=True)
+        obs, rewards, _, _ = env.step(np.asarray(actions))
+        total += float(rewards[0])
+    return total
+
+
 def best_memoryless_return(make_env: Callable[[], VecEnv], n_steps: int) -> float:
     """Mean episode return of the best memoryless policy, found exhaustively on a sample.
 
@@ -396,4 +498,11 @@ def best_memoryless_return(make_env: Callable[[], VecEnv], n_steps: int) -> floa
     return float(sum(per_action.max() for per_action in totals.values()) / episodes)
 
 
-__all__ = ["CorridorSwarmVecEnv", "CueMemorySwarmVecEnv", "ToyVecEnv", "best_memoryless_return"]
+__all__ = [
+    "CorridorSwarmVecEnv",
+    "CueMemorySwarmVecEnv",
+    "ToyVecEnv",
+    "TwoStepGameVecEnv",
+    "best_memoryless_return",
+    "greedy_joint_return",
+]

@@ -1,0 +1,187 @@
+"""Coverage: the share of the points of interest that the swarm's cameras have in view.
+
+:func:`coverage` measures one state of a world: the fraction of its active
+cells whose centre lies inside the camera footprint of at least one drone.
+The footprint of a drone at position p with heading h is the set of ground
+points q with
+
+- ``|q - p| <= camera_max_range_m`` (the outermost range ring), and,
+- when ``camera_fov_deg`` F is below 360, a bearing of q from p within
+  +-F/2 of h (both edges included; the drone's own position counts as seen).
+
+It is the region the polar image samples (:class:`~surveillance_env.aircraft.AircraftParams`),
+taken as a solid disk or sector: a cell between two sample points counts as
+covered. With no active cell the coverage is undefined (NaN).
+
+:class:`CoverageMeter` is a :func:`~surveillance_env.rollout.rollout` hook that
+averages it over the episodes of a rollout (what
+:func:`experiments.validate.validate_policy` reports with ``coverage=True``).
+
+Examples
+--------
+>>> import numpy as np
+>>> from surveillance_env import SurveillanceEnv
+>>> env = SurveillanceEnv("wildfire", n_drones=1)
+>>> env.world.active = np.zeros((100, 100), dtype=bool)
+>>> env.world.active[50, 50] = True  # the cell centred on (505 m, 505 m)
+>>> env.world.positions = [[505.0, 505.0]]
+>>> coverage(env.world)
+1.0
+>>> env.world.positions = [[505.0, 1000.0]]  # 495 m away: inside the 500 m rings
+>>> coverage(env.world)
+1.0
+>>> env.world.positions = [[1000.0, 1000.0]]
+>>> coverage(env.world)
+0.0
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from surveillance_env.world import ActiveCellWorld
+
+if TYPE_CHECKING:
+    from surveillance_env.env import SurveillanceEnv
+
+
+class _ActiveCentres:
+    """The centres of a world's active cells, for the map they were computed from."""
+
+    __slots__ = ("key", "x", "y")
+
+    def __init__(self, active: np.ndarray, cell_size_m: float) -> None:
+        self.key = active.tobytes()
+        rows, cols = np.nonzero(active)
+        self.x = (cols + 0.5) * cell_size_m
+        self.y = (rows + 0.5) * cell_size_m
+
+
+# One entry per live world; it goes with the world.
+_CENTRES: weakref.WeakKeyDictionary[ActiveCellWorld, _ActiveCentres] = weakref.WeakKeyDictionary()
+
+
+def _active_centres(world: ActiveCellWorld) -> _ActiveCentres:
+    # The map's bytes are the cache key. Tasks replace the map at every update, but tests
+    # and users edit it in place (``world.active[r, c] = True``), which neither the array's
+    # identity nor the step and update counters see. Comparing 10 kB (100 x 100 cells)
+    # costs about 2 microseconds; finding the active cells again, about 75 (measured).
+    active = world.active
+    cached = _CENTRES.get(world)
+    if cached is None or cached.key != active.tobytes():
+        cached = _ActiveCentres(active, world.cell_size_m)
+        _CENTRES[world] = cached
+    return cached
+
+
+def coverage(world: ActiveCellWorld) -> float:
+    """Share of the active cells whose centre lies in some drone's camera footprint.
+
+    Parameters
+    ----------
+    world : ActiveCellWorld
+        The world of an environment (``env.world``), in any state.
+
+    Returns
+    -------
+    float
+        In [0, 1]; NaN when no cell is active. The footprint is defined in the
+        module's docstring (range <= ``camera_max_range_m``, and bearing within
+        +-``camera_fov_deg`` / 2 of the heading below 360 degrees).
+
+    Notes
+    -----
+    Vectorised over drones x active cells; the active cells' centres are cached
+    per world and found again only when the map changes. Measured (CPU time,
+    best of 20) on a wildfire world mid-episode (seed 0, step 2500 of the
+    heuristic, 307 burning cells) on a CPU core shared with other jobs, where
+    ``np.add`` on 300 floats took 1.2 microseconds (a few times an idle
+    core's): 23 microseconds per call for N = 2 and 43 for N = 10 with the
+    360-degree camera, 44 and 82 with a 90-degree field of view. The first
+    call after the map changed (once every ``update_every`` = 25 steps) adds
+    about 75.
+    """
+    if not isinstance(world, ActiveCellWorld):
+        raise TypeError(f"coverage needs an ActiveCellWorld (env.world), got {type(world).__name__}")
+    centres = _active_centres(world)
+    n_active = centres.x.size
+    if n_active == 0:
+        return math.nan
+    p = world.aircraft.params
+    state = world.state
+    dx = centres.x - state[:, 0:1]  # (N, M): drone -> cell
+    dy = centres.y - state[:, 1:2]
+    d2 = dx * dx + dy * dy
+    seen = d2 <= p.camera_max_range_m * p.camera_max_range_m
+    if p.camera_fov_deg < 360.0:
+        # bearing within +-F/2 <=> cos(bearing) >= cos(F/2), with cos(bearing) = (d . u_h) / |d|;
+        # monotonic for bearings in [0, pi], so it holds for F above 180 degrees too
+        heading = state[:, 2:3]
+        along = dx * np.cos(heading) + dy * np.sin(heading)
+        seen &= along >= math.cos(math.radians(0.5 * p.camera_fov_deg)) * np.sqrt(d2)
+    return int(np.count_nonzero(seen.any(axis=0))) / n_active
+
+
+class CoverageMeter:
+    """A rollout hook: the mean :func:`coverage` of every episode of a rollout.
+
+    Per environment of the rollout it averages ``coverage(env.world)`` over
+    the steps t = 1..T of the episode at which at least one cell is active.
+    Step 0 (the state right after the reset, before any action) is left out:
+    the coverage measures where the policy flew the drones, not where they
+    were dropped. A step with no active cell has no coverage and is skipped.
+
+    One meter follows one rollout at a time: the call with step 0 (after the
+    reset) starts it afresh for the rollout's environments.
+
+    Examples
+    --------
+    >>> from surveillance_env import HeuristicPolicy, SurveillanceEnv
+    >>> from surveillance_env.rollout import rollout
+    >>> envs = [SurveillanceEnv("wildfire", n_drones=2, episode_steps=50) for _ in range(3)]
+    >>> meter = CoverageMeter()
+    >>> _ = rollout(envs, HeuristicPolicy(), seeds=[0, 1, 2], hooks=[meter])
+    >>> meter.values().shape, bool(((meter.values() >= 0) & (meter.values() <= 1)).all())
+    ((3,), True)
+    >>> meter.counts.tolist()  # a fire burns at every step of these episodes
+    [50, 50, 50]
+    """
+
+    def __init__(self) -> None:
+        self._sums = np.zeros(0)
+        self._counts = np.zeros(0, dtype=np.int64)
+
+    def __call__(self, step: int, envs: Sequence[SurveillanceEnv], last: bool) -> None:
+        if step == 0:
+            self._sums = np.zeros(len(envs))
+            self._counts = np.zeros(len(envs), dtype=np.int64)
+            return
+        if len(envs) != len(self._sums):
+            raise ValueError(
+                f"CoverageMeter got {len(envs)} environments at step {step} but {len(self._sums)} at step 0 "
+                "(pass it to rollout's hooks, which call it after the reset)"
+            )
+        for e, env in enumerate(envs):
+            c = coverage(env.world)
+            if not math.isnan(c):
+                self._sums[e] += c
+                self._counts[e] += 1
+
+    @property
+    def counts(self) -> np.ndarray:
+        """Steps averaged per episode, (E,) int: those of 1..T with an active cell."""
+        return self._counts.copy()
+
+    def values(self) -> np.ndarray:
+        """The mean coverage of every episode, (E,) float; NaN for one without an active cell."""
+        out = np.full(len(self._sums), math.nan)
+        np.divide(self._sums, self._counts, out=out, where=self._counts > 0)
+        return out
+
+
+__all__ = ["CoverageMeter", "coverage"]
