@@ -88,7 +88,7 @@ VALIDATION_SEEDS: tuple[int, ...] = tuple(range(10_000, 10_100))
 EVALUATION_SEEDS: tuple[int, ...] = tuple(range(20_000, 20_010))
 
 TASKS = ("wildfire", "flood")
-ALGORITHMS = ("dqn", "drqn")
+ALGORITHMS = ("dqn", "drqn", "qmix")
 PRESETS = ("thesis", "cpu", "quick")
 _DEVICE = re.compile(r"auto|cpu|mps|cuda(:\d+)?")
 
@@ -103,8 +103,9 @@ def check_device(device: str) -> str:
 def _algorithm_configs() -> dict[str, type]:
     from algorithms.drqn import DRQNConfig
     from algorithms.madqn import SwarmDQNConfig
+    from algorithms.qmix import QMIXConfig
 
-    return {"dqn": SwarmDQNConfig, "drqn": DRQNConfig}
+    return {"dqn": SwarmDQNConfig, "drqn": DRQNConfig, "qmix": QMIXConfig}
 
 
 def _default_algo() -> Any:
@@ -135,6 +136,13 @@ class ExperimentConfig:
     episode_steps : int or None
         Episode length in steps; None keeps the task's (5000 wildfire, 10000
         flood). Only the smoke tests shorten it.
+    camera_range_m : float or None
+        Range of the drones' cameras (``camera_max_range_m``, the outermost of
+        the 30 rings); None keeps the thesis's 500 m. Shorter ranges see less
+        with the same image shape (reduced observability).
+    camera_fov_deg : float or None
+        Field of view of the cameras, centred on the heading (``camera_fov_deg``);
+        None keeps the thesis's 360 degrees.
     net : {"thesis", "compact"}
         Q-network (:mod:`algorithms.policies`).
     precision : {"fp32", "bf16"}
@@ -166,6 +174,8 @@ class ExperimentConfig:
     n_drones: int = 2  # thesis: two drones in every experiment
     reward_scheme: str = "independent"
     episode_steps: int | None = None  # task default: 5000 (wildfire), 10000 (flood)
+    camera_range_m: float | None = None  # thesis: 500 m
+    camera_fov_deg: float | None = None  # thesis: 360 degrees
     # -- network and where it runs (SPEC section 7) --------------------------------------
     net: str = "thesis"  # reference code's network, ~0.73 M parameters
     precision: str = "fp32"
@@ -197,6 +207,14 @@ class ExperimentConfig:
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         check_device(self.device)
+        for name, top in (("camera_range_m", None), ("camera_fov_deg", 360.0)):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < float("inf"):
+                raise ValueError(f"{name} must be a positive number or None, got {value!r}")
+            if top is not None and value > top:
+                raise ValueError(f"{name} must be at most {top:g}, got {value!r}")
         base = _algorithm_configs()["dqn"]
         if not isinstance(self.algo, base):
             raise TypeError(f"algo must be a {base.__name__} or DRQNConfig, got {type(self.algo).__name__}")
@@ -204,8 +222,11 @@ class ExperimentConfig:
     # -- names -----------------------------------------------------------------------------
     @property
     def algorithm(self) -> str:
-        """``"dqn"`` or ``"drqn"``: which algorithm :attr:`algo` configures."""
-        return "drqn" if isinstance(self.algo, _algorithm_configs()["drqn"]) else "dqn"
+        """``"dqn"``, ``"drqn"`` or ``"qmix"``: which algorithm :attr:`algo` configures."""
+        for name, config_class in _algorithm_configs().items():
+            if type(self.algo) is config_class:
+                return name
+        return "dqn"  # a subclass of the DQN's config the package does not name
 
     @classmethod
     def own_names(cls) -> tuple[str, ...]:
@@ -239,12 +260,12 @@ class ExperimentConfig:
             algo_names = {f.name for f in dataclasses.fields(algo)}
             unknown = sorted(set(changes) - algo_names)
             if unknown:
-                drqn_only = sorted(set(unknown) & {f.name for f in dataclasses.fields(_algorithm_configs()["drqn"])})
-                hint = (
-                    f" ({', '.join(drqn_only)}: DRQN only, and this config trains {self.algorithm.upper()})"
-                    if drqn_only
-                    else ""
-                )
+                hints = [
+                    f"{', '.join(names)}: {other.upper()} only"
+                    for other, names in _fields_only_in(unknown).items()
+                    if other != self.algorithm
+                ]
+                hint = f" ({'; '.join(hints)}, and this config trains {self.algorithm.upper()})" if hints else ""
                 valid = ", ".join(n for n in self.setting_names() if n not in _FIXED)
                 raise TypeError(f"unknown experiment setting(s) {unknown}{hint}; valid: {valid}")
             algo = dataclasses.replace(algo, **changes)
@@ -274,7 +295,14 @@ class ExperimentConfig:
 
     def env_params(self) -> dict[str, Any]:
         """Keyword parameters of :class:`surveillance_env.SurveillanceEnv` beyond task, N and scheme."""
-        return {} if self.episode_steps is None else {"episode_steps": self.episode_steps}
+        params: dict[str, Any] = {}
+        if self.episode_steps is not None:
+            params["episode_steps"] = self.episode_steps
+        if self.camera_range_m is not None:
+            params["camera_max_range_m"] = float(self.camera_range_m)
+        if self.camera_fov_deg is not None:
+            params["camera_fov_deg"] = float(self.camera_fov_deg)
+        return params
 
     def to_dict(self) -> dict[str, Any]:
         """The own fields, ``algorithm``, and ``algo`` as a dict (what a run's ``config.json`` holds)."""
@@ -313,6 +341,19 @@ class ExperimentConfig:
         if unknown:
             raise ValueError(f"unknown {algorithm} setting(s) {unknown} in the stored config")
         return cls(**own, algo=configs[algorithm](**algo_data))
+
+
+def _fields_only_in(names: list[str]) -> dict[str, list[str]]:
+    """Of ``names``, those that are fields of one algorithm's config only, by algorithm."""
+    configs = _algorithm_configs()
+    dqn_names = {f.name for f in dataclasses.fields(configs["dqn"])}
+    out: dict[str, list[str]] = {}
+    for algorithm, config_class in configs.items():
+        own = {f.name for f in dataclasses.fields(config_class)} - dqn_names
+        found = sorted(set(names) & own)
+        if found:
+            out[algorithm] = found
+    return out
 
 
 def _config(name: str, preset: str, algorithm: str = "dqn", **settings: Any) -> ExperimentConfig:
@@ -380,6 +421,16 @@ def _experiment(
     }
 
 
+#: Camera ranges (m) of the reduced-observability study; 500 m is the thesis's camera.
+BEYOND_CAMERA_RANGES_M: tuple[int, ...] = (500, 200, 100)
+#: Swarm sizes of the scaling study; 2 is the thesis's.
+BEYOND_SWARM_SIZES: tuple[int, ...] = (1, 2, 3, 5)
+
+#: Footprint radius (m) of the coverage that wildfire validations record
+#: (:func:`surveillance_env.coverage.coverage`): the inner 17 of the 30 range rings, where
+#: the camera samples the ground densely (with the full 500 m two drones see every burning cell).
+COVERAGE_RANGE_M = 100.0
+
 #: experiment name -> preset name -> config.
 EXPERIMENTS: dict[str, dict[str, ExperimentConfig]] = {
     "wildfire_dqn_independent": _experiment("wildfire_dqn_independent", task="wildfire", reward_scheme="independent"),
@@ -394,6 +445,27 @@ EXPERIMENTS: dict[str, dict[str, ExperimentConfig]] = {
         # flood episodes are twice as long: 400k swarm steps, 5 evaluations (~80 s each) and the final one
         cpu=dict(total_swarm_steps=400_000, eval_every=80_000),
     ),
+    # -- beyond the thesis (README "Beyond the thesis"): centralized training ----------------
+    "wildfire_qmix": _experiment("wildfire_qmix", task="wildfire", reward_scheme="team", algorithm="qmix"),
+    # -- memory when the drones see less (thesis 8.2.1): 500 m is wildfire_dqn_independent / _drqn
+    **{
+        name: _experiment(name, task="wildfire", reward_scheme="independent", camera_range_m=float(r), **algo)
+        for r in BEYOND_CAMERA_RANGES_M
+        if r != 500
+        for name, algo in (
+            (f"wildfire_dqn_cam{r}", {}),
+            (f"wildfire_drqn_cam{r}", {"algorithm": "drqn"}),
+            (f"wildfire_drqn32_cam{r}", {"algorithm": "drqn", "trace_length": 32}),
+        )
+    },
+    # -- swarm size (the thesis flew 2 drones: wildfire_dqn_independent) ---------------------
+    **{
+        f"wildfire_dqn_n{n}": _experiment(
+            f"wildfire_dqn_n{n}", task="wildfire", reward_scheme="independent", n_drones=n
+        )
+        for n in BEYOND_SWARM_SIZES
+        if n != 2
+    },
 }
 
 
@@ -472,7 +544,7 @@ def _preset_defaults(name: str) -> str:
 
 
 def _options() -> list[tuple[str, Any, str]]:
-    """(name, parser, help) of every option: ExperimentConfig's own fields, ``algorithm``, DRQNConfig's fields."""
+    """(name, parser, help) of every option: ExperimentConfig's own fields, ``algorithm``, every algorithm's fields."""
     configs = _algorithm_configs()
     out: list[tuple[str, Any, str]] = []
     hints = typing.get_type_hints(ExperimentConfig)
@@ -481,11 +553,15 @@ def _options() -> list[tuple[str, Any, str]]:
             parse = _device_argument if f.name == "device" else _parser_for(hints[f.name])
             out.append((f.name, parse, _preset_defaults(f.name)))
     out.append(("algorithm", str, "the experiment's algorithm: " + _preset_defaults("algorithm")))
-    dqn_names = {f.name for f in dataclasses.fields(configs["dqn"])}
-    hints = typing.get_type_hints(configs["drqn"])  # DRQNConfig: the DQN's fields and the recurrent ones
-    for f in dataclasses.fields(configs["drqn"]):
-        only = "DRQN only; " if f.name not in dqn_names else ""
-        out.append((f.name, _parser_for(hints[f.name]), only + _preset_defaults(f.name)))
+    seen: set[str] = set()
+    for algorithm, config_class in configs.items():  # the DQN's fields, then each algorithm's own
+        hints = typing.get_type_hints(config_class)
+        for f in dataclasses.fields(config_class):
+            if f.name in seen:
+                continue
+            seen.add(f.name)
+            only = f"{algorithm.upper()} only; " if algorithm != "dqn" else ""
+            out.append((f.name, _parser_for(hints[f.name]), only + _preset_defaults(f.name)))
     return out
 
 

@@ -47,7 +47,7 @@ from surveillance_env.rollout import LockstepPolicy, PredictPolicy
 #: (what ModelPolicy runs) the cost per row is flat from 32 to 64 rows, about twice float32's.
 DEFAULT_CHUNK_ROWS = 50
 
-MODEL_FORMATS = {"algorithms.MultiAgentDQN": "dqn", "algorithms.DRQN": "drqn"}
+MODEL_FORMATS = {"algorithms.MultiAgentDQN": "dqn", "algorithms.DRQN": "drqn", "algorithms.QMIX": "qmix"}
 
 
 class ValidatedPolicy(LockstepPolicy, Protocol):
@@ -58,7 +58,7 @@ class ValidatedPolicy(LockstepPolicy, Protocol):
 
 
 def model_kind(path: str | Path) -> str:
-    """``"dqn"`` or ``"drqn"``: the algorithm that wrote the model file ``path``."""
+    """``"dqn"``, ``"drqn"`` or ``"qmix"``: the algorithm that wrote the model file ``path``."""
     from algorithms.serialization import HEADER_NAME, ModelFileError
 
     path = Path(path)
@@ -75,10 +75,15 @@ def model_kind(path: str | Path) -> str:
 
 def load_model(path: str | Path, device: str = "cpu") -> Any:
     """Load a trained model with the class that saved it (no code is unpickled)."""
-    if model_kind(path) == "drqn":
+    kind = model_kind(path)
+    if kind == "drqn":
         from algorithms.drqn import DRQN
 
         return DRQN.load(path, device=device)
+    if kind == "qmix":  # flies decentralized: every drone greedy on the shared agent network, as a DQN
+        from algorithms.qmix import QMIX
+
+        return QMIX.load(path, device=device)
     from algorithms.madqn import MultiAgentDQN
 
     return MultiAgentDQN.load(path, device=device)
@@ -240,7 +245,7 @@ class ModelPolicy:
     def describe(self) -> dict[str, Any]:
         return {
             "kind": "model",
-            "algorithm": "drqn" if self.recurrent else "dqn",
+            "algorithm": _algorithm_of(self.model),
             "model": self.source,
             "net": getattr(self.model, "net", None),
             "precision": getattr(self.model, "precision", None),
@@ -251,6 +256,11 @@ class ModelPolicy:
             "chunk_rows": self.chunk_rows,
             "q_values": f"{self.Q_DTYPE}, cpu",
         }
+
+
+def _algorithm_of(model: Any) -> str:
+    fmt = getattr(type(model), "FILE_FORMAT", "algorithms.MultiAgentDQN")
+    return MODEL_FORMATS.get(fmt, "dqn")
 
 
 def float64_q_network(model: Any) -> Any:

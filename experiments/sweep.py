@@ -52,7 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments import paths
-from experiments.config import VALIDATION_SEEDS, get_config
+from experiments.config import COVERAGE_RANGE_M, VALIDATION_SEEDS, get_config
 
 BACKENDS = ("local", "ray")
 
@@ -176,6 +176,9 @@ def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str,
             cfg.env_params(),
             progress=False,
             extra={"experiment": cfg.name, "preset": cfg.preset, "model_metadata": model.metadata},
+            # wildfire validations also record how closely the swarm watched the fire (swarm-size study)
+            coverage=cfg.task == "wildfire",
+            coverage_range_m=COVERAGE_RANGE_M if cfg.task == "wildfire" else None,
         )
         means[snapshot] = float(df.metric.mean())
     return means

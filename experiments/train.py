@@ -391,6 +391,7 @@ def make_env(cfg: ExperimentConfig, seed: int) -> Any:
         n_drones=cfg.n_drones,
         reward_scheme=cfg.reward_scheme,
         seed=seed,
+        global_state=cfg.algorithm == "qmix",  # QMIX's mixer trains on the swarm's global state
         **cfg.env_params(),
     )
 
@@ -399,6 +400,8 @@ def make_model(cfg: ExperimentConfig, env: Any, seed: int, tensorboard_log: str 
     """A fresh model of ``cfg`` on ``env``."""
     if cfg.algorithm == "drqn":
         from algorithms.drqn import DRQN as model_class
+    elif cfg.algorithm == "qmix":
+        from algorithms.qmix import QMIX as model_class
     else:
         from algorithms.madqn import MultiAgentDQN as model_class
     return model_class(
@@ -460,7 +463,11 @@ def _prepare_folder(cfg: ExperimentConfig, seed: int, final: Path, resume: bool,
         return False
     if resume and checkpoint.is_file():
         stored = json.loads((work / "config.json").read_text())
-        if stored.get("config") != cfg.to_dict() or stored.get("seed") != seed:
+        try:  # read back as a config: settings added since the run started take their defaults
+            same = ExperimentConfig.from_dict(stored.get("config") or {}) == cfg
+        except (TypeError, ValueError):
+            same = False
+        if not same or stored.get("seed") != seed:
             raise RunFolderError(
                 f"the interrupted run in {work.as_posix()}/ has other settings than this one "
                 "(compare its config.json); resume it with its own settings, or pass --overwrite"

@@ -78,6 +78,7 @@ def validate_policy(
     episodes_per_batch: int | None = None,
     progress: bool = True,
     coverage: bool = False,
+    coverage_range_m: float | None = None,
 ) -> pd.DataFrame:
     """Fly one episode per seed with ``policy``; one row per episode (:data:`COLUMNS`).
 
@@ -102,6 +103,9 @@ def validate_policy(
         mean share of the active cells in view of the cameras over steps 1..T
         (:class:`~surveillance_env.coverage.CoverageMeter`). Costs some tens of
         microseconds per step and episode; the other columns do not change.
+    coverage_range_m : float, optional
+        Footprint radius of the coverage (:func:`surveillance_env.coverage.coverage`'s
+        ``range_m``; None: the camera's range).
     """
     from surveillance_env import SurveillanceEnv
     from surveillance_env._validation import require_bool
@@ -126,7 +130,7 @@ def validate_policy(
                 bar = ProgressBar(
                     envs[0].world.episode_steps * len(seeds), f"validating {policy.name} on {task}", unit_scale=True
                 )
-            meter = CoverageMeter() if coverage else None
+            meter = CoverageMeter(coverage_range_m) if coverage else None
             hooks = [h for h in (bar, meter) if h is not None]
             result = rollout(envs, policy, group, hooks=hooks)
             covered = meter.values() if meter is not None else [None] * len(group)
@@ -206,6 +210,7 @@ def run_validation(
     progress: bool = True,
     extra: dict[str, Any] | None = None,
     coverage: bool = False,
+    coverage_range_m: float | None = None,
 ) -> pd.DataFrame:
     """:func:`validate_policy` then :func:`write_validation`.
 
@@ -216,9 +221,18 @@ def run_validation(
 
     th.set_num_threads(1)  # one thread always: fastest here (measured), and part of the fixed conditions
     t0 = time.perf_counter()
-    df = validate_policy(policy, task, seeds, n_drones, env_params, progress=progress, coverage=coverage)
+    df = validate_policy(
+        policy,
+        task,
+        seeds,
+        n_drones,
+        env_params,
+        progress=progress,
+        coverage=coverage,
+        coverage_range_m=coverage_range_m,
+    )
     if coverage:
-        extra = {**(extra or {}), "coverage": True}
+        extra = {**(extra or {}), "coverage": True, "coverage_range_m": coverage_range_m}
     write_validation(df, folder, policy, task, n_drones, env_params or {}, time.perf_counter() - t0, extra)
     return df
 

@@ -79,13 +79,19 @@ def _active_centres(world: ActiveCellWorld) -> _ActiveCentres:
     return cached
 
 
-def coverage(world: ActiveCellWorld) -> float:
+def coverage(world: ActiveCellWorld, range_m: float | None = None) -> float:
     """Share of the active cells whose centre lies in some drone's camera footprint.
 
     Parameters
     ----------
     world : ActiveCellWorld
         The world of an environment (``env.world``), in any state.
+    range_m : float, optional
+        Radius of the footprint instead of ``camera_max_range_m``. With the
+        thesis's 500 m camera two drones over a wildfire see every burning
+        cell almost all the time; a smaller radius, e.g. 100 m (the inner 17
+        of the 30 range rings, where the image samples the ground densely),
+        measures how closely the swarm watches the fire.
 
     Returns
     -------
@@ -113,11 +119,12 @@ def coverage(world: ActiveCellWorld) -> float:
     if n_active == 0:
         return math.nan
     p = world.aircraft.params
+    radius = p.camera_max_range_m if range_m is None else _check_range(range_m)
     state = world.state
     dx = centres.x - state[:, 0:1]  # (N, M): drone -> cell
     dy = centres.y - state[:, 1:2]
     d2 = dx * dx + dy * dy
-    seen = d2 <= p.camera_max_range_m * p.camera_max_range_m
+    seen = d2 <= radius * radius
     if p.camera_fov_deg < 360.0:
         # bearing within +-F/2 <=> cos(bearing) >= cos(F/2), with cos(bearing) = (d . u_h) / |d|;
         # monotonic for bearings in [0, pi], so it holds for F above 180 degrees too
@@ -125,6 +132,14 @@ def coverage(world: ActiveCellWorld) -> float:
         along = dx * np.cos(heading) + dy * np.sin(heading)
         seen &= along >= math.cos(math.radians(0.5 * p.camera_fov_deg)) * np.sqrt(d2)
     return int(np.count_nonzero(seen.any(axis=0))) / n_active
+
+
+def _check_range(range_m: float) -> float:
+    if isinstance(range_m, bool) or not isinstance(range_m, (int, float, np.integer, np.floating)):
+        raise ValueError(f"range_m must be a positive number or None, got {range_m!r}")
+    if not 0 < range_m < math.inf:
+        raise ValueError(f"range_m must be a positive number or None, got {range_m!r}")
+    return float(range_m)
 
 
 class CoverageMeter:
@@ -136,6 +151,7 @@ class CoverageMeter:
     the coverage measures where the policy flew the drones, not where they
     were dropped. A step with no active cell has no coverage and is skipped.
 
+    ``range_m`` is passed to :func:`coverage` (None: the camera's range).
     One meter follows one rollout at a time: the call with step 0 (after the
     reset) starts it afresh for the rollout's environments.
 
@@ -152,7 +168,9 @@ class CoverageMeter:
     [50, 50, 50]
     """
 
-    def __init__(self) -> None:
+    def __init__(self, range_m: float | None = None) -> None:
+        #: Footprint radius passed to :func:`coverage` (None: the camera's range).
+        self.range_m = None if range_m is None else _check_range(range_m)
         self._sums = np.zeros(0)
         self._counts = np.zeros(0, dtype=np.int64)
 
@@ -167,7 +185,7 @@ class CoverageMeter:
                 "(pass it to rollout's hooks, which call it after the reset)"
             )
         for e, env in enumerate(envs):
-            c = coverage(env.world)
+            c = coverage(env.world, self.range_m)
             if not math.isnan(c):
                 self._sums[e] += c
                 self._counts[e] += 1

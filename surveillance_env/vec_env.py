@@ -114,6 +114,14 @@ class SwarmVecEnv(VecEnv):
         if seed is not None:
             self.seed(seed)
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Checkpoints of runs started before the global state existed lack its attributes.
+        state.setdefault("global_state", False)
+        state.setdefault("_states", [None] * state["n_envs"])
+        self.__dict__.update(state)
+        if "state_dim" not in state:
+            self.state_dim = int(self.envs[0].state_space.shape[0]) if hasattr(self.envs[0], "state_space") else 0
+
     # -- helpers ---------------------------------------------------------------------------
     def _slice(self, e: int) -> slice:
         return slice(e * self.n_drones, (e + 1) * self.n_drones)

@@ -272,3 +272,18 @@ def test_run_validation_with_coverage_writes_the_column_and_says_so(tmp_path):
     assert read_config(tmp_path / "coverage")["coverage"] is True
     with pytest.raises(ValueError, match="coverage must be True or False"):
         run_validation(*args, tmp_path / "bad", coverage="yes", **kw)
+
+
+def test_a_smaller_footprint_radius_leaves_out_cells_the_camera_still_sees():
+    env = SurveillanceEnv("wildfire", n_drones=1)
+    env.world.active = np.zeros((100, 100), dtype=bool)
+    env.world.active[50, 50] = True  # centred on (505 m, 505 m)
+    env.world.positions = [[655.0, 505.0]]  # 150 m east
+    assert coverage(env.world) == 1.0
+    assert coverage(env.world, range_m=100.0) == 0.0
+    assert coverage(env.world, range_m=150.0) == 1.0
+    for bad in (0.0, -1.0, float("nan"), float("inf"), True, "100"):
+        with pytest.raises(ValueError, match="range_m"):
+            coverage(env.world, range_m=bad)
+    with pytest.raises(ValueError, match="range_m"):
+        CoverageMeter(range_m=-5.0)

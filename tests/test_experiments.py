@@ -67,7 +67,9 @@ def test_thesis_presets_are_the_thesis_hyperparameters():
         assert (a.total_swarm_steps, a.batch_size, a.train_every, a.target_update_every) == (3_000_000, 2000, 100, 1000)
         assert (a.learning_starts, a.buffer_size, a.exploration_fraction) == (10_000, 100_000, 0.7)
         assert (a.exploration_initial_eps, a.exploration_final_eps, a.learning_rate, a.gamma) == (1.0, 0.1, 5e-4, 0.99)
-        assert (cfg.net, cfg.device, cfg.n_envs, cfg.n_drones, a.max_grad_norm) == ("thesis", "auto", 1, 2, 10.0)
+        assert (cfg.net, cfg.device, cfg.n_envs, a.max_grad_norm) == ("thesis", "auto", 1, 10.0)
+        # two drones, as the thesis flew, except in the swarm-size study (beyond the thesis)
+        assert cfg.n_drones == (int(name.rpartition("_n")[2]) if name.startswith("wildfire_dqn_n") else 2)
         assert not cfg.changes_from_preset() and cfg.label == "thesis"
     assert get_config("wildfire_dqn_team", "thesis").reward_scheme == "team"
     assert get_config("wildfire_drqn", "thesis").algo.trace_length == 8
@@ -454,7 +456,16 @@ def test_committed_seed_run_validation_is_reproduced_exactly(folder):
     pick = int(hashlib.sha256(folder.name.encode()).hexdigest(), 16) % len(stored)
     seeds = [int(stored.index[pick])]
     policy = ModelPolicy(load_model(REPO / record["policy_details"]["model"]), record["policy"])
-    again = validate_policy(policy, record["task"], seeds, record["n_drones"], record["env_params"], progress=False)
+    again = validate_policy(
+        policy,
+        record["task"],
+        seeds,
+        record["n_drones"],
+        record["env_params"],
+        progress=False,
+        coverage=record.get("coverage", False),
+        coverage_range_m=record.get("coverage_range_m"),
+    )
     pd.testing.assert_frame_equal(again.set_index("seed"), stored.loc[seeds], check_exact=True)
 
 
