@@ -1,4 +1,4 @@
-"""Command line: ``python -m experiments {train,validate,compare,figures,reproduce} ...``.
+"""Command line: ``python -m experiments {train,validate,compare,figures,sweep,reproduce,beyond} ...``.
 
 Run ``python -m experiments COMMAND --help`` for the options of each command.
 """
@@ -42,6 +42,8 @@ commands:
               example episodes) as PNG into thesis_figures/
   reproduce   validate every trained model in results/ and the baselines again, then compare and
               figures, printing the Welch tests (~10 min on 2 CPU cores); --retrain trains first
+  beyond      the studies beyond the thesis (camera range, swarm size, QMIX) over training seeds:
+              tables into results/tables/beyond/, figures thesis_figures/beyond_*.png
 
 experiments: {experiments}
 presets: thesis (the thesis's hyperparameters and network; a GPU job), quick (compact network;
@@ -131,6 +133,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         task = args.task or "wildfire"
         policy = baseline(args.policy, args.random_seed)
         name, n_drones, extra = args.policy, args.n_drones, {}
+        env_params = _env_params(args)
     else:
         cfg = get_config(args.policy, args.preset)
         if args.task and args.task != cfg.task:
@@ -174,10 +177,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
         policy = ModelPolicy(model, name, chunk_rows=args.chunk_rows, source=paths.for_record(model_file))
         n_drones = policy.n_drones
         extra = {"experiment": args.policy, "preset": args.preset, "model_metadata": meta}
+        # the experiment's own environment (e.g. a reduced camera), with what the command line shortens
+        env_params = {**cfg.env_params(), **_env_params(args)}
     out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results, changes)
-    df = run_validation(
-        policy, task, out, seeds, n_drones, _env_params(args), progress=not args.no_progress, extra=extra
-    )
+    df = run_validation(policy, task, out, seeds, n_drones, env_params, progress=not args.no_progress, extra=extra)
     print(
         f"{task}/{name}: mean episode metric {df.metric.mean():.1f} (std {df.metric.std():.1f}) over {len(df)} episodes "
         f"-> {(out / paths.EPISODES_CSV).as_posix()}"
@@ -246,6 +249,40 @@ def cmd_figures(args: argparse.Namespace) -> int:
     )
     for p in written:
         print(p.as_posix())
+    return 0
+
+
+def cmd_beyond(args: argparse.Namespace) -> int:
+    from experiments import beyond
+    from experiments.provenance import digests, run_record, write_config
+    from experiments.tables import IncomparableError
+
+    studies = list(dict.fromkeys(args.studies or beyond.STUDIES))
+    paths.require(args.results, "results folder")
+    if args.validate_baselines:
+        for study in studies:
+            for csv in beyond.validate_baselines(study, args.results, progress=not args.no_progress):
+                print(f"validated {csv.as_posix()}")
+    tables_out = Path(args.tables_out) if args.tables_out else paths.tables_dir(args.results) / "beyond"
+    figures_out = Path(args.figures_out) if args.figures_out else paths.FIGURES
+    # the figures are left out of the digests: PNG bytes may differ between runs of the same inputs
+    before = digests(f for study in studies for f in beyond.table_files(study, tables_out))
+    try:
+        written = beyond.make_beyond(args.results, tables_out, figures_out, args.preset, studies, args.snapshot)
+    except IncomparableError as err:
+        print(f"python -m experiments beyond: error: {err}", file=sys.stderr)
+        return 2
+    record = run_record(
+        "beyond",
+        preset=args.preset,
+        snapshot=args.snapshot,
+        results=paths.for_record(args.results),
+        studies=studies,
+        figures=[paths.for_record(p) for p in written if p.suffix == ".png"],
+    )
+    write_config(tables_out, record, outputs_before=before)
+    for path in written:
+        print(path.as_posix())
     return 0
 
 
@@ -416,6 +453,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-steps", type=int, help="shorten the episodes flown (smoke tests only)")
     common(p)
     p.set_defaults(func=cmd_figures)
+
+    p = sub.add_parser(
+        "beyond",
+        help="the studies beyond the thesis (camera range, swarm size, QMIX): tables and figures",
+        description="Tables (results/tables/beyond/) and figures (thesis_figures/beyond_*.png) of the studies "
+        "beyond the thesis, over training seeds, from the validation CSVs only; missing runs are reported. "
+        "--validate-baselines first flies the random policy and the hand-written controller at every "
+        "condition that lacks them.",
+    )
+    p.add_argument(
+        "--study",
+        dest="studies",
+        nargs="+",
+        action="extend",
+        choices=["observability", "swarm_size", "qmix"],
+        metavar="STUDY",
+        help="only these studies: observability, swarm_size, qmix (repeatable; default: all)",
+    )
+    p.add_argument(
+        "--validate-baselines",
+        action="store_true",
+        help="validate the baselines missing at the studies' conditions first (on the 100 validation seeds)",
+    )
+    p.add_argument(
+        "--snapshot",
+        choices=paths.SNAPSHOTS,
+        default="best",
+        help="snapshot of the findings and figures (default best)",
+    )
+    p.add_argument("--tables-out", help="tables folder (default: results/tables/beyond)")
+    p.add_argument("--figures-out", help="figures folder (default: the repository's thesis_figures/)")
+    common(p, default_preset="cpu")
+    p.set_defaults(func=cmd_beyond)
 
     p = sub.add_parser(
         "sweep",

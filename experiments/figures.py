@@ -192,12 +192,20 @@ def fly_episode(
 
 
 def _policy_for(experiment: str, preset: str, results: Path, seed: int = 0) -> tuple[LockstepPolicy, str]:
-    """The trained model of ``experiment`` (training seed ``seed``), or the hand-written controller; and who it is."""
-    path = paths.model_path(experiment, preset, seed, results)
+    """The trained model of ``experiment`` (training seed ``seed``), or the hand-written controller; and who it is.
+
+    The model is the run's selected snapshot (``best.zip``) where it kept one, as validation
+    flies by default, else its last network; the description names experiment, preset, seed
+    and snapshot.
+    """
+    best = paths.model_path(experiment, preset, seed, results, "best")
+    snapshot = "best" if best.is_file() else "last"
+    path = paths.model_path(experiment, preset, seed, results, snapshot)
     if path.is_file():
-        policy = ModelPolicy(load_model(path), paths.policy_name(experiment, preset))
-        kind = "DRQN" if policy.recurrent else "DQN"
-        return policy, f"the trained {kind} {experiment} ({preset} preset, training seed {seed})"
+        model = load_model(path)
+        policy = ModelPolicy(model, paths.policy_name(experiment, preset, seed, snapshot))
+        kind = "DRQN" if policy.recurrent else {"qmix": "QMIX"}.get((model.metadata or {}).get("algorithm"), "DQN")
+        return policy, f"the trained {kind} {experiment} ({preset} preset, training seed {seed}, {snapshot} snapshot)"
     return HeuristicLockstep(), f"the hand-written controller (no trained model at {path.as_posix()})"
 
 

@@ -556,9 +556,7 @@ def train(
         config=cfg.to_dict(),
         status="running",
     )
-    if resuming:
-        previous = json.loads((work / "config.json").read_text())
-        record["resumed"] = [*previous.get("resumed", []), previous.get("interrupted_at_swarm_steps")]
+    previous = json.loads((work / "config.json").read_text()) if resuming else {}
     write_config(work, record)
 
     env = make_env(cfg, seed)
@@ -594,6 +592,10 @@ def train(
             evaluation.restore(extra["evaluation"])
         spent = extra["spent"]
         timer.seconds, timer.gradient_steps = spent["update_s"], spent["gradient_steps"]
+        # where the run goes on from: the checkpoint's step (a run killed without a signal, e.g. with
+        # its machine, goes on from its last periodic checkpoint, before the step it had reached)
+        record["resumed"] = [*previous.get("resumed", []), model.swarm_steps]
+        write_config(work, record)
     t0, c0 = time.perf_counter(), time.process_time()
 
     def state() -> dict[str, Any]:

@@ -716,7 +716,13 @@ def test_episode_figure_names_its_model(tmp_path, monkeypatch):
     figures.fig_episode(
         tmp_path / "f.png", tmp_path, "wildfire", "wildfire_dqn_independent", "quick", env_params={"episode_steps": 30}
     )
-    assert "wildfire_dqn_independent (quick preset, training seed 0)" in titles[0] and "seed 10000" in titles[0]
+    assert "wildfire_dqn_independent (quick preset, training seed 0, last snapshot)" in titles[0]
+    assert "seed 10000" in titles[0]
+    model.save(paths.model_path("wildfire_dqn_independent", "quick", 0, tmp_path, "best"))
+    figures.fig_episode(
+        tmp_path / "f.png", tmp_path, "wildfire", "wildfire_dqn_independent", "quick", env_params={"episode_steps": 30}
+    )
+    assert "(quick preset, training seed 0, best snapshot)" in titles.pop()
     figures.fig_episode(
         tmp_path / "f.png",
         tmp_path / "elsewhere",

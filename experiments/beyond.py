@@ -1,0 +1,1167 @@
+"""Beyond the thesis: three wildfire studies over training seeds, with baselines, tables and figures.
+
+``observability``
+    Does memory help when the drones see less (thesis 8.2.1)? DRQN with
+    traces of 8 and of 32 steps vs DQN, at camera ranges of 500, 200 and 100 m.
+``swarm_size``
+    How do the score per drone and the coverage change with the swarm's size?
+    Independent-reward DQN with 1, 3 and 5 drones vs the thesis's 2.
+``qmix``
+    Does centralized training help? QMIX vs DQN with team and with
+    independent reward, at the thesis's conditions (2 drones, 500 m).
+
+Each trained run counts once: its model's mean over the validation episodes
+(``results/validation/wildfire/EXP__PRESET__seedS_SNAPSHOT/episodes.csv``,
+found with :func:`experiments.seed_tables.find_runs`). The thesis's conditions
+(500 m, 2 drones) reuse the thesis's experiments (``wildfire_dqn_independent``,
+``wildfire_drqn``); the others are the ``wildfire_*_cam*`` and
+``wildfire_dqn_n*`` experiments of :mod:`experiments.config`.
+
+Baselines
+---------
+The random policy and the hand-written controller are validated at every
+condition (:func:`validate_baselines`), in the folders that
+:func:`baseline_folder` names: ``heuristic`` and ``random`` at the thesis's
+conditions, ``heuristic__cam100``, ``random__n5`` ... elsewhere. At a reduced
+camera range the controller is built for that camera (it reads the image's
+range rings). The swarm-size baselines record the coverage within
+:data:`~experiments.config.COVERAGE_RANGE_M` as the sweep's validations do;
+the thesis's folders, validated before coverage existed, have none.
+
+Outputs
+-------
+Per study, into ``results/tables/beyond/``: ``<study>_seeds.csv`` (one row per
+experiment, snapshot and training seed), ``<study>.csv`` (per condition,
+method and snapshot: the seeds, the interquartile mean over seeds with its
+95 % bootstrap interval, the mean, the worst and best seed, and the baselines
+at that condition), ``<study>_tests.csv`` (the comparisons: Welch's test on the
+pooled episodes as the thesis computed it, Welch's test on the per-seed means,
+and the probability of improvement with its interval; statistics of
+:mod:`experiments.stats`) and ``<study>.md`` (the tables, the baselines and one
+finding per question). Figures into ``thesis_figures/``:
+``beyond_observability.png``, ``beyond_swarm_size.png``, ``beyond_qmix.png``.
+Missing runs are reported (``no runs yet``), never an error; validations that
+flew other episodes (seeds, lengths) or, at one condition, another swarm or
+camera raise :class:`~experiments.tables.IncomparableError` naming both files.
+The same inputs give byte-identical CSV and Markdown files.
+
+Wording rule of the findings
+----------------------------
+A comparison of A with B (on the selected snapshots by default) is
+
+- ``not yet measured`` while a side has fewer than :data:`MIN_SEEDS` training
+  seeds;
+- *better* ("memory helps", "centralized training helps", "each drone scores
+  higher ...") when the 95 % interval of P(A > B) lies entirely above 0.5
+  **and** Welch's test on the per-seed means gives p < :data:`ALPHA`;
+- *worse* ("... hurts", "... lower") when the interval lies entirely below 0.5
+  and p < :data:`ALPHA`;
+- ``no difference shown`` otherwise.
+
+Both conditions are asked for because with 2 or 3 seeds a side the
+percentile bootstrap of P(A > B) collapses to [1, 1] as soon as every seed of
+A beats every seed of B, which chance alone gives 1 time in 6 with 2 seeds a
+side and 1 in 20 with 3.
+
+Examples
+--------
+>>> baseline_folder("heuristic"), baseline_folder("random", n_drones=5), baseline_folder("heuristic", camera_range_m=100)
+('heuristic', 'random__n5', 'heuristic__cam100')
+>>> verdict(3, 3, 0.8, 1.0, 0.01), verdict(3, 3, 0.4, 1.0, 0.01), verdict(1, 3, 1.0, 1.0, 0.01)
+('better', 'no difference shown', 'not yet measured')
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from experiments import paths, stats
+from experiments.config import BEYOND_CAMERA_RANGES_M, BEYOND_SWARM_SIZES, COVERAGE_RANGE_M, VALIDATION_SEEDS
+from experiments.seed_tables import find_runs
+from experiments.tables import IncomparableError, check_comparable, welch_test
+from experiments.validate import read_episodes
+
+TASK = "wildfire"
+STUDIES = ("observability", "swarm_size", "qmix")
+#: The thesis's conditions: baselines there keep the folder names ``heuristic`` and ``random``.
+THESIS_CAMERA_RANGE_M = 500
+THESIS_N_DRONES = 2
+#: Training seeds a side below which a comparison is "not yet measured".
+MIN_SEEDS = 2
+#: Level of the per-seed Welch test in the wording rule.
+ALPHA = 0.05
+
+FIGURE_NAMES = {study: f"beyond_{study}.png" for study in STUDIES}
+TABLE_ENDINGS = (".csv", "_seeds.csv", "_tests.csv", ".md")
+
+
+def _and(items: list[str]) -> str:
+    return ", ".join(items[:-1]) + " and " + items[-1] if len(items) > 1 else "".join(items)
+
+
+TITLES = {
+    "observability": "Memory when the drones see less (thesis 8.2.1): DQN vs DRQN at camera ranges of "
+    + _and([f"{r}" for r in BEYOND_CAMERA_RANGES_M])
+    + " m",
+    "swarm_size": "Swarm size: independent-reward DQN with " + _and([f"{n}" for n in BEYOND_SWARM_SIZES]) + " drones",
+    "qmix": "Centralized training: QMIX vs DQN with team and with independent reward (2 drones, 500 m)",
+}
+
+DQN = "DQN"
+DRQN_8 = "DRQN (L = 8)"
+DRQN_32 = "DRQN (L = 32)"
+QMIX = "QMIX"
+DQN_TEAM = "DQN (team reward)"
+DQN_INDEPENDENT = "DQN (independent reward)"
+
+#: The condition column of each study's tables (qmix has one condition, the thesis's).
+CONDITION_COLUMN = {"observability": "camera_range_m", "swarm_size": "n_drones", "qmix": None}
+
+QUANTITIES = {
+    "metric": "mean episode metric",
+    "metric_per_drone": "mean episode metric per drone",
+    "coverage": f"mean coverage within {COVERAGE_RANGE_M:g} m",
+}
+
+_COLOURS = {
+    DQN: "#1f77b4",
+    DRQN_8: "#2ca02c",
+    DRQN_32: "#9467bd",
+    QMIX: "#ff7f0e",
+    DQN_TEAM: "#d62728",
+    DQN_INDEPENDENT: "#1f77b4",
+}
+
+
+def _check_study(study: str) -> str:
+    if study not in STUDIES:
+        raise ValueError(f"unknown study {study!r}; choose one of {', '.join(STUDIES)}")
+    return study
+
+
+# -- the studies: conditions, methods, comparisons ----------------------------------------
+@dataclass(frozen=True)
+class Arm:
+    """One method of a study at one of its conditions, and the experiment whose runs it reads."""
+
+    study: str
+    condition: int | None  # camera range (m), swarm size, or None (qmix: the thesis's conditions)
+    method: str
+    experiment: str
+
+    @property
+    def n_drones(self) -> int:
+        return self.condition if self.study == "swarm_size" else THESIS_N_DRONES  # type: ignore[return-value]
+
+    @property
+    def camera_range_m(self) -> int:
+        return self.condition if self.study == "observability" else THESIS_CAMERA_RANGE_M  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """A question of a study: is ``a`` better than ``b`` on ``quantity`` (a key of :data:`QUANTITIES`)?"""
+
+    quantity: str
+    a: Arm
+    b: Arm
+
+
+def conditions(study: str) -> tuple[int | None, ...]:
+    """The camera ranges (m), the swarm sizes, or ``(None,)`` for qmix."""
+    _check_study(study)
+    if study == "observability":
+        return BEYOND_CAMERA_RANGES_M
+    if study == "swarm_size":
+        return BEYOND_SWARM_SIZES
+    return (None,)
+
+
+def condition_settings(study: str, condition: int | None) -> tuple[int, int]:
+    """``(n_drones, camera_range_m)`` of a study's condition."""
+    arm = Arm(_check_study(study), condition, "", "")
+    return arm.n_drones, arm.camera_range_m
+
+
+def arms(study: str) -> tuple[Arm, ...]:
+    """Every method of ``study`` at every condition, in the order the tables list them."""
+    _check_study(study)
+    out: list[Arm] = []
+    if study == "observability":
+        for r in BEYOND_CAMERA_RANGES_M:
+            thesis = r == THESIS_CAMERA_RANGE_M
+            out.append(Arm(study, r, DQN, "wildfire_dqn_independent" if thesis else f"wildfire_dqn_cam{r}"))
+            out.append(Arm(study, r, DRQN_8, "wildfire_drqn" if thesis else f"wildfire_drqn_cam{r}"))
+            if not thesis:  # the thesis trained no DRQN with traces of 32
+                out.append(Arm(study, r, DRQN_32, f"wildfire_drqn32_cam{r}"))
+    elif study == "swarm_size":
+        for n in BEYOND_SWARM_SIZES:
+            experiment = "wildfire_dqn_independent" if n == THESIS_N_DRONES else f"wildfire_dqn_n{n}"
+            out.append(Arm(study, n, DQN_INDEPENDENT, experiment))
+    else:
+        out += [
+            Arm(study, None, QMIX, "wildfire_qmix"),
+            Arm(study, None, DQN_TEAM, "wildfire_dqn_team"),
+            Arm(study, None, DQN_INDEPENDENT, "wildfire_dqn_independent"),
+        ]
+    return tuple(out)
+
+
+def comparisons(study: str) -> tuple[Comparison, ...]:
+    """The questions of ``study`` (module docstring), in the order the findings list them."""
+    by = {(a.condition, a.method): a for a in arms(study)}
+    out: list[Comparison] = []
+    if study == "observability":
+        for r in BEYOND_CAMERA_RANGES_M:
+            for method in (DRQN_8, DRQN_32):
+                if (r, method) in by:
+                    out.append(Comparison("metric", by[r, method], by[r, DQN]))
+    elif study == "swarm_size":
+        reference = by[THESIS_N_DRONES, DQN_INDEPENDENT]
+        for n in BEYOND_SWARM_SIZES:
+            if n != THESIS_N_DRONES:
+                for quantity in ("metric_per_drone", "coverage"):
+                    out.append(Comparison(quantity, by[n, DQN_INDEPENDENT], reference))
+    else:
+        for other in (DQN_TEAM, DQN_INDEPENDENT):
+            out.append(Comparison("metric", by[None, QMIX], by[None, other]))
+    return tuple(out)
+
+
+def _condition_text(study: str, condition: int | None) -> str:
+    if study == "observability":
+        return f"{condition} m"
+    if study == "swarm_size":
+        return f"N = {condition}"
+    return ""
+
+
+# -- baselines ---------------------------------------------------------------------------
+def baseline_folder(
+    baseline: str, n_drones: int = THESIS_N_DRONES, camera_range_m: float = THESIS_CAMERA_RANGE_M
+) -> str:
+    """The validation folder of a baseline at a condition (one condition differs from the thesis's at a time).
+
+    Parameters
+    ----------
+    baseline : {"heuristic", "random"}
+    n_drones : int
+        Swarm size (the thesis's: 2).
+    camera_range_m : float
+        Camera range in metres (the thesis's: 500).
+
+    Returns
+    -------
+    str
+        ``baseline`` at the thesis's conditions, else ``f"{baseline}__n{N}"`` or ``f"{baseline}__cam{r}"``.
+    """
+    if baseline not in paths.BASELINES:
+        raise ValueError(f"unknown baseline {baseline!r}; choose one of {', '.join(paths.BASELINES)}")
+    if isinstance(n_drones, bool) or not isinstance(n_drones, int) or n_drones < 1:
+        raise ValueError(f"n_drones must be a positive integer, got {n_drones!r}")
+    if isinstance(camera_range_m, bool) or not isinstance(camera_range_m, (int, float)) or not camera_range_m > 0:
+        raise ValueError(f"camera_range_m must be a positive number, got {camera_range_m!r}")
+    other_n, other_camera = n_drones != THESIS_N_DRONES, camera_range_m != THESIS_CAMERA_RANGE_M
+    if other_n and other_camera:
+        raise ValueError(
+            f"one condition differs from the thesis's at a time: got {n_drones} drones and a {camera_range_m:g} m camera"
+        )
+    if other_n:
+        return f"{baseline}__n{n_drones}"
+    if other_camera:
+        return f"{baseline}__cam{camera_range_m:g}"
+    return baseline
+
+
+def baseline_policy(baseline: str, camera_range_m: float = THESIS_CAMERA_RANGE_M) -> Any:
+    """The random policy (seed 0) or the hand-written controller built for a camera of ``camera_range_m``."""
+    from experiments.lockstep import HeuristicLockstep, RandomPolicy
+
+    if baseline == "random":
+        return RandomPolicy(0)
+    if baseline != "heuristic":
+        raise ValueError(f"unknown baseline {baseline!r}; choose one of {', '.join(paths.BASELINES)}")
+    if camera_range_m == THESIS_CAMERA_RANGE_M:
+        return HeuristicLockstep()
+    from surveillance_env.aircraft import AircraftParams
+
+    return HeuristicLockstep(aircraft=AircraftParams(camera_max_range_m=float(camera_range_m)))
+
+
+def validate_baselines(
+    study: str,
+    results: str | Path = paths.RESULTS,
+    seeds: Sequence[int] = VALIDATION_SEEDS,
+    progress: bool = True,
+    env_params: dict[str, Any] | None = None,
+) -> list[Path]:
+    """Validate the random policy and the hand-written controller at every condition of ``study`` not done yet.
+
+    A folder that already holds an ``episodes.csv`` of exactly ``seeds`` is
+    left as it is. Camera conditions fly ``{"camera_max_range_m": r}`` with a
+    controller built for that camera; swarm-size conditions fly N drones and
+    record the coverage within :data:`~experiments.config.COVERAGE_RANGE_M`.
+
+    Parameters
+    ----------
+    study : {"observability", "swarm_size", "qmix"}
+    results : path
+        Results folder; the validations go to ``validation/wildfire/<baseline_folder>/``.
+    seeds : sequence of int
+        Episode seeds. Others than :data:`~experiments.config.VALIDATION_SEEDS`
+        go under ``scratch/`` (:func:`experiments.paths.validation_dir`), as
+        ``python -m experiments validate`` puts them.
+    progress : bool
+        Progress bars.
+    env_params : dict, optional
+        More environment parameters (tests shorten ``episode_steps``); the
+        validations then go under ``scratch/`` too.
+
+    Returns
+    -------
+    list of Path
+        The ``episodes.csv`` files written (none when everything was there).
+    """
+    from experiments.validate import run_validation, seeds_text
+
+    _check_study(study)
+    seeds = [int(s) for s in seeds]
+    extra_params = dict(env_params or {})
+    changes: dict[str, Any] = {}
+    if tuple(seeds) != VALIDATION_SEEDS:
+        changes["seeds"] = seeds_text(seeds)
+    changes.update(extra_params)
+    coverage = study == "swarm_size"
+    written = []
+    for condition in conditions(study):
+        n_drones, camera = condition_settings(study, condition)
+        for baseline in paths.BASELINES:
+            folder = paths.validation_dir(TASK, baseline_folder(baseline, n_drones, camera), Path(results), changes)
+            csv = folder / paths.EPISODES_CSV
+            if csv.is_file():
+                have = [int(s) for s in read_episodes(csv)["seed"]]
+                if have == seeds:
+                    continue
+                raise ValueError(
+                    f"{paths.for_record(csv)} holds the episodes of other seeds ({len(have)} seeds; {len(seeds)} "
+                    "asked for); move it away to validate again"
+                )
+            params = {} if camera == THESIS_CAMERA_RANGE_M else {"camera_max_range_m": float(camera)}
+            params.update(extra_params)
+            run_validation(
+                baseline_policy(baseline, camera),
+                TASK,
+                folder,
+                seeds,
+                n_drones,
+                params,
+                progress=progress,
+                extra={"beyond_study": study},
+                coverage=coverage,
+                coverage_range_m=COVERAGE_RANGE_M if coverage else None,
+            )
+            written.append(csv)
+    return written
+
+
+# -- the numbers -------------------------------------------------------------------------
+def verdict(seeds_a: int, seeds_b: int, p_low: float, p_high: float, seed_p: float) -> str:
+    """``"better"``, ``"worse"``, ``"no difference shown"`` or ``"not yet measured"`` (the module's wording rule)."""
+    if seeds_a < MIN_SEEDS or seeds_b < MIN_SEEDS:
+        return "not yet measured"
+    significant = bool(np.isfinite(seed_p) and seed_p < ALPHA)
+    if significant and p_low > 0.5:
+        return "better"
+    if significant and p_high < 0.5:
+        return "worse"
+    return "no difference shown"
+
+
+def _seed_value(df: pd.DataFrame, quantity: str, n_drones: int) -> float:
+    if quantity == "coverage":
+        return float(df["coverage"].mean()) if "coverage" in df else math.nan
+    mean = float(df["metric"].mean())
+    return mean / n_drones if quantity == "metric_per_drone" else mean
+
+
+def _episode_values(df: pd.DataFrame, quantity: str, n_drones: int) -> np.ndarray:
+    if quantity == "coverage":
+        return df["coverage"].to_numpy(dtype=float) if "coverage" in df else np.array([])
+    values = df["metric"].to_numpy(dtype=float)
+    return values / n_drones if quantity == "metric_per_drone" else values
+
+
+def _summary(values: Sequence[float], prefix: str = "") -> dict[str, float]:
+    """IQM with its bootstrap interval, mean, worst and best over the finite values (NaNs for none)."""
+    x = np.asarray([v for v in values if np.isfinite(v)], dtype=float)
+    if x.size == 0:
+        return {f"{prefix}{k}": math.nan for k in ("iqm", "iqm_low", "iqm_high", "mean", "worst_seed", "best_seed")}
+    low, high = stats.bootstrap_ci(x)
+    return {
+        f"{prefix}iqm": stats.iqm(x),
+        f"{prefix}iqm_low": low,
+        f"{prefix}iqm_high": high,
+        f"{prefix}mean": float(x.mean()),
+        f"{prefix}worst_seed": float(x.min()),
+        f"{prefix}best_seed": float(x.max()),
+    }
+
+
+def seed_columns(study: str) -> list[str]:
+    cond = CONDITION_COLUMN[_check_study(study)]
+    columns = [*([cond] if cond else []), "method", "experiment", "snapshot", "seed", "episodes"]
+    columns += ["mean_metric", "std_metric"]
+    if study == "swarm_size":
+        columns += ["metric_per_drone", "mean_coverage", "r4_per_drone"]
+    return columns
+
+
+def aggregate_columns(study: str) -> list[str]:
+    cond = CONDITION_COLUMN[_check_study(study)]
+    columns = [*([cond] if cond else []), "method", "experiment", "snapshot", "seeds"]
+    columns += ["iqm", "iqm_low", "iqm_high", "mean", "worst_seed", "best_seed", "heuristic", "random"]
+    if study == "swarm_size":
+        columns += ["per_drone_iqm", "per_drone_iqm_low", "per_drone_iqm_high", "heuristic_per_drone"]
+        columns += ["coverage_seeds", "coverage_iqm", "coverage_iqm_low", "coverage_iqm_high", "heuristic_coverage"]
+    return columns
+
+
+def comparison_columns(study: str) -> list[str]:
+    _check_study(study)
+    cond = {"observability": ["camera_range_m"], "swarm_size": ["n_drones_a", "n_drones_b"], "qmix": []}[study]
+    return [
+        *cond,
+        "quantity",
+        "a",
+        "b",
+        "experiment_a",
+        "experiment_b",
+        "snapshot",
+        "seeds_a",
+        "seeds_b",
+        "iqm_a",
+        "iqm_b",
+        "pooled_T",
+        "pooled_p",
+        "seed_T",
+        "seed_p",
+        "p_improvement",
+        "p_improvement_low",
+        "p_improvement_high",
+        "verdict",
+    ]
+
+
+def baseline_columns(study: str) -> list[str]:
+    cond = CONDITION_COLUMN[_check_study(study)]
+    columns = [*([cond] if cond else []), "baseline", "folder", "episodes", "mean_metric"]
+    if study == "swarm_size":
+        columns += ["metric_per_drone", "mean_coverage"]
+    return columns
+
+
+@dataclass
+class BeyondTable:
+    """A computed study: per-seed rows, aggregates, tests, baselines, findings and notes.
+
+    ``snapshot`` is the one the findings and the figures use.
+    """
+
+    study: str
+    title: str
+    preset: str
+    snapshot: str
+    seeds: pd.DataFrame
+    aggregates: pd.DataFrame
+    tests: pd.DataFrame
+    baselines: pd.DataFrame
+    findings: list[str]
+    notes: list[str]
+
+
+Runs = dict[tuple[Arm, str], dict[int, pd.DataFrame]]
+
+
+def _check_episodes(study: str, runs: Runs, run_csvs: dict, base: dict, base_csvs: dict) -> None:
+    """The same seeds and episode lengths everywhere; within a condition also the same N and environment."""
+    by_condition: dict[Any, tuple[dict[str, Path], dict[str, pd.DataFrame]]] = {}
+    for (arm, snapshot), seeds in runs.items():
+        csvs, frames = by_condition.setdefault(arm.condition, ({}, {}))
+        for seed, df in seeds.items():
+            csv = run_csvs[arm, snapshot][seed]
+            csvs[csv.parent.name], frames[csv.parent.name] = csv, df
+    for (condition, _), df in base.items():
+        csvs, frames = by_condition.setdefault(condition, ({}, {}))
+        csv = base_csvs[condition, _]
+        csvs[csv.parent.name], frames[csv.parent.name] = csv, df
+    first: tuple[Path, list[int], list[int]] | None = None
+    for condition, (csvs, frames) in by_condition.items():
+        for name, df in frames.items():
+            seeds, lengths = [int(s) for s in df["seed"]], sorted({int(s) for s in df["steps"]})
+            if first is None:
+                first = (csvs[name], seeds, lengths)
+            elif (seeds, lengths) != first[1:]:
+                raise IncomparableError(
+                    f"beyond/{study}: cannot compare {paths.for_record(first[0])} with {paths.for_record(csvs[name])}: "
+                    f"their seeds or episode lengths differ ({len(first[1])} vs {len(seeds)} episodes, lengths "
+                    f"{first[2]} vs {lengths}); validate both on the same episodes"
+                )
+        check_comparable(f"beyond/{study} ({_condition_text(study, condition) or 'thesis conditions'})", csvs, frames)
+
+
+def build_study(
+    study: str, preset: str = "cpu", results: str | Path = paths.RESULTS, snapshot: str = "best"
+) -> BeyondTable:
+    """Read every validated run and baseline of ``study`` and compute its tables and findings.
+
+    Parameters
+    ----------
+    study : {"observability", "swarm_size", "qmix"}
+    preset : str
+        Preset of the trained runs (``cpu``: several seeds per experiment).
+    results : path
+        Results folder (its ``validation/wildfire/``); missing runs are noted, not errors.
+    snapshot : {"best", "last"}
+        Snapshot of the findings (the tables show both).
+
+    Raises
+    ------
+    IncomparableError
+        When two validations of the study flew other episodes (seeds, lengths)
+        or, at one condition, another swarm size or environment.
+    """
+    _check_study(study)
+    if snapshot not in paths.SNAPSHOTS:
+        raise ValueError(f"snapshot must be one of {paths.SNAPSHOTS}, got {snapshot!r}")
+    cond = CONDITION_COLUMN[study]
+    notes: list[str] = []
+    runs: Runs = {}
+    run_csvs: dict[tuple[Arm, str], dict[int, Path]] = {}
+    for arm in arms(study):
+        found = find_runs(TASK, arm.experiment, preset, results)
+        if not found:
+            where = _condition_text(study, arm.condition)
+            notes.append(
+                f"no runs yet: no validated {preset} runs of {arm.experiment} ({arm.method}{', ' + where if where else ''})"
+            )
+        for (snap, seed), csv in sorted(found.items(), key=lambda kv: (paths.SNAPSHOTS.index(kv[0][0]), kv[0][1])):
+            runs.setdefault((arm, snap), {})[seed] = read_episodes(csv)
+            run_csvs.setdefault((arm, snap), {})[seed] = csv
+    base: dict[tuple[Any, str], pd.DataFrame] = {}
+    base_csvs: dict[tuple[Any, str], Path] = {}
+    for condition in conditions(study):
+        n_drones, camera = condition_settings(study, condition)
+        for baseline in paths.BASELINES:
+            folder = baseline_folder(baseline, n_drones, camera)
+            csv = paths.validation_csv(TASK, folder, results)
+            if csv.is_file():
+                base[condition, baseline], base_csvs[condition, baseline] = read_episodes(csv), csv
+            else:
+                notes.append(
+                    f"no validation of the {baseline} baseline yet ({folder}; python -m experiments beyond "
+                    f"--validate-baselines --study {study})"
+                )
+    _check_episodes(study, runs, run_csvs, base, base_csvs)
+
+    seed_rows = []
+    no_coverage: dict[str, list[str]] = {}  # folder group -> seeds, for the note
+    for (arm, snap), seeds in runs.items():
+        for seed, df in seeds.items():
+            row: dict[str, Any] = {cond: arm.condition} if cond else {}
+            row.update(
+                method=arm.method,
+                experiment=arm.experiment,
+                snapshot=snap,
+                seed=seed,
+                episodes=len(df),
+                mean_metric=float(df["metric"].mean()),
+                std_metric=float(df["metric"].std(ddof=1)) if len(df) > 1 else math.nan,
+            )
+            if study == "swarm_size":
+                row.update(
+                    metric_per_drone=_seed_value(df, "metric_per_drone", arm.n_drones),
+                    mean_coverage=_seed_value(df, "coverage", arm.n_drones),
+                    r4_per_drone=float(df["r4"].mean()) / arm.n_drones,
+                )
+                if "coverage" not in df:
+                    no_coverage.setdefault(f"{arm.experiment} ({snap})", []).append(str(seed))
+            seed_rows.append(row)
+    if study == "swarm_size":
+        for (condition, baseline), df in base.items():
+            if "coverage" not in df:
+                no_coverage.setdefault(base_csvs[condition, baseline].parent.name, [])
+    if no_coverage:
+        notes.append(
+            "coverage is NaN ('-') where episodes.csv has no coverage column (validated before validations "
+            "recorded it): "
+            + "; ".join(f"{name} seeds {', '.join(seeds)}" if seeds else name for name, seeds in no_coverage.items())
+        )
+
+    def baseline_value(condition: Any, baseline: str, quantity: str) -> float:
+        df = base.get((condition, baseline))
+        return math.nan if df is None else _seed_value(df, quantity, condition_settings(study, condition)[0])
+
+    aggregates = []
+    for (arm, snap), seeds in runs.items():
+        means = [_seed_value(df, "metric", arm.n_drones) for df in seeds.values()]
+        row = {cond: arm.condition} if cond else {}
+        row.update(method=arm.method, experiment=arm.experiment, snapshot=snap, seeds=len(means), **_summary(means))
+        row.update(
+            heuristic=baseline_value(arm.condition, "heuristic", "metric"),
+            random=baseline_value(arm.condition, "random", "metric"),
+        )
+        if study == "swarm_size":
+            per_drone = _summary([m / arm.n_drones for m in means], "per_drone_")
+            covered = [_seed_value(df, "coverage", arm.n_drones) for df in seeds.values()]
+            coverage = _summary(covered, "coverage_")
+            row.update({k: per_drone[k] for k in ("per_drone_iqm", "per_drone_iqm_low", "per_drone_iqm_high")})
+            row["heuristic_per_drone"] = baseline_value(arm.condition, "heuristic", "metric_per_drone")
+            row["coverage_seeds"] = int(np.isfinite(covered).sum())
+            row.update({k: coverage[k] for k in ("coverage_iqm", "coverage_iqm_low", "coverage_iqm_high")})
+            row["heuristic_coverage"] = baseline_value(arm.condition, "heuristic", "coverage")
+        aggregates.append(row)
+
+    baselines = []
+    for (condition, baseline), df in base.items():
+        row = {cond: condition} if cond else {}
+        row.update(
+            baseline=baseline,
+            folder=base_csvs[condition, baseline].parent.name,
+            episodes=len(df),
+            mean_metric=float(df["metric"].mean()),
+        )
+        if study == "swarm_size":
+            row["metric_per_drone"] = row["mean_metric"] / condition
+            row["mean_coverage"] = baseline_value(condition, baseline, "coverage")
+        baselines.append(row)
+
+    tests, findings = [], []
+    for comparison in comparisons(study):
+        for snap in paths.SNAPSHOTS:
+            row = _test(study, comparison, snap, runs)
+            if row["seeds_a"] and row["seeds_b"]:
+                tests.append(row)
+            if snap == snapshot:
+                findings.append(finding(study, comparison, row))
+    return BeyondTable(
+        study,
+        TITLES[study],
+        preset,
+        snapshot,
+        pd.DataFrame(seed_rows, columns=seed_columns(study)),
+        pd.DataFrame(aggregates, columns=aggregate_columns(study)),
+        pd.DataFrame(tests, columns=comparison_columns(study)),
+        pd.DataFrame(baselines, columns=baseline_columns(study)),
+        findings,
+        notes,
+    )
+
+
+def _test(study: str, c: Comparison, snapshot: str, runs: Runs) -> dict[str, Any]:
+    """One row of ``<study>_tests.csv``: seeds, IQMs, pooled and per-seed Welch, P(A > B) and the verdict."""
+
+    def side(arm: Arm) -> tuple[np.ndarray, np.ndarray]:
+        seeds = runs.get((arm, snapshot), {})
+        values, pooled = [], []
+        for df in seeds.values():
+            value = _seed_value(df, c.quantity, arm.n_drones)
+            if np.isfinite(value):  # coverage: only the seeds validated with it
+                values.append(value)
+                pooled.append(_episode_values(df, c.quantity, arm.n_drones))
+        return np.array(values), (np.concatenate(pooled) if pooled else np.array([]))
+
+    (va, pa), (vb, pb) = side(c.a), side(c.b)
+    row: dict[str, Any] = {}
+    if study == "observability":
+        row["camera_range_m"] = c.a.condition
+    elif study == "swarm_size":
+        row.update(n_drones_a=c.a.condition, n_drones_b=c.b.condition)
+    row.update(
+        quantity=c.quantity,
+        a=c.a.method,
+        b=c.b.method,
+        experiment_a=c.a.experiment,
+        experiment_b=c.b.experiment,
+        snapshot=snapshot,
+        seeds_a=len(va),
+        seeds_b=len(vb),
+        iqm_a=stats.iqm(va) if va.size else math.nan,
+        iqm_b=stats.iqm(vb) if vb.size else math.nan,
+    )
+    pooled_t = pooled_p = math.nan
+    if pa.size >= 2 and pb.size >= 2:
+        pooled_t, pooled_p, _ = welch_test(pa, pb)
+    seed_t, seed_p = stats.seed_welch(va, vb)
+    poi = stats.probability_of_improvement(va, vb) if va.size and vb.size else math.nan
+    low, high = stats.probability_of_improvement_ci(va, vb)
+    row.update(
+        pooled_T=pooled_t,
+        pooled_p=pooled_p,
+        seed_T=seed_t,
+        seed_p=seed_p,
+        p_improvement=poi,
+        p_improvement_low=low,
+        p_improvement_high=high,
+        verdict=verdict(len(va), len(vb), low, high, seed_p),
+    )
+    return row
+
+
+def _phrase(study: str, c: Comparison, word: str) -> str:
+    if word == "no difference shown":
+        return word
+    better = word == "better"
+    if study == "observability":
+        return "memory helps" if better else "memory hurts"
+    if study == "qmix":
+        return "centralized training helps" if better else "centralized training hurts"
+    if c.quantity == "coverage":
+        return f"{c.a.condition} drones keep {'more' if better else 'less'} of the fire in view than {c.b.condition}"
+    return f"each drone scores {'higher' if better else 'lower'} with {c.a.condition} drones than with {c.b.condition}"
+
+
+def _number(x: float, quantity: str) -> str:
+    if not np.isfinite(x):
+        return "-"
+    return f"{x:.3f}" if quantity == "coverage" else f"{x:.0f}"
+
+
+def finding(study: str, c: Comparison, row: dict[str, Any]) -> str:
+    """The sentence of one comparison from its test row (wording rule: module docstring)."""
+    if study == "swarm_size":
+        label_a, label_b = f"N = {c.a.condition}", f"N = {c.b.condition}"
+        prefix = f"{c.a.method}, {QUANTITIES[c.quantity]}, {label_a} vs {label_b}"
+    else:
+        label_a, label_b = c.a.method, c.b.method
+        where = _condition_text(study, c.a.condition)
+        prefix = (f"At {where}, " if where else "") + f"{label_a} vs {label_b}"
+    if row["verdict"] == "not yet measured":
+        return (
+            f"{prefix}: not yet measured ({row['seeds_a']} seed(s) of {label_a}, {row['seeds_b']} of {label_b}; "
+            f"at least {MIN_SEEDS} a side needed)."
+        )
+    q = c.quantity
+    return (
+        f"{prefix}: IQM {_number(row['iqm_a'], q)} vs {_number(row['iqm_b'], q)}, "
+        f"P({label_a} > {label_b}) = {row['p_improvement']:.2f} "
+        f"[{row['p_improvement_low']:.2f}, {row['p_improvement_high']:.2f}], per-seed Welch p = {_p(row['seed_p'])}, "
+        f"over {row['seeds_a']} and {row['seeds_b']} seeds: {_phrase(study, c, row['verdict'])}."
+    )
+
+
+# -- Markdown and CSV ----------------------------------------------------------------------
+def _f(x: Any, digits: int = 0) -> str:
+    if x is None or (isinstance(x, (float, np.floating)) and not np.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}f}"
+
+
+def _p(p: float) -> str:
+    return "-" if not np.isfinite(p) else f"{p:.2g}"
+
+
+def _ci(row: Any, prefix: str = "", digits: int = 0) -> str:
+    return f"{_f(row[prefix + 'iqm'], digits)} [{_f(row[prefix + 'iqm_low'], digits)}, {_f(row[prefix + 'iqm_high'], digits)}]"
+
+
+RULE = (
+    f"Wording rule: a comparison A vs B is *not yet measured* while a side has fewer than {MIN_SEEDS} training "
+    'seeds; A is better ("helps", "higher", "more") when the 95 % interval of P(A > B) lies entirely above '
+    f'0.5 and Welch\'s test on the per-seed means gives p < {ALPHA:g}, worse ("hurts", "lower", "less") when '
+    f"the interval lies entirely below 0.5 and p < {ALPHA:g}, and otherwise *no difference shown*."
+)
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _head(cells: Sequence[str], left: int) -> list[str]:
+    """A header and its rule: the first ``left`` columns left-aligned, the others right-aligned."""
+    return [_row(cells), "|" + "---|" * left + "---:|" * (len(cells) - left)]
+
+
+_AGGREGATE_HEAD = "method|snapshot|seeds|IQM [95 % CI]|mean|worst seed|best seed|heuristic|random".split("|")
+_SWARM_HEAD = (
+    "method|snapshot|seeds|IQM per drone [95 % CI]|IQM [95 % CI]|worst seed|coverage IQM [95 % CI]|"
+    "heuristic per drone|heuristic coverage"
+).split("|")
+_TEST_HEAD = "quantity|A|B|snapshot|seeds|pooled Welch T (p)|per-seed Welch T (p)|P(A > B) [95 % CI]|verdict".split("|")
+
+
+def _md_aggregates(table: BeyondTable) -> list[str]:
+    study, cond = table.study, CONDITION_COLUMN[table.study]
+    swarm = study == "swarm_size"
+    head = (["condition"] if cond else []) + (_SWARM_HEAD if swarm else _AGGREGATE_HEAD)
+    lines = _head(head, 3 if cond else 2)
+    measured = {(r["method"], r[cond] if cond else None) for _, r in table.aggregates.iterrows()}
+    for arm in arms(study):
+        where = [_condition_text(study, arm.condition)] if cond else []
+        if (arm.method, arm.condition) not in measured:
+            lines.append(_row(where + [arm.method, "-", "0", "no runs yet"] + [""] * (len(head) - len(where) - 4)))
+            continue
+        group = table.aggregates[table.aggregates.method == arm.method]
+        for _, a in (group[group[cond] == arm.condition] if cond else group).iterrows():
+            cells = [a.method, a.snapshot, str(a.seeds)]
+            if swarm:
+                cells += [_ci(a, "per_drone_"), _ci(a), _f(a.worst_seed), _ci(a, "coverage_", 3)]
+                cells += [_f(a.heuristic_per_drone), _f(a.heuristic_coverage, 3)]
+            else:
+                cells += [_ci(a), _f(a["mean"]), _f(a.worst_seed), _f(a.best_seed), _f(a.heuristic), _f(a.random)]
+            lines.append(_row(where + cells))
+    return lines
+
+
+def _md_baselines(table: BeyondTable) -> list[str]:
+    study, cond = table.study, CONDITION_COLUMN[table.study]
+    swarm = study == "swarm_size"
+    head = (["condition"] if cond else []) + ["baseline", "folder", "episodes", "mean metric"]
+    lines = _head(head + (["per drone", "coverage"] if swarm else []), len(head) - 2)
+    have = {(r["baseline"], r[cond] if cond else None): r for _, r in table.baselines.iterrows()}
+    for condition in conditions(study):
+        where = [_condition_text(study, condition)] if cond else []
+        for baseline in paths.BASELINES:
+            b = have.get((baseline, condition))
+            if b is None:
+                folder = baseline_folder(baseline, *condition_settings(study, condition))
+                lines.append(_row(where + [baseline, folder, "-", "no validation yet"] + ([""] * 2 if swarm else [])))
+                continue
+            cells = [baseline, b.folder, str(b.episodes), _f(b.mean_metric)]
+            lines.append(_row(where + cells + ([_f(b.metric_per_drone), _f(b.mean_coverage, 3)] if swarm else [])))
+    return lines
+
+
+def _md_seeds(table: BeyondTable) -> list[str]:
+    study, cond = table.study, CONDITION_COLUMN[table.study]
+    seeds = sorted(table.seeds.seed.unique())
+    value = "metric_per_drone" if study == "swarm_size" else "mean_metric"
+    keys = [*([cond] if cond else []), "method", "snapshot"]
+    lines = _head((["condition"] if cond else []) + ["method", "snapshot"] + [f"seed {s}" for s in seeds], len(keys))
+    for key, group in table.seeds.groupby(keys, sort=False):
+        where = [_condition_text(study, key[0])] if cond else []
+        by_seed = dict(zip(group.seed, group[value]))
+        lines.append(_row(where + list(key[-2:]) + [_f(by_seed.get(s, math.nan)) for s in seeds]))
+    return lines
+
+
+def _md_tests(table: BeyondTable) -> list[str]:
+    study = table.study
+    lines = _head((["condition"] if study != "qmix" else []) + _TEST_HEAD, 4 if study == "qmix" else 5)
+    lines[1] = lines[1][: -len("---:|")] + "---|"  # the verdict, left-aligned
+    for _, t in table.tests.iterrows():
+        if study == "observability":
+            where, a, b = [f"{t.camera_range_m} m"], t.a, t.b
+        elif study == "swarm_size":
+            where, a, b = [f"N = {t.n_drones_a} vs {t.n_drones_b}"], f"N = {t.n_drones_a}", f"N = {t.n_drones_b}"
+        else:
+            where, a, b = [], t.a, t.b
+        poi = f"{_f(t.p_improvement, 2)} [{_f(t.p_improvement_low, 2)}, {_f(t.p_improvement_high, 2)}]"
+        welch = [f"{_f(t.pooled_T, 2)} ({_p(t.pooled_p)})", f"{_f(t.seed_T, 2)} ({_p(t.seed_p)})"]
+        seeds = f"{t.seeds_a} / {t.seeds_b}"
+        lines.append(_row(where + [QUANTITIES[t.quantity], a, b, t.snapshot, seeds, *welch, poi, t.verdict]))
+    return lines
+
+
+def to_markdown(table: BeyondTable) -> str:
+    """The study as Markdown: how to read it, aggregates (with missing arms), baselines, seeds, tests, findings."""
+    swarm = table.study == "swarm_size"
+    coverage = (
+        f", divided by N for the metric per drone; coverage: the mean share of the burning cells within "
+        f"{COVERAGE_RANGE_M:g} m of some drone"
+    )
+    lines = [f"## {table.title} (over training seeds)", ""]
+    lines.append(
+        f"Preset **{table.preset}**, wildfire. Each training seed's model is validated on the same validation "
+        "seeds; its number is its mean episode metric (higher is better)"
+        + (coverage if swarm else "")
+        + ". IQM: interquartile mean over seeds with a 95 % percentile-bootstrap interval. `best`: the snapshot "
+        "selected on the held-out evaluation seeds; `last`: the final network. Findings use the "
+        f"`{table.snapshot}` snapshots."
+    )
+    lines += ["", RULE, "", *_md_aggregates(table), "", "Baselines at each condition:", "", *_md_baselines(table)]
+    if len(table.seeds):
+        lines += ["", "Per-seed means" + (" per drone" if swarm else "") + ":", "", *_md_seeds(table)]
+    if len(table.tests):
+        lines += ["", "Tests:", "", *_md_tests(table)]
+    lines += ["", f"Findings ({table.snapshot} snapshots):", "", *[f"- {f}" for f in table.findings]]
+    if table.notes:
+        lines += ["", "Notes:", "", *[f"- {n}" for n in table.notes]]
+    return "\n".join(lines) + "\n"
+
+
+def table_files(study: str, out: str | Path) -> list[Path]:
+    """The four table files of ``study`` in ``out`` (aggregates, seeds, tests, Markdown)."""
+    return [Path(out) / f"{_check_study(study)}{ending}" for ending in TABLE_ENDINGS]
+
+
+def write_study(table: BeyondTable, out: str | Path) -> list[Path]:
+    """``<study>.csv``, ``<study>_seeds.csv``, ``<study>_tests.csv`` and ``<study>.md`` into ``out``."""
+    written = table_files(table.study, out)
+    written[0].parent.mkdir(parents=True, exist_ok=True)
+    table.aggregates.to_csv(written[0], index=False, float_format="%.6g")
+    table.seeds.to_csv(written[1], index=False, float_format="%.6g")
+    table.tests.to_csv(written[2], index=False, float_format="%.6g")
+    written[3].write_text(to_markdown(table))
+    return written
+
+
+# -- figures -------------------------------------------------------------------------------
+def _yerr(rows: pd.DataFrame, prefix: str = "") -> np.ndarray:
+    """Error bar lengths below and above the IQM from its interval (none where the interval is NaN)."""
+    iqm = rows[prefix + "iqm"].to_numpy(dtype=float)
+    low, high = rows[prefix + "iqm_low"].to_numpy(dtype=float), rows[prefix + "iqm_high"].to_numpy(dtype=float)
+    return np.nan_to_num(np.vstack([iqm - low, high - iqm]), nan=0.0)
+
+
+def _selected(table: BeyondTable) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The aggregates and per-seed rows of the table's snapshot."""
+    return (
+        table.aggregates[table.aggregates.snapshot == table.snapshot],
+        table.seeds[table.seeds.snapshot == table.snapshot],
+    )
+
+
+def _methods(study: str) -> list[str]:
+    return list(dict.fromkeys(arm.method for arm in arms(study)))
+
+
+def _no_runs(ax: Any, table: BeyondTable) -> None:
+    from experiments.figures import _missing
+
+    experiments = sorted({arm.experiment for arm in arms(table.study)})
+    _missing(ax, f"no runs yet\n(no validated {table.preset} runs of\n" + "\n".join(experiments) + ")")
+
+
+def _seed_handle(ax: Any) -> None:
+    ax.plot([], [], ".", color="0.35", ms=5, label="one training seed")
+
+
+def _outside_legend(ax: Any) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+
+
+def _baseline_line(ax: Any, baselines: pd.DataFrame, column: str, value: str, baseline: str) -> None:
+    """The baseline at each condition (x: ``column``) where it was validated: dashed (heuristic) or dotted (random)."""
+    rows = baselines[baselines.baseline == baseline].sort_values(column)
+    rows = rows[np.isfinite(rows[value].to_numpy(dtype=float))]
+    if rows.empty:
+        return
+    style = ("--", "0.15", "hand-written controller") if baseline == "heuristic" else (":", "0.5", "random policy")
+    ax.plot(rows[column], rows[value], style[0], color=style[1], lw=1.4, marker="x", ms=5, label=style[2])
+
+
+def fig_observability(table: BeyondTable, out: str | Path) -> Path:
+    """Mean metric against camera range, per method: IQM with 95 % CI, the seeds as points, the baselines."""
+    from experiments.figures import _plt, _save
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8.4, 4.6), constrained_layout=True)
+    agg, seeds = _selected(table)
+    # the ranges as evenly spaced categories, less seen to the right
+    position = {r: k for k, r in enumerate(BEYOND_CAMERA_RANGES_M)}
+    methods = _methods("observability")
+    for k, method in enumerate(methods):
+        offset = (k - (len(methods) - 1) / 2) * 0.16  # keeps the methods' bars apart
+        a = agg[agg.method == method].sort_values("camera_range_m", ascending=False)
+        if a.empty:
+            continue
+        s = seeds[seeds.method == method]
+        colour = _COLOURS[method]
+        x = a.camera_range_m.map(position) + offset
+        ax.errorbar(
+            x, a.iqm, yerr=_yerr(a), fmt="o-", color=colour, capsize=3, lw=1.6, label=f"{method} (IQM, 95 % CI)"
+        )
+        ax.plot(s.camera_range_m.map(position) + offset - 0.05, s.mean_metric, ".", color=colour, ms=4, alpha=0.6)
+    if agg.empty:
+        _no_runs(ax, table)
+    else:
+        _seed_handle(ax)
+    placed = table.baselines.assign(camera_range_m=table.baselines.camera_range_m.map(position))
+    for baseline in ("heuristic", "random"):
+        _baseline_line(ax, placed, "camera_range_m", "mean_metric", baseline)
+    ax.set_xticks(range(len(BEYOND_CAMERA_RANGES_M)), [f"{r}" for r in BEYOND_CAMERA_RANGES_M])
+    ax.set_xlim(-0.5, len(BEYOND_CAMERA_RANGES_M) - 0.5)
+    ax.set_xlabel("camera range (m)")
+    ax.set_ylabel("mean episode metric over the validation seeds")
+    ax.grid(alpha=0.3)
+    _outside_legend(ax)
+    ax.set_title(f"Memory when the drones see less ({table.preset} preset, {table.snapshot} snapshot)", fontsize=10)
+    return _save(fig, Path(out))
+
+
+def fig_swarm_size(table: BeyondTable, out: str | Path) -> Path:
+    """Metric per drone and coverage against N: IQM with 95 % CI, the seeds as points, the heuristic at each N."""
+    from experiments.figures import _missing, _plt, _save
+
+    plt = _plt()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11.5, 4.4), layout="constrained")
+    agg, seeds = _selected(table)
+    colour = _COLOURS[DQN_INDEPENDENT]
+    agg = agg.sort_values("n_drones")
+    for ax, prefix, value in ((left, "per_drone_", "metric_per_drone"), (right, "coverage_", "mean_coverage")):
+        shown = agg[np.isfinite(agg[prefix + "iqm"].to_numpy(dtype=float))]
+        if not shown.empty:
+            ax.errorbar(
+                shown.n_drones,
+                shown[prefix + "iqm"],
+                yerr=_yerr(shown, prefix),
+                fmt="o-",
+                color=colour,
+                capsize=3,
+                lw=1.6,
+                label=f"{DQN_INDEPENDENT} (IQM, 95 % CI)",
+            )
+            ax.plot(seeds.n_drones - 0.1, seeds[value], ".", color=colour, ms=4, alpha=0.6)
+            _seed_handle(ax)
+        elif agg.empty:
+            _no_runs(ax, table)
+        else:
+            _missing(ax, "no runs with coverage yet")
+        _baseline_line(ax, table.baselines, "n_drones", value, "heuristic")
+        if prefix == "per_drone_":  # the random policy's coverage is not a scale anyone needs
+            _baseline_line(ax, table.baselines, "n_drones", value, "random")
+        ax.set_xticks(list(BEYOND_SWARM_SIZES))
+        ax.set_xlim(min(BEYOND_SWARM_SIZES) - 0.5, max(BEYOND_SWARM_SIZES) + 0.5)
+        ax.set_xlabel("drones in the swarm (N)")
+        ax.grid(alpha=0.3)
+    left.set_ylabel("mean episode metric per drone")
+    left.set_title("metric per drone", fontsize=10)
+    right.set_ylabel(f"mean share of burning cells within {COVERAGE_RANGE_M:g} m of a drone")
+    right.set_title(f"coverage within {COVERAGE_RANGE_M:g} m", fontsize=10)
+    legend: dict[str, Any] = {}
+    for ax in (left, right):
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+    if legend:
+        fig.legend(legend.values(), legend.keys(), loc="outside right upper", fontsize=8, frameon=False)
+    fig.suptitle(f"Swarm size ({table.preset} preset, {table.snapshot} snapshot)")
+    return _save(fig, Path(out))
+
+
+def fig_qmix(table: BeyondTable, out: str | Path) -> Path:
+    """Per-seed validation means of QMIX, team and independent DQN with IQM and CI, the baselines as lines."""
+    from experiments.figures import _plt, _save
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8.4, 4.6), constrained_layout=True)
+    agg, seeds = _selected(table)
+    methods = _methods("qmix")
+    for x, method in enumerate(methods):
+        s = seeds[seeds.method == method].sort_values("seed")
+        a = agg[agg.method == method]
+        colour = _COLOURS[method]
+        if len(s):
+            spread = np.linspace(-0.12, 0.12, len(s)) if len(s) > 1 else np.zeros(1)
+            ax.plot(x - 0.15 + spread, s.mean_metric, ".", color=colour, ms=6, alpha=0.7)
+        if len(a):
+            ax.errorbar(
+                [x + 0.12],
+                a.iqm,
+                yerr=_yerr(a),
+                fmt="D",
+                color=colour,
+                capsize=4,
+                ms=7,
+                label=f"{method} (IQM, 95 % CI)",
+            )
+    if agg.empty:
+        _no_runs(ax, table)
+    else:
+        _seed_handle(ax)
+    for baseline, style, colour, label in (
+        ("heuristic", "--", "0.15", "hand-written controller"),
+        ("random", ":", "0.5", "random policy"),
+    ):
+        rows = table.baselines[table.baselines.baseline == baseline]
+        if len(rows):
+            ax.axhline(float(rows.mean_metric.iloc[0]), ls=style, color=colour, lw=1.4, label=label)
+    measured = set(agg.method)
+    labels = [m.replace(" (", "\n(") + ("" if m in measured else "\n(no runs yet)") for m in methods]
+    ax.set_xticks(range(len(methods)), labels)
+    ax.set_xlim(-0.6, len(methods) - 0.4)
+    ax.set_xlabel("method (2 drones, 500 m camera)")
+    ax.set_ylabel("mean episode metric over the validation seeds")
+    ax.grid(alpha=0.3, axis="y")
+    _outside_legend(ax)
+    ax.set_title(f"Centralized training ({table.preset} preset, {table.snapshot} snapshot)", fontsize=10)
+    return _save(fig, Path(out))
+
+
+FIGURES = {"observability": fig_observability, "swarm_size": fig_swarm_size, "qmix": fig_qmix}
+
+
+def make_beyond(
+    results: str | Path = paths.RESULTS,
+    tables_out: str | Path | None = None,
+    figures_out: str | Path | None = None,
+    preset: str = "cpu",
+    studies: Sequence[str] = STUDIES,
+    snapshot: str = "best",
+) -> list[Path]:
+    """Tables and figures of ``studies``; returns the paths written (per study: 4 table files, 1 figure).
+
+    Parameters
+    ----------
+    results : path
+        Results folder to read (it must exist; its runs may be missing).
+    tables_out : path, optional
+        Default ``results/tables/beyond/``.
+    figures_out : path, optional
+        Default the repository's ``thesis_figures/``.
+    preset : str
+    studies : sequence of str
+        Some of :data:`STUDIES`.
+    snapshot : {"best", "last"}
+        Snapshot of the findings and figures.
+    """
+    paths.require(results, "results folder")
+    studies = [_check_study(s) for s in dict.fromkeys(studies)]
+    tables_out = Path(tables_out) if tables_out is not None else paths.tables_dir(results) / "beyond"
+    figures_out = Path(figures_out) if figures_out is not None else paths.FIGURES
+    written: list[Path] = []
+    for study in studies:
+        table = build_study(study, preset, results, snapshot)
+        written += write_study(table, tables_out)
+        written.append(FIGURES[study](table, figures_out / FIGURE_NAMES[study]))
+    return written
+
+
+__all__ = [
+    "ALPHA",
+    "Arm",
+    "BeyondTable",
+    "Comparison",
+    "FIGURE_NAMES",
+    "MIN_SEEDS",
+    "QUANTITIES",
+    "STUDIES",
+    "aggregate_columns",
+    "arms",
+    "baseline_columns",
+    "baseline_folder",
+    "baseline_policy",
+    "build_study",
+    "comparison_columns",
+    "comparisons",
+    "condition_settings",
+    "conditions",
+    "fig_observability",
+    "fig_qmix",
+    "fig_swarm_size",
+    "finding",
+    "make_beyond",
+    "seed_columns",
+    "table_files",
+    "to_markdown",
+    "validate_baselines",
+    "verdict",
+    "write_study",
+]
