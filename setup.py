@@ -42,7 +42,7 @@ setup(
         "tqdm>=4.66",
     ],
     extras_require={
-        "test": ["pytest>=8", "pytest-timeout>=2", "ruff>=0.5"],
+        "test": ["pytest>=8", "pytest-timeout>=2", "pytest-xdist>=3", "ruff>=0.5"],
         # sweeps on a local Ray or a Ray cluster: python -m experiments sweep ... --backend ray
         "cluster": ["ray>=2.40"],
     },

@@ -75,3 +75,22 @@ def rewrite_model_file() -> Callable[..., object]:
     Returns ``dst``.
     """
     return _rewrite_model_file
+
+
+def pytest_collection_modifyitems(config, items):
+    """Run the longest tests first (stable order otherwise), so that two workers finish together.
+
+    With ``-n 2 --dist worksteal`` (pytest-xdist, the README's test command) a worker that runs
+    out of tests takes queued ones from the other; started first, the few tests of several
+    minutes (the learning tests, then the other ``slow`` ones) overlap the many short ones
+    instead of trailing them on one worker while the other idles. Measured on 2 cores
+    with collection order: 35.8 min of wall time for 45 min of CPU, one worker idle for the
+    last ~15 min.
+    """
+
+    def rank(item) -> int:
+        if item.path.name == "test_learning_surveillance.py" and item.get_closest_marker("slow"):
+            return 0
+        return 1 if item.get_closest_marker("slow") else 2
+
+    items.sort(key=rank)
