@@ -62,7 +62,11 @@ class SurveillanceEnv(ParallelEnv):
     ``image``     (1, 30, 40) uint8      down-looking camera: rows = 30 range rings out to
                                          500 m (denser below the drone), columns = 40
                                          azimuths from straight ahead, counter-clockwise;
-                                         1 where the nearest cell is active
+                                         1 where the nearest cell is active (a narrower
+                                         ``camera_fov_deg`` spreads the columns over a
+                                         sector centred on the heading, from its right
+                                         edge to its left; ``camera_max_range_m`` moves
+                                         the outer ring)
     ``features``  (1 + 4(N-1),) float32  own bank / 50 deg; then for every other drone j
                                          in index order: range / 500 m, bearing of j from
                                          own heading / 2 pi, bearing of self from j's
