@@ -590,16 +590,9 @@ class DRQN(MultiAgentDQN):
         for _ in range(gradient_steps):
             batch = self.replay_buffer.sample(n_traces)
             loss, q_taken = self.td_loss(batch)
-            self.policy.optimizer.zero_grad()
-            loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-            self.policy.optimizer.step()
-            losses.append(loss.item())
+            losses.append(self._gradient_step(loss))
             q_means.append(float((q_taken.detach() * batch.mask).sum() / batch.mask.sum().clamp(min=1.0)))
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", float(np.mean(losses)))
-        self.logger.record("train/q_mean", float(np.mean(q_means)))
+        self._record_updates(gradient_steps, losses, q_means)
 
     def learn(
         self: SelfDRQN,

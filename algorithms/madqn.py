@@ -414,17 +414,27 @@ class MultiAgentDQN(DQN):
             q_taken = self.q_net(batch.observations).gather(1, batch.actions.long())
             loss = F.smooth_l1_loss(q_taken, targets)
 
-            self.policy.optimizer.zero_grad()
-            loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-            self.policy.optimizer.step()
-            losses.append(loss.item())
+            losses.append(self._gradient_step(loss))
             q_means.append(q_taken.mean().item())
 
+        self._record_updates(gradient_steps, losses, q_means)
+
+    def _gradient_step(self, loss: th.Tensor) -> float:
+        """One optimizer step on ``loss``, its gradient norm clipped to ``max_grad_norm``; returns the loss."""
+        self.policy.optimizer.zero_grad()
+        loss.backward()
+        th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+        self.policy.optimizer.step()
+        return loss.item()
+
+    def _record_updates(
+        self, gradient_steps: int, losses: list[float], q_means: list[float], q_key: str = "train/q_mean"
+    ) -> None:
+        """Count ``gradient_steps`` updates and log their mean loss and mean Q-value (under ``q_key``)."""
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", float(np.mean(losses)))
-        self.logger.record("train/q_mean", float(np.mean(q_means)))
+        self.logger.record(q_key, float(np.mean(q_means)))
 
     def collect_rollouts(self, *args: Any, **kwargs: Any) -> Any:
         """SB3's ``collect_rollouts``, after calling every hook of :attr:`boundary_hooks`.

@@ -513,17 +513,10 @@ class QMIX(MultiAgentDQN):
             q_tot = self.policy.mixer(q_taken, samples.states)
             loss = F.smooth_l1_loss(q_tot, targets)
 
-            self.policy.optimizer.zero_grad()
-            loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-            self.policy.optimizer.step()
-            losses.append(loss.item())
+            losses.append(self._gradient_step(loss))
             q_means.append(q_tot.mean().item())
 
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", float(np.mean(losses)))
-        self.logger.record("train/q_tot_mean", float(np.mean(q_means)))
+        self._record_updates(gradient_steps, losses, q_means, "train/q_tot_mean")
 
     def mixed_q(self, observation: dict[str, np.ndarray], actions: np.ndarray, state: np.ndarray) -> np.ndarray:
         """``Q_tot`` of one swarm per row: observations (B, N, ...), actions (B, N), states (B, S) -> (B,)."""
