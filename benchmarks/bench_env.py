@@ -21,9 +21,10 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-from surveillance_env import SurveillanceEnv  # noqa: E402
+from surveillance_env import SurveillanceEnv, _kernels  # noqa: E402
 
 try:
     from benchmarks._report import git_commit, machine, write_section
@@ -56,16 +57,19 @@ DRONE_COUNTS = (2, 5, 10, 50, 200)
 TARGET_N50_US = 300.0  # the budget for one swarm step of 50 drones
 
 
-def swarm_step_us(task: str, n: int, steps: int, repeats: int = 3) -> tuple[float, float]:
+def swarm_step_us(task: str, n: int, steps: int, repeats: int = 3, threaded: bool = False) -> tuple[float, float]:
     """Time of one ``step_swarm`` of N drones, us, its share of a cell update included.
 
     Every step is timed on its own (random actions). Returns (typical, fastest): the
     median plain step plus 1 / update_every of the median step with a cell update, and
     the same with the fastest steps. On a shared machine some steps lose their core (or
     share it with a busy hyperthread sibling): the median is what a run under that load
-    gets, the fastest is close to the cost on a machine of one's own.
+    gets, the fastest is close to the cost on a machine of one's own. ``threaded``: the
+    world's threaded kernels (its default from ``PARALLEL_MIN_DRONES`` drones on), else
+    the one-thread kernels.
     """
     env = SurveillanceEnv(task, n_drones=n, episode_steps=steps + 1)
+    env.world.parallel = threaded
     every = env.world.update_every
     actions = np.random.default_rng(0).integers(0, 2, size=(steps, n))
     env.reset_swarm(seed=0)
@@ -101,7 +105,9 @@ def _fit_text(fit: tuple[float, float, float]) -> str:
 
 def per_drone_section(steps: int) -> str:
     load_start = os.getloadavg()
-    rows = []
+    threads = numba.get_num_threads()
+    big = [n for n in DRONE_COUNTS if n >= _kernels.PARALLEL_MIN_DRONES]
+    rows, threaded = [], {}
     for task in ("wildfire", "flood"):
         typical, fastest = [], []
         for n in DRONE_COUNTS:
@@ -110,6 +116,9 @@ def per_drone_section(steps: int) -> str:
             typical.append(med)
             fastest.append(low)
             print(f"{task:8s} N={n:3d}: {med:8.1f} us per swarm step (median), {low:8.1f} (fastest)", flush=True)
+            if n in big:
+                threaded[task, n] = swarm_step_us(task, n, k, threaded=True)
+                print(f"{task:8s} N={n:3d}, {threads} threads: {threaded[task, n][0]:8.1f} us (median)", flush=True)
         fits = fit_scaling(list(DRONE_COUNTS), typical), fit_scaling(list(DRONE_COUNTS), fastest)
         rows.append((task, typical, fastest, fits))
         print(f"{task:8s} ~ {_fit_text(fits[0])} (median); {_fit_text(fits[1])} (fastest)", flush=True)
@@ -125,14 +134,20 @@ def per_drone_section(steps: int) -> str:
         "step timed on its own over 3 runs of 5000 steps (2000 for N = 50, 500 for N = 200): the "
         "median plain step plus 1/25 (wildfire) or 1/100 (flood) of the median step with a cell "
         "update, and in brackets the same with the fastest steps (those that had the core to "
-        "themselves: close to the cost on an idle machine).",
+        "themselves: close to the cost on an idle machine). One thread: the one-thread kernels; "
+        f"{threads} threads: what a world of {_kernels.PARALLEL_MIN_DRONES} or more drones uses by "
+        "default (numba's threads, `NUMBA_NUM_THREADS`; the same values bit for bit).",
         "",
-        "| task | " + " | ".join(f"N = {n}" for n in DRONE_COUNTS) + " |",
-        "|---|" + "---|" * len(DRONE_COUNTS),
+        "| task | threads | " + " | ".join(f"N = {n}" for n in DRONE_COUNTS) + " |",
+        "|---|---|" + "---|" * len(DRONE_COUNTS),
     ]
     for task, typical, fastest, _ in rows:
         cells = [f"{t:,.0f} ({f:,.0f}) us" for t, f in zip(typical, fastest)]
-        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+        lines.append(f"| {task} | 1 | " + " | ".join(cells) + " |")
+        cells = [
+            f"{threaded[task, n][0]:,.0f} ({threaded[task, n][1]:,.0f}) us" if n in big else "-" for n in DRONE_COUNTS
+        ]
+        lines.append(f"| {task} | {threads} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "| task | fit a + b N + c N(N-1)/2, medians | same, fastest steps | us per drone, N = 2 / 10 / 50 / 200 |",
@@ -144,14 +159,16 @@ def per_drone_section(steps: int) -> str:
     n50 = DRONE_COUNTS.index(50)
     lines += [
         "",
-        f"Target: one swarm step of 50 drones <= {TARGET_N50_US:.0f} us; measured "
+        f"Target: one swarm step of 50 drones <= {TARGET_N50_US:.0f} us; measured with {threads} threads "
         + ", ".join(
-            f"{task} {typical[n50]:.0f} us median, {fastest[n50]:.0f} us fastest" for task, typical, fastest, _ in rows
+            f"{task} {threaded[task, 50][0]:.0f} us median ({threaded[task, 50][1]:.0f} fastest)" for task, *_ in rows
         )
-        + ". "
+        + "; with one thread "
+        + ", ".join(f"{task} {typical[n50]:.0f} us ({fastest[n50]:.0f})" for task, typical, fastest, _ in rows)
+        + ". The fit is of the one-thread times. "
         "a is the fixed cost of a step (Python, the compiled call, the cell updates' share: the flood's "
         "solver is the larger); b the kinematics, the camera (1,200 map reads: a vectorised pass of "
-        "cell indices, then the reads) and two reward-map lookups of one drone; c one visit of an "
+        "cell indices, then the reads) and the reward lookups of one drone (r1: the least of 100 sums along its row of per-column distances); c one visit of an "
         "unordered pair, which computes both drones' features of each other (two `atan2`, one "
         "`sqrt`, one `exp`), bit for bit what one visit per ordered pair gave.",
     ]

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 TWO_PI = 2.0 * math.pi
 
@@ -32,7 +32,11 @@ C_LAMBDA = 8  # 8..11: lambda1..lambda4
 C_DIST_SCALE = 12
 C_DISK_AREA = 13
 C_PROX_SCALE = 14
-N_CONSTS = 15
+C_DIAGONAL = 15  # the map's diagonal (m): r1's distance when no cell is active
+N_CONSTS = 16
+
+_FAR = 1 << 40  # squared distance standing for "no active cell on this column"
+_FAR_F = float(_FAR)
 
 
 @njit(cache=True)
@@ -136,108 +140,239 @@ def _camera(
 
 
 @njit(cache=True)
-def observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out):
-    """Camera images, relative features and the four reward terms of every drone.
+def _pair_row(state, i, feature_range, bank, feat_out, e_out, prox_scale):
+    """Drone ``i``'s pairs with every drone m > i (see :func:`observe`).
+
+    Writes both drones' features of each other and the pair's proximity term
+    ``exp(-rho / scale)`` into ``e_out[i, m]`` and ``e_out[m, i]``.
+    """
+    n = state.shape[0]
+    px = state[i, 0]
+    py = state[i, 1]
+    hi = state[i, 2]
+    row_i = feat_out[i]
+    col_i = 1 + 4 * i  # drone i's block in the rows of drones m > i
+    for m in range(i + 1, n):
+        qx = state[m, 0]
+        qy = state[m, 1]
+        hm = state[m, 2]
+        dx = qx - px
+        dy = qy - py
+        rho = math.sqrt(dx * dx + dy * dy)
+        f_rho = rho / feature_range
+        b_im = _wrap_unit((math.atan2(dy, dx) - hi) / TWO_PI)
+        b_mi = _wrap_unit((math.atan2(-dy, -dx) - hm) / TWO_PI)
+        col_m = 4 * m - 3  # drone m's block in row i
+        row_i[col_m] = f_rho
+        row_i[col_m + 1] = b_im
+        row_i[col_m + 2] = b_mi
+        row_i[col_m + 3] = bank[m]
+        row_m = feat_out[m]
+        row_m[col_i] = f_rho
+        if dy == 0.0:
+            # -dy is -0.0 where py - qy is +0.0, and atan2 tells them apart
+            row_m[col_i + 1] = _wrap_unit((math.atan2(py - qy, px - qx) - hm) / TWO_PI)
+            row_m[col_i + 2] = _wrap_unit((math.atan2(-(py - qy), -(px - qx)) - hi) / TWO_PI)
+        else:
+            row_m[col_i + 1] = b_mi
+            row_m[col_i + 2] = b_im
+        row_m[col_i + 3] = bank[i]
+        e = math.exp(-rho / prox_scale)
+        e_out[i, m] = e
+        e_out[m, i] = e
+
+
+@njit(cache=True)
+def _terms(state, i, consts, bank, e, maps, terms_out, sums_out):
+    """Drone ``i``'s four reward terms and their sum (see :func:`observe`)."""
+    n = state.shape[0]
+    n_rows = maps.shape[1]
+    n_cols = maps.shape[2]
+    inv_cell = 1.0 / consts[C_CELL_SIZE]
+    cx = min(max(int(math.floor(state[i, 0] * inv_cell)), 0), n_cols - 1)
+    cy = min(max(int(math.floor(state[i, 1] * inv_cell)), 0), n_rows - 1)
+    # r1: the squared distance to the nearest active cell is the least, over the columns
+    # c of the drone's row, of (c - cx)^2 plus the squared distance along column c
+    # (integers, exact in floats): the whole-map transform's value at the drone's cell
+    column_sq = maps[0, cy]
+    g = _FAR_F
+    for c in range(n_cols):
+        dc = float(c - cx)
+        v = dc * dc + column_sq[c]
+        if v < g:
+            g = v
+    d = consts[C_DIAGONAL] if g >= _FAR_F else math.sqrt(g) * consts[C_CELL_SIZE]
+    prox = 0.0
+    for m in range(n):  # in partner order
+        if m != i:
+            prox += e[i, m]
+    nb = bank[i]
+    terms_out[i, 0] = -consts[C_LAMBDA] * d / consts[C_DIST_SCALE]
+    terms_out[i, 1] = -consts[C_LAMBDA + 1] * maps[1, cy, cx] / consts[C_DISK_AREA]
+    terms_out[i, 2] = -consts[C_LAMBDA + 2] * nb * nb
+    terms_out[i, 3] = -consts[C_LAMBDA + 3] * prox
+    # the drone's own reward, summed as numpy's add.reduce(terms, axis=1) sums a row of 4
+    # (from 0.0, in order): the same float, signed zeros included
+    acc = 0.0
+    for k in range(4):
+        acc += terms_out[i, k]
+    sums_out[i] = acc
+
+
+@njit(cache=True)
+def _drone(
+    state, i, consts, flat_active, n_rows, n_cols, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e
+):
+    """Drone ``i``'s image and its pair row; ``buffers`` (2, A) and ``idx_buf`` are its scratch."""
+    _camera(
+        state,
+        i,
+        1.0 / consts[C_CELL_SIZE],
+        consts[C_CLAMP] != 0.0,
+        flat_active,
+        n_rows,
+        n_cols,
+        ranges,
+        azimuths,
+        buffers[0],
+        buffers[1],
+        idx_buf,
+        image_out,
+    )
+    _pair_row(state, i, consts[C_FEATURE_RANGE], bank, feat_out, e, consts[C_PROX_SCALE])
+
+
+@njit(cache=True)
+def observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out):
+    """Camera images, relative features, the four reward terms and their sum for every drone.
 
     ``azimuths`` is (2, A): cos and sin of the image columns' angles from the
-    heading; ``maps`` is (2, H, W): distance to the nearest active cell (m) and
-    inactive-cell count within r0.
+    heading; ``maps`` is (2, H, W): the squared distance (in cells) to the
+    nearest active cell of the same column (see :func:`column_sq_distance`) and
+    the inactive-cell count within r0.
 
     Each unordered pair of drones is visited once: range and proximity are
     symmetric, and drone i's "bearing of self from j" is drone j's "bearing of
     i" (``-(y_m - y_i)`` and ``y_i - y_m`` are the same float, except for the
     sign of a zero, which ``atan2`` sees: that rare case is computed apart), so
-    a pair costs two ``atan2``, one ``sqrt`` and one ``exp``. The proximity sums
-    run over partners in index order, as a loop over each drone's partners
-    would: the values are bit for bit those of that plain loop.
+    a pair costs two ``atan2``, one ``sqrt`` and one ``exp``. Each drone's
+    proximity sum adds its partners' terms in partner order, as a loop over its
+    partners would: the values are bit for bit those of that plain loop.
     """
     n = state.shape[0]
     n_rows, n_cols = active.shape
-    n_az = azimuths.shape[1]
-    inv_cell = 1.0 / consts[C_CELL_SIZE]
-    clamp = consts[C_CLAMP] != 0.0
-    max_bank = consts[C_MAX_BANK]
-    feature_range = consts[C_FEATURE_RANGE]
-    prox_scale = consts[C_PROX_SCALE]
-    cos_buf = np.empty(n_az)
-    sin_buf = np.empty(n_az)
-    idx_buf = np.empty(n_az * ranges.shape[0], dtype=np.uint32)
     flat_active = active.ravel()
-    prox = np.zeros(n)
-    bank = np.empty(n)  # bank / max_bank, the feature every other drone sees
+    bank = _banks(state, consts, feat_out)
+    e = np.zeros((n, n))
+    buffers = np.empty((2, azimuths.shape[1]))
+    idx_buf = np.empty(azimuths.shape[1] * ranges.shape[0], dtype=np.uint32)
     for i in range(n):
-        _camera(
+        _drone(
             state,
             i,
-            inv_cell,
-            clamp,
+            consts,
             flat_active,
             n_rows,
             n_cols,
             ranges,
             azimuths,
-            cos_buf,
-            sin_buf,
+            bank,
+            buffers,
             idx_buf,
             image_out,
+            feat_out,
+            e,
         )
-        bank[i] = state[i, 3] / max_bank
-        feat_out[i, 0] = bank[i]
-    # drone m's block in row i starts at column 1 + 4 * (m if m < i else m - 1)
     for i in range(n):
-        px = state[i, 0]
-        py = state[i, 1]
-        hi = state[i, 2]
-        row_i = feat_out[i]
-        col_i = 1 + 4 * i  # drone i's block in the rows of drones m > i
-        for m in range(i + 1, n):
-            qx = state[m, 0]
-            qy = state[m, 1]
-            hm = state[m, 2]
-            dx = qx - px
-            dy = qy - py
-            rho = math.sqrt(dx * dx + dy * dy)
-            f_rho = rho / feature_range
-            b_im = _wrap_unit((math.atan2(dy, dx) - hi) / TWO_PI)
-            b_mi = _wrap_unit((math.atan2(-dy, -dx) - hm) / TWO_PI)
-            col_m = 4 * m - 3
-            row_i[col_m] = f_rho
-            row_i[col_m + 1] = b_im
-            row_i[col_m + 2] = b_mi
-            row_i[col_m + 3] = bank[m]
-            row_m = feat_out[m]
-            row_m[col_i] = f_rho
-            if dy == 0.0:
-                # -dy is -0.0 where py - qy is +0.0, and atan2 tells them apart
-                row_m[col_i + 1] = _wrap_unit((math.atan2(py - qy, px - qx) - hm) / TWO_PI)
-                row_m[col_i + 2] = _wrap_unit((math.atan2(-(py - qy), -(px - qx)) - hi) / TWO_PI)
-            else:
-                row_m[col_i + 1] = b_mi
-                row_m[col_i + 2] = b_im
-            row_m[col_i + 3] = bank[i]
-            e = math.exp(-rho / prox_scale)
-            prox[i] += e
-            prox[m] += e
-    for i in range(n):
-        cx = min(max(int(math.floor(state[i, 0] * inv_cell)), 0), n_cols - 1)
-        cy = min(max(int(math.floor(state[i, 1] * inv_cell)), 0), n_rows - 1)
-        nb = bank[i]
-        terms_out[i, 0] = -consts[C_LAMBDA] * maps[0, cy, cx] / consts[C_DIST_SCALE]
-        terms_out[i, 1] = -consts[C_LAMBDA + 1] * maps[1, cy, cx] / consts[C_DISK_AREA]
-        terms_out[i, 2] = -consts[C_LAMBDA + 2] * nb * nb
-        terms_out[i, 3] = -consts[C_LAMBDA + 3] * prox[i]
+        _terms(state, i, consts, bank, e, maps, terms_out, sums_out)
 
 
 @njit(cache=True)
-def step(state, actions, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out):
+def _banks(state, consts, feat_out):
+    # bank / max_bank: the feature every other drone sees, and each drone's own first feature
+    n = state.shape[0]
+    bank = np.empty(n)
+    max_bank = consts[C_MAX_BANK]
+    for i in range(n):
+        bank[i] = state[i, 3] / max_bank
+        feat_out[i, 0] = bank[i]
+    return bank
+
+
+PARALLEL_MIN_DRONES = 16  # from this swarm size on, the world steps with the threaded kernels
+
+
+@njit(parallel=True, cache=True)
+def observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out):
+    """:func:`observe` with the drones split over numba's threads: the same values, bit for bit.
+
+    A thread takes drone k's camera and pair row together with drone
+    N - 1 - k's (the two rows visit N - 1 pairs in all, so the threads get equal
+    shares). A pair writes only its own two feature blocks and proximity terms,
+    and the sums come after, per drone, in partner order as in :func:`observe`.
+    """
+    n = state.shape[0]
+    n_rows, n_cols = active.shape
+    flat_active = active.ravel()
+    bank = _banks(state, consts, feat_out)
+    e = np.zeros((n, n))
+    buffers = np.empty((n, 2, azimuths.shape[1]))
+    idx_buf = np.empty((n, azimuths.shape[1] * ranges.shape[0]), dtype=np.uint32)
+    for k in prange((n + 1) // 2):
+        _drone(
+            state,
+            k,
+            consts,
+            flat_active,
+            n_rows,
+            n_cols,
+            ranges,
+            azimuths,
+            bank,
+            buffers[k],
+            idx_buf[k],
+            image_out,
+            feat_out,
+            e,
+        )
+        j = n - 1 - k
+        if j != k:
+            _drone(
+                state,
+                j,
+                consts,
+                flat_active,
+                n_rows,
+                n_cols,
+                ranges,
+                azimuths,
+                bank,
+                buffers[j],
+                idx_buf[j],
+                image_out,
+                feat_out,
+                e,
+            )
+    for i in prange(n):
+        _terms(state, i, consts, bank, e, maps, terms_out, sums_out)
+
+
+@njit(cache=True)
+def step(state, actions, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out):
     """:func:`advance` then :func:`observe` in one call (for steps without a cell update)."""
     bad = advance(state, actions, consts)
     if bad < 0:
-        observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out)
+        observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out)
     return bad
 
 
-_FAR = 1 << 40  # squared distance standing for "no active cell on this column"
+@njit(cache=True)
+def step_parallel(state, actions, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out):
+    """:func:`advance` then :func:`observe_parallel`."""
+    bad = advance(state, actions, consts)
+    if bad < 0:
+        observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out)
+    return bad
 
 
 @njit(cache=True)
@@ -274,16 +409,12 @@ def _envelope_pass(f, n, out, v, zn, zd):
 
 
 @njit(cache=True)
-def distance_to_active(active, scale, out):
-    """Euclidean distance from every cell to the nearest active cell, times ``scale``.
+def _column_pass(active, col):
+    """Squared distance (cells) from every cell to the nearest active cell of its column.
 
-    Same values as ``scipy.ndimage.distance_transform_edt(~active) * scale``;
-    the caller handles a map with no active cell. Exact, in integers: the
-    distance along each column by two sweeps, then the lower envelope of
-    parabolas along each row.
+    ``_FAR`` where the column has no active cell. Two sweeps per column, in integers.
     """
     h, w = active.shape
-    col = np.empty((h, w), dtype=np.int64)
     for c in range(w):
         col[0, c] = 0 if active[0, c] else _FAR
     for r in range(1, h):
@@ -298,6 +429,36 @@ def distance_to_active(active, scale, out):
         for c in range(w):
             d = col[r, c]
             col[r, c] = d * d if d < _FAR else _FAR
+
+
+@njit(cache=True)
+def column_sq_distance(active, out):
+    """:func:`_column_pass` into the float array ``out`` (its integers are exact there).
+
+    What the step reads for r1: a drone's distance to the nearest active cell
+    is then the least of W sums on its row (:func:`observe`), so a cell update
+    costs two sweeps of the map instead of the whole transform.
+    """
+    h, w = active.shape
+    col = np.empty((h, w), dtype=np.int64)
+    _column_pass(active, col)
+    for r in range(h):
+        for c in range(w):
+            out[r, c] = float(col[r, c])
+
+
+@njit(cache=True)
+def distance_to_active(active, scale, out):
+    """Euclidean distance from every cell to the nearest active cell, times ``scale``.
+
+    Same values as ``scipy.ndimage.distance_transform_edt(~active) * scale``;
+    the caller handles a map with no active cell. Exact, in integers: the
+    distance along each column by two sweeps, then the lower envelope of
+    parabolas along each row.
+    """
+    h, w = active.shape
+    col = np.empty((h, w), dtype=np.int64)
+    _column_pass(active, col)
     g = np.empty(w, dtype=np.int64)
     v = np.empty(w, dtype=np.int64)
     zn = np.empty(w, dtype=np.int64)

@@ -226,7 +226,16 @@ class SurveillanceEnv(ParallelEnv):
         truncated = world.steps >= world.episode_steps
         if truncated:
             self.agents = []
-        return obs, combine(obs.reward_terms, self.reward_scheme), truncated
+        scheme = self.reward_scheme
+        own = obs.reward_sums  # combine(obs.reward_terms, scheme), without its Python layers
+        if scheme == "independent":
+            return obs, own, truncated
+        # own.mean() and own.sum(), as numpy computes them (add.reduce, then / N)
+        if scheme == "team":
+            return obs, np.full(self.n_drones, np.add.reduce(own) / self.n_drones), truncated
+        if scheme == "team_sum":
+            return obs, np.full(self.n_drones, np.add.reduce(own)), truncated
+        return obs, combine(obs.reward_terms, scheme), truncated  # raises: unknown scheme
 
     def state(self) -> np.ndarray:
         """The swarm's global state now (class docstring, **Global state**), float32 (5N + B^2,)."""

@@ -87,10 +87,14 @@ class RewardMaps:
     ``inactive_count[row, col]``: inactive cells of the map within r0 of it
     (cells off the map do not count).
 
-    Both live in one (2, H, W) array, :attr:`stacked`, which the compiled step
-    reads. :meth:`reset` computes them from scratch; :meth:`update` recomputes
-    the distance map (an exact two-pass transform) and changes the counts only
-    around the cells that changed since the last call.
+    What the compiled step reads is one (2, H, W) array, :attr:`stacked`: the
+    squared distance in cells from each cell to the nearest active cell of its
+    own column (``2**40`` where the column has none), from which the step takes
+    a drone's exact distance as the least of W sums along its row, and the
+    inactive counts. :meth:`reset` computes both from scratch; :meth:`update`
+    redoes the column distances (two sweeps of the map) and changes the counts
+    only around the cells that changed since the last call. ``distance_m`` is
+    the whole exact transform, computed when asked for.
     """
 
     def __init__(self, shape: tuple[int, int], cell_size_m: float, params: RewardParams) -> None:
@@ -116,7 +120,13 @@ class RewardMaps:
 
     @property
     def distance_m(self) -> np.ndarray:
-        return self.stacked[0]
+        """Distance (m) from every cell to the nearest active cell (a new array)."""
+        out = np.empty(self.shape)
+        if self._previous.any():
+            _kernels.distance_to_active(self._previous, self.cell_size_m, out)
+        else:
+            out.fill(self.diagonal_m)
+        return out
 
     @property
     def inactive_count(self) -> np.ndarray:
@@ -129,10 +139,8 @@ class RewardMaps:
         return out
 
     def _update_distance(self, act: np.ndarray) -> None:
-        if act.any():
-            _kernels.distance_to_active(act, self.cell_size_m, self.stacked[0])
-        else:
-            self.stacked[0].fill(self.diagonal_m)
+        # no active cell: every column reads 2**40 and the step uses the diagonal
+        _kernels.column_sq_distance(act, self.stacked[0])
 
     def reset(self, active: np.ndarray) -> None:
         """Compute both maps from scratch for the boolean map ``active``."""

@@ -27,6 +27,7 @@ class SwarmObservation(NamedTuple):
     images: np.ndarray  # (N, 1, rings, azimuths) uint8, 1 = point of interest
     features: np.ndarray  # (N, 1 + 4(N-1)) float32
     reward_terms: np.ndarray  # (N, 4) float64, r1..r4 of each drone
+    reward_sums: np.ndarray  # (N,) float64, each drone's r1 + r2 + r3 + r4 (numpy's terms.sum(axis=1))
 
 
 class World:
@@ -170,9 +171,17 @@ class ActiveCellWorld(World):
         c[_kernels.C_DIST_SCALE] = rp.distance_scale_m
         c[_kernels.C_DISK_AREA] = rp.disk_area_cells
         c[_kernels.C_PROX_SCALE] = rp.proximity_scale_m
+        c[_kernels.C_DIAGONAL] = self.maps.diagonal_m
         self._cells_rng = np.random.default_rng()
         self.feature_size = 1 + 4 * (self.n_drones - 1)
-        self._obs_shapes = ((self.n_drones, *ac.image_shape), (self.n_drones, self.feature_size), (self.n_drones, 4))
+        # large swarms split their drones over numba's threads (NUMBA_NUM_THREADS; the same values)
+        self.parallel = self.n_drones >= _kernels.PARALLEL_MIN_DRONES
+        self._obs_shapes = (
+            (self.n_drones, *ac.image_shape),
+            (self.n_drones, self.feature_size),
+            (self.n_drones, 4),
+            self.n_drones,
+        )
 
     @property
     def active(self) -> np.ndarray:
@@ -217,11 +226,12 @@ class ActiveCellWorld(World):
         # the common case: one compiled call moves and observes the swarm
         if type(actions) is not np.ndarray or actions.dtype.kind not in "iub" or actions.shape != (self.n_drones,):
             actions = self._actions(actions)
-        s_img, s_feat, s_terms = self._obs_shapes
+        s_img, s_feat, s_terms, s_sums = self._obs_shapes
         images = np.empty(s_img, dtype=np.uint8)
         features = np.empty(s_feat, dtype=np.float32)
         terms = np.empty(s_terms)
-        bad = _kernels.step(
+        sums = np.empty(s_sums)
+        bad = (_kernels.step_parallel if self.parallel else _kernels.step)(
             self.state,
             actions,
             self.consts,
@@ -232,11 +242,12 @@ class ActiveCellWorld(World):
             images,
             features,
             terms,
+            sums,
         )
         if bad >= 0:
             raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
         self.steps += 1
-        return SwarmObservation(images, features, terms)
+        return SwarmObservation(images, features, terms, sums)
 
     @property
     def truncated(self) -> bool:
@@ -245,11 +256,12 @@ class ActiveCellWorld(World):
 
     def observe(self) -> SwarmObservation:
         """Images, features and reward terms of every drone in the current state."""
-        s_img, s_feat, s_terms = self._obs_shapes
+        s_img, s_feat, s_terms, s_sums = self._obs_shapes
         images = np.empty(s_img, dtype=np.uint8)
         features = np.empty(s_feat, dtype=np.float32)
         terms = np.empty(s_terms)
-        _kernels.observe(
+        sums = np.empty(s_sums)
+        (_kernels.observe_parallel if self.parallel else _kernels.observe)(
             self.state,
             self.consts,
             self._active_u8,
@@ -259,5 +271,6 @@ class ActiveCellWorld(World):
             images,
             features,
             terms,
+            sums,
         )
-        return SwarmObservation(images, features, terms)
+        return SwarmObservation(images, features, terms, sums)

@@ -243,6 +243,35 @@ def test_features_equal_a_plain_loop_over_ordered_pairs_bit_for_bit(n):
         np.testing.assert_array_equal(world.observe().features, expected)
 
 
+@pytest.mark.parametrize("task,n", [("wildfire", 16), ("wildfire", 17), ("flood", 50)])
+def test_threaded_step_equals_the_one_thread_step_bit_for_bit(task, n):
+    # from PARALLEL_MIN_DRONES on the world steps with the threaded kernels: same images,
+    # features, terms and rewards as the one-thread kernels, cell updates included
+    from surveillance_env import SurveillanceEnv, _kernels
+
+    assert n >= _kernels.PARALLEL_MIN_DRONES
+    runs = []
+    for parallel in (False, True):
+        env = SurveillanceEnv(task, n_drones=n)
+        assert env.world.parallel
+        env.world.parallel = parallel
+        env.reset_swarm(seed=n)
+        rng = np.random.default_rng(n)
+        steps = []
+        for t in range(260):
+            actions = rng.integers(0, 2, n)
+            if t == 100:
+                env.world.state[:3, 1] = 0.0  # three drones on the bottom edge: the dy = 0 case
+            steps.append(env.step_swarm(actions)[:2])
+        runs.append(steps)
+    for (o1, r1), (o2, r2) in zip(*runs):
+        for a, b in ((o1.images, o2.images), (o1.features, o2.features), (o1.reward_terms, o2.reward_terms)):
+            np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))
+        np.testing.assert_array_equal(o1.reward_sums.view(np.int64), o2.reward_sums.view(np.int64))
+        np.testing.assert_array_equal(r1.view(np.int64), r2.view(np.int64))
+    assert not SurveillanceEnv("wildfire", n_drones=_kernels.PARALLEL_MIN_DRONES - 1).world.parallel
+
+
 # -- reduced observability: field of view and range ----------------------------------------------
 
 

@@ -90,6 +90,26 @@ def test_compiled_distance_transform_equals_scipy(density):
     np.testing.assert_array_equal(out, ndimage.distance_transform_edt(~a) * 10.0)
 
 
+@pytest.mark.parametrize("density", [0.0, 0.0001, 0.003, 0.05, 0.6])
+def test_step_r1_equals_the_whole_distance_transform_bit_for_bit(density):
+    # the step takes r1 from per-column distances; it must be the exact transform's value
+    rng = np.random.default_rng(11)
+    world = _world(50, seed=5)
+    for _ in range(4):
+        world.active = rng.random(world.active.shape) < density
+        if density == 0.0001:
+            world.active[:] = False
+            world.active[rng.integers(0, 100), rng.integers(0, 100)] = True
+        world.maps.update(world.active)
+        world.positions[:] = rng.uniform(-20.0, 1020.0, size=(50, 2))  # off-map positions clamp
+        cx = np.clip(np.floor(world.positions[:, 0] / 10.0).astype(int), 0, 99)
+        cy = np.clip(np.floor(world.positions[:, 1] / 10.0).astype(int), 0, 99)
+        expected = -1.0 * world.maps.distance_m[cy, cx] / 1000.0
+        np.testing.assert_array_equal(world.observe().reward_terms[:, 0], expected)
+    if density == 0.0:
+        assert world.maps.distance_m.max() == world.maps.diagonal_m
+
+
 def test_disk_count_equals_convolution():
     a = np.random.default_rng(4).random((100, 100)) < 0.3
     maps = RewardMaps(a.shape, 10.0, RewardParams())
@@ -110,3 +130,31 @@ def test_reward_schemes():
         combine(terms, "selfish")
     with pytest.raises(ValueError, match="lambda_bank"):
         RewardParams(lambda_bank=-1)
+
+
+@pytest.mark.parametrize("scheme", ["independent", "team", "team_sum"])
+def test_step_rewards_are_combine_of_the_terms_bit_for_bit(scheme):
+    # the step sums each drone's terms in compiled code: it must be numpy's sum, signed zeros included
+    from surveillance_env import SurveillanceEnv
+
+    env = SurveillanceEnv("wildfire", n_drones=3, reward_scheme=scheme)
+    env.reset_swarm(seed=4)
+    rng = np.random.default_rng(4)
+    for _ in range(600):
+        obs, rewards, _ = env.step_swarm(rng.integers(0, 2, 3))
+        expected = combine(obs.reward_terms, scheme)
+        assert rewards.dtype == expected.dtype
+        np.testing.assert_array_equal(rewards.view(np.int64), expected.view(np.int64))
+        sums = np.add.reduce(obs.reward_terms, axis=1)
+        np.testing.assert_array_equal(obs.reward_sums.view(np.int64), sums.view(np.int64))
+
+
+def test_reward_sums_keep_numpys_signed_zero():
+    world = _world(1)
+    world.active[:] = True  # r1 = -0.0 on an active cell, r2 = -0.0 with no inactive cell
+    world.maps.update(world.active)
+    world.banks[:] = 0.0  # r3 = -0.0; r4 = -0.0 with one drone
+    obs = world.observe()
+    assert np.all(obs.reward_terms == 0.0) and np.all(np.signbit(obs.reward_terms))
+    expected = np.add.reduce(obs.reward_terms, axis=1)
+    assert np.signbit(obs.reward_sums[0]) == np.signbit(expected[0])
