@@ -316,9 +316,10 @@ def observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, f
     flat_active = active.ravel()
     bank = _banks(state, consts, feat_out)
     e = np.zeros((n, n))
-    buffers = np.empty((n, 2, azimuths.shape[1]))
-    idx_buf = np.empty((n, azimuths.shape[1] * ranges.shape[0]), dtype=np.uint32)
     for k in prange((n + 1) // 2):
+        # scratch per iteration: small allocations (one (N, pixels) block would be mapped anew every step)
+        buffers = np.empty((2, azimuths.shape[1]))
+        idx_buf = np.empty(azimuths.shape[1] * ranges.shape[0], dtype=np.uint32)
         _drone(
             state,
             k,
@@ -329,8 +330,8 @@ def observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, f
             ranges,
             azimuths,
             bank,
-            buffers[k],
-            idx_buf[k],
+            buffers,
+            idx_buf,
             image_out,
             feat_out,
             e,
@@ -347,8 +348,8 @@ def observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, f
                 ranges,
                 azimuths,
                 bank,
-                buffers[j],
-                idx_buf[j],
+                buffers,
+                idx_buf,
                 image_out,
                 feat_out,
                 e,
