@@ -65,11 +65,11 @@ def swarm_step_us(task: str, n: int, steps: int, repeats: int = 3, threaded: boo
     the same with the fastest steps. On a shared machine some steps lose their core (or
     share it with a busy hyperthread sibling): the median is what a run under that load
     gets, the fastest is close to the cost on a machine of one's own. ``threaded``: the
-    world's threaded kernels (its default from ``PARALLEL_MIN_DRONES`` drones on), else
-    the one-thread kernels.
+    world's default from ``PARALLEL_MIN_DRONES`` drones on (the faster of the one-thread
+    and the threaded kernels, chosen by timing both now and then); else one thread.
     """
     env = SurveillanceEnv(task, n_drones=n, episode_steps=steps + 1)
-    env.world.parallel = threaded
+    env.world.parallel = None if threaded else False
     every = env.world.update_every
     actions = np.random.default_rng(0).integers(0, 2, size=(steps, n))
     env.reset_swarm(seed=0)
@@ -135,8 +135,9 @@ def per_drone_section(steps: int) -> str:
         "median plain step plus 1/25 (wildfire) or 1/100 (flood) of the median step with a cell "
         "update, and in brackets the same with the fastest steps (those that had the core to "
         "themselves: close to the cost on an idle machine). One thread: the one-thread kernels; "
-        f"{threads} threads: what a world of {_kernels.PARALLEL_MIN_DRONES} or more drones uses by "
-        "default (numba's threads, `NUMBA_NUM_THREADS`; the same values bit for bit).",
+        f"{threads} threads: what a world of {_kernels.PARALLEL_MIN_DRONES} or more drones does by "
+        f"default, the faster of the one-thread kernels and the kernels on {threads} of numba's threads "
+        "(`NUMBA_NUM_THREADS`), which it times now and then (the same values bit for bit).",
         "",
         "| task | threads | " + " | ".join(f"N = {n}" for n in DRONE_COUNTS) + " |",
         "|---|---|" + "---|" * len(DRONE_COUNTS),

@@ -11,6 +11,7 @@ cells (points of interest) updated every ``update_every`` steps. Tasks
 from __future__ import annotations
 
 import math
+import time
 from typing import NamedTuple
 
 import numpy as np
@@ -28,6 +29,42 @@ class SwarmObservation(NamedTuple):
     features: np.ndarray  # (N, 1 + 4(N-1)) float32
     reward_terms: np.ndarray  # (N, 4) float64, r1..r4 of each drone
     reward_sums: np.ndarray  # (N,) float64, each drone's r1 + r2 + r3 + r4 (numpy's terms.sum(axis=1))
+
+
+class ThreadChooser:
+    """Picks the one-thread or the threaded step kernel for a large swarm by timing both.
+
+    Both kernels give the same values bit for bit, so the choice changes only the
+    speed. Threads pay off when the machine has idle cores; when other processes
+    keep every core busy, a threaded step waits for its second thread to be
+    scheduled and can take 100 times longer. So every ``every`` plain steps the
+    world flies two steps with each kernel, alternately, and uses the faster
+    (by its faster probe) until the next round.
+    """
+
+    PROBES = 4  # serial, threaded, serial, threaded
+
+    def __init__(self, every: int = 1024) -> None:
+        self.every = require_int(every, "every", self.PROBES + 1)
+        self.count = 0
+        self.threaded = False
+        self._best = [math.inf, math.inf]
+
+    def next(self) -> tuple[bool, bool]:
+        """(threaded, timed) for the next plain step."""
+        phase = self.count % self.every
+        self.count += 1
+        if phase < self.PROBES:
+            return bool(phase % 2), True
+        return self.threaded, False
+
+    def record(self, threaded: bool, seconds: float) -> None:
+        """The time of a probe step; after the round's last probe, choose."""
+        k = int(threaded)
+        self._best[k] = min(self._best[k], seconds)
+        if (self.count - 1) % self.every == self.PROBES - 1:
+            self.threaded = self._best[1] < self._best[0]
+            self._best = [math.inf, math.inf]
 
 
 class World:
@@ -174,8 +211,10 @@ class ActiveCellWorld(World):
         c[_kernels.C_DIAGONAL] = self.maps.diagonal_m
         self._cells_rng = np.random.default_rng()
         self.feature_size = 1 + 4 * (self.n_drones - 1)
-        # large swarms split their drones over numba's threads (NUMBA_NUM_THREADS; the same values)
-        self.parallel = self.n_drones >= _kernels.PARALLEL_MIN_DRONES
+        # Large swarms may split their drones over numba's threads (NUMBA_NUM_THREADS), with the
+        # same values: None lets a ThreadChooser time both kernels, True / False force one.
+        self.parallel: bool | None = None if self.n_drones >= _kernels.PARALLEL_MIN_DRONES else False
+        self._chooser = ThreadChooser()
         self._obs_shapes = (
             (self.n_drones, *ac.image_shape),
             (self.n_drones, self.feature_size),
@@ -231,7 +270,10 @@ class ActiveCellWorld(World):
         features = np.empty(s_feat, dtype=np.float32)
         terms = np.empty(s_terms)
         sums = np.empty(s_sums)
-        bad = (_kernels.step_parallel if self.parallel else _kernels.step)(
+        threaded, timed = (self.parallel, False) if self.parallel is not None else self._chooser.next()
+        if timed:
+            t0 = time.perf_counter()
+        bad = (_kernels.step_parallel if threaded else _kernels.step)(
             self.state,
             actions,
             self.consts,
@@ -244,6 +286,8 @@ class ActiveCellWorld(World):
             terms,
             sums,
         )
+        if timed:
+            self._chooser.record(threaded, time.perf_counter() - t0)
         if bad >= 0:
             raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
         self.steps += 1
@@ -261,7 +305,8 @@ class ActiveCellWorld(World):
         features = np.empty(s_feat, dtype=np.float32)
         terms = np.empty(s_terms)
         sums = np.empty(s_sums)
-        (_kernels.observe_parallel if self.parallel else _kernels.observe)(
+        threaded = self.parallel if self.parallel is not None else self._chooser.threaded
+        (_kernels.observe_parallel if threaded else _kernels.observe)(
             self.state,
             self.consts,
             self._active_u8,

@@ -251,25 +251,47 @@ def test_threaded_step_equals_the_one_thread_step_bit_for_bit(task, n):
 
     assert n >= _kernels.PARALLEL_MIN_DRONES
     runs = []
-    for parallel in (False, True):
+    for parallel in (False, True, None):  # one thread, threads, chosen by timing (the default)
         env = SurveillanceEnv(task, n_drones=n)
-        assert env.world.parallel
+        assert env.world.parallel is None
+        env.world._chooser.every = 7  # a probe round every 7 steps: both kernels take turns
         env.world.parallel = parallel
         env.reset_swarm(seed=n)
         rng = np.random.default_rng(n)
         steps = []
-        for t in range(260):
+        for t in range(110):  # past a cell update of both tasks (every 25 and 100 steps)
             actions = rng.integers(0, 2, n)
-            if t == 100:
+            if t == 60:
                 env.world.state[:3, 1] = 0.0  # three drones on the bottom edge: the dy = 0 case
             steps.append(env.step_swarm(actions)[:2])
         runs.append(steps)
-    for (o1, r1), (o2, r2) in zip(*runs):
+    for (o1, r1), (o2, r2) in [*zip(runs[0], runs[1]), *zip(runs[0], runs[2])]:
         for a, b in ((o1.images, o2.images), (o1.features, o2.features), (o1.reward_terms, o2.reward_terms)):
             np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))
         np.testing.assert_array_equal(o1.reward_sums.view(np.int64), o2.reward_sums.view(np.int64))
         np.testing.assert_array_equal(r1.view(np.int64), r2.view(np.int64))
-    assert not SurveillanceEnv("wildfire", n_drones=_kernels.PARALLEL_MIN_DRONES - 1).world.parallel
+    assert SurveillanceEnv("wildfire", n_drones=_kernels.PARALLEL_MIN_DRONES - 1).world.parallel is False
+
+
+def test_thread_chooser_probes_both_kernels_and_keeps_the_faster():
+    from surveillance_env.world import ThreadChooser
+
+    chooser = ThreadChooser(every=6)
+    seen = []
+    for step in range(18):
+        threaded, timed = chooser.next()
+        seen.append((threaded, timed))
+        if timed:  # threads fast in the first round, slow (a busy machine) in the second
+            slow = threaded if step >= 6 else not threaded
+            chooser.record(threaded, 1e-2 if slow else 1e-4)
+        if step == 5:
+            assert chooser.threaded
+        if step == 11:
+            assert not chooser.threaded
+    assert seen[:6] == [(False, True), (True, True), (False, True), (True, True), (True, False), (True, False)]
+    assert [t for t, _ in seen[10:12]] == [False, False] and not any(timed for _, timed in seen[10:12])
+    with pytest.raises(ValueError, match="every"):
+        ThreadChooser(every=4)
 
 
 # -- reduced observability: field of view and range ----------------------------------------------
