@@ -220,18 +220,16 @@ def _terms(state, i, consts, bank, e, maps, terms_out, sums_out):
 
 
 @njit(cache=True)
-def _drone(
-    state, i, consts, flat_active, n_rows, n_cols, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e
-):
+def _drone(state, i, consts, active, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e):
     """Drone ``i``'s image and its pair row; ``buffers`` (2, A) and ``idx_buf`` are its scratch."""
     _camera(
         state,
         i,
         1.0 / consts[C_CELL_SIZE],
         consts[C_CLAMP] != 0.0,
-        flat_active,
-        n_rows,
-        n_cols,
+        active.ravel(),
+        active.shape[0],
+        active.shape[1],
         ranges,
         azimuths,
         buffers[0],
@@ -260,29 +258,12 @@ def observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, 
     partners would: the values are bit for bit those of that plain loop.
     """
     n = state.shape[0]
-    n_rows, n_cols = active.shape
-    flat_active = active.ravel()
     bank = _banks(state, consts, feat_out)
     e = np.zeros((n, n))
     buffers = np.empty((2, azimuths.shape[1]))
     idx_buf = np.empty(azimuths.shape[1] * ranges.shape[0], dtype=np.uint32)
     for i in range(n):
-        _drone(
-            state,
-            i,
-            consts,
-            flat_active,
-            n_rows,
-            n_cols,
-            ranges,
-            azimuths,
-            bank,
-            buffers,
-            idx_buf,
-            image_out,
-            feat_out,
-            e,
-        )
+        _drone(state, i, consts, active, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e)
     for i in range(n):
         _terms(state, i, consts, bank, e, maps, terms_out, sums_out)
 
@@ -312,48 +293,16 @@ def observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, f
     and the sums come after, per drone, in partner order as in :func:`observe`.
     """
     n = state.shape[0]
-    n_rows, n_cols = active.shape
-    flat_active = active.ravel()
     bank = _banks(state, consts, feat_out)
     e = np.zeros((n, n))
     for k in prange((n + 1) // 2):
         # scratch per iteration: small allocations (one (N, pixels) block would be mapped anew every step)
         buffers = np.empty((2, azimuths.shape[1]))
         idx_buf = np.empty(azimuths.shape[1] * ranges.shape[0], dtype=np.uint32)
-        _drone(
-            state,
-            k,
-            consts,
-            flat_active,
-            n_rows,
-            n_cols,
-            ranges,
-            azimuths,
-            bank,
-            buffers,
-            idx_buf,
-            image_out,
-            feat_out,
-            e,
-        )
+        _drone(state, k, consts, active, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e)
         j = n - 1 - k
         if j != k:
-            _drone(
-                state,
-                j,
-                consts,
-                flat_active,
-                n_rows,
-                n_cols,
-                ranges,
-                azimuths,
-                bank,
-                buffers,
-                idx_buf,
-                image_out,
-                feat_out,
-                e,
-            )
+            _drone(state, j, consts, active, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e)
     for i in prange(n):
         _terms(state, i, consts, bank, e, maps, terms_out, sums_out)
 
