@@ -40,8 +40,9 @@ commands:
               results/tables/
   figures     Figs 5.1-5.3 (wildfire, flood, observation sampling) and 7.1-7.4 (training curves,
               example episodes) as PNG into thesis_figures/
-  reproduce   validate every trained model in results/ and the baselines again, then compare and
-              figures, printing the Welch tests (~10 min on 2 CPU cores); --retrain trains first
+  reproduce   fly a stated sample of the committed validations again and check them bit for bit
+              against their CSVs, then every table and figure (~7 min on 2 idle CPU cores); --all
+              re-validates every episode (~75 min), --retrain trains from scratch first
   beyond      the studies beyond the thesis (camera range, swarm size, QMIX) over training seeds:
               tables into results/tables/beyond/, figures thesis_figures/beyond_*.png
 
@@ -72,6 +73,13 @@ def _count_argument(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
+    return value
+
+
+def _positive_count(text: str) -> int:
+    value = _count_argument(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
     return value
 
 
@@ -330,7 +338,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from experiments.reproduce import reproduce
 
     overrides = {k: getattr(args, k) for k in option_names() if hasattr(args, k)}
-    reproduce(
+    summary = reproduce(
         args.preset,
         args.retrain,
         args.results,
@@ -341,7 +349,22 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         _env_params(args),
         progress=not args.no_progress,
         model_device=args.model_device,
+        gifs=not args.no_gifs,
+        all_=args.all,
+        sample=args.sample,
+        every_folder=args.every_folder,
     )
+    problems = []
+    for check in summary["differing"]:
+        problems.append(f"{check.label}: episodes of seeds {', '.join(map(str, check.differing))} differ")
+    problems += summary["failed"]
+    if problems:
+        print(
+            "python -m experiments reproduce: error: not reproduced bit for bit (the tables and figures were still "
+            "written):\n  " + "\n  ".join(problems),
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 
@@ -517,17 +540,54 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "reproduce",
-        help="re-validate the committed models, then compare and figures",
-        description="Regenerate every table and figure from the trained networks in results/ "
-        "(re-running the validation); --retrain trains them from scratch first.",
+        help="check the committed validations (a stated sample, bit for bit), then every table and figure",
+        description="Regenerate every table and figure from results/: the main tables (results/tables/), the "
+        "tables over training seeds (results/tables/PRESET/), the studies beyond the thesis "
+        "(results/tables/beyond/), the figures and the episode GIFs (thesis_figures/). First it flies "
+        "a stated sample of the committed validations again and compares the rows bit for bit with "
+        "their episodes.csv: 2 episodes (--sample) of every single-run model's folder, of every "
+        "baseline's, and of one training seed's folder of each experiment trained on several seeds "
+        "(folders and episodes picked by a SHA-256 of the folder name). About 7 min on 2 idle CPU cores: "
+        "13 min of CPU time, 20 min measured on 2 cores beside two training runs (a sampled wildfire model "
+        "takes about 1 min of one core, the flood model about 3). "
+        "Nothing committed changes when the rows are equal; if an episode differs it still writes "
+        "the tables and figures, then names the folders and seeds and exits with status 1.",
     )
-    p.add_argument("--retrain", action="store_true", help="train every experiment (seed 0) before validating")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--retrain", action="store_true", help="train every experiment (seed 0) first, then validate it in full"
+    )
+    mode.add_argument(
+        "--all",
+        action="store_true",
+        help="re-validate every episode of every committed validation folder, writing the CSVs (about 75 min "
+        "with 2 jobs: the 26 committed validations recorded 146 min of one core, a wildfire model 5-10 min, "
+        "the flood model 14; it prints its estimate from the records)",
+    )
+    p.add_argument(
+        "--sample",
+        type=_positive_count,
+        default=2,
+        metavar="K",
+        help="episodes per folder of the sampled check (default 2; up to 25 cost a model about the same)",
+    )
+    p.add_argument(
+        "--every-folder",
+        action="store_true",
+        help="check the sampled episodes of every committed validation folder, not one training seed per "
+        "experiment (about 1 min of one core per wildfire model)",
+    )
     p.add_argument(
         "--figures", default=paths.FIGURES.as_posix(), help="figures folder (default: the repository's thesis_figures/)"
     )
-    p.add_argument("--jobs", type=int, default=2, help="validation worker processes (default 2)")
-    p.add_argument("--model-device", default="cpu", help="torch device for validating the models (default cpu)")
-    p.add_argument("--seeds", help="validation seeds as START:STOP or a comma list (default 10000:10100)")
+    p.add_argument("--no-gifs", action="store_true", help="leave the episode GIFs out (about 1 min of one core)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--model-device", default="cpu", help="torch device for loading the models (default cpu)")
+    p.add_argument(
+        "--seeds",
+        help="validation seeds of what is validated in full for the first time (--retrain; default 10000:10100); "
+        "the checks fly each folder's own seeds",
+    )
     p.add_argument("--n-seeds", type=int, help="use only the first N seeds (smoke tests)")
     common(p)
     add_config_options(

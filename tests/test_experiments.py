@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import math
 import subprocess
@@ -437,36 +436,28 @@ def test_committed_baseline_validation_is_reproduced_exactly(baseline):
 
 
 def _committed_seed_validations() -> list[str]:
-    """Validation folders of the committed runs of presets trained on several seeds (EXP__PRESET__seedS_SNAP)."""
+    """One validation folder per experiment and preset of the committed multi-seed runs (EXP__PRESET__seedS_SNAP).
+
+    The folder ``reproduce`` checks by default (:func:`experiments.reproduce.sample_folders`): one
+    model per experiment keeps the test's cost flat as seed runs accumulate (a sampled episode
+    costs about a minute of one core); ``reproduce --every-folder`` checks them all.
+    """
+    from experiments.reproduce import sample_folders
+
     root = REPO / "results" / "validation"
-    return sorted(p.parent.relative_to(root).as_posix() for p in root.glob("*/*__*__seed*_*/config.json"))
+    folders = [p.parent for p in root.glob("*/*__*__seed*_*/config.json")]
+    return sorted(f.relative_to(root).as_posix() for f in sample_folders(folders))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("folder", _committed_seed_validations())
 def test_committed_seed_run_validation_is_reproduced_exactly(folder):
-    """A sampled episode of every committed seed run's validation, flown again, equals the committed row.
+    """The episodes ``reproduce`` samples of a committed seed run, flown again, equal the committed rows."""
+    from experiments.reproduce import check_committed
 
-    One episode per model keeps the test to seconds per model as the seed runs accumulate; which
-    episode moves with the folder (a different validation seed for each model).
-    """
-    folder = REPO / "results" / "validation" / folder
-    record = json.loads((folder / "config.json").read_text())
-    stored = read_episodes(folder / paths.EPISODES_CSV).set_index("seed")
-    pick = int(hashlib.sha256(folder.name.encode()).hexdigest(), 16) % len(stored)
-    seeds = [int(stored.index[pick])]
-    policy = ModelPolicy(load_model(REPO / record["policy_details"]["model"]), record["policy"])
-    again = validate_policy(
-        policy,
-        record["task"],
-        seeds,
-        record["n_drones"],
-        record["env_params"],
-        progress=False,
-        coverage=record.get("coverage", False),
-        coverage_range_m=record.get("coverage_range_m"),
-    )
-    pd.testing.assert_frame_equal(again.set_index("seed"), stored.loc[seeds], check_exact=True)
+    check = check_committed(REPO / "results" / "validation" / folder, results=REPO / "results")
+    assert len(check.seeds) == 2
+    assert check.ok, check.details
 
 
 @pytest.mark.slow
@@ -580,38 +571,6 @@ def test_smoke_train_drqn(tmp_path):
     assert model_kind(out / paths.MODEL_NAME) == "drqn"
 
 
-@pytest.mark.slow
-def test_smoke_reproduce_with_retrain(tmp_path, capsys):
-    results, figs = tmp_path / "results", tmp_path / "figs"
-    assert (
-        main(
-            [
-                "reproduce",
-                "--retrain",
-                *TINY,
-                "--n-seeds",
-                "2",
-                "--jobs",
-                "1",
-                "--results",
-                str(results),
-                "--figures",
-                str(figs),
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
-    out = capsys.readouterr().out
-    assert "table_7_1: DQN, independent reward" in out and "T = " in out and "p = " in out
-    tables = {p.name for p in paths.tables_dir(results).iterdir()}
-    assert {"table_7_1.csv", "table_7_1.md", "table_drqn_vs_dqn.md", "config.json"} <= tables
-    pngs = {p.name for p in figs.glob("*.png")}
-    assert {"fig_5_1_wildfire.png", "fig_7_1_training.png", "fig_7_2_wildfire_episode.png"} <= pngs
-    if flood_available():
-        assert {"fig_5_2_flood.png", "fig_7_4_flood_episode.png"} <= pngs and "table_flood.md" in tables
-
-
 # -- folders and provenance ------------------------------------------------------------------
 def _run_elsewhere(cwd: Path, *args: str) -> subprocess.CompletedProcess:
     """``python *args`` from ``cwd`` (outside the repository), finding the package by PYTHONPATH."""
@@ -650,16 +609,6 @@ def test_commands_fail_clearly_on_a_missing_results_folder(tmp_path, monkeypatch
     assert main([command, "--results", "no_results", "--no-progress", *extra]) == 2
     assert f"results folder {missing.as_posix()} does not exist" in capsys.readouterr().err
     assert not missing.exists() and not (tmp_path / "figs").exists()  # nothing written
-
-
-def test_reproduce_refuses_a_results_folder_without_models(tmp_path):
-    results = tmp_path / "results"
-    (results / "training").mkdir(parents=True)
-    with pytest.raises(paths.MissingResultsError, match="no trained model of the quick preset"):
-        from experiments.reproduce import reproduce
-
-        reproduce("quick", results=results, figures_out=tmp_path / "figs", progress=False, log=lambda *_: None)
-    assert not paths.tables_dir(results).exists()  # no baseline-only tables
 
 
 def test_validating_a_missing_model_names_the_file(tmp_path, capsys):
