@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _budgets import TINY
 
 from experiments import paths
 from experiments.__main__ import main
@@ -30,26 +31,6 @@ from experiments.tables import TABLES, IncomparableError, build_table, make_tabl
 from experiments.validate import read_episodes, validate_policy, write_validation
 
 REPO = Path(__file__).resolve().parents[1]
-
-# A training budget of seconds: short episodes, few steps, small batches.
-TINY = [
-    "--total-swarm-steps",
-    "240",
-    "--episode-steps",
-    "40",
-    "--learning-starts",
-    "80",
-    "--n-envs",
-    "2",
-    "--batch-size",
-    "32",
-    "--buffer-size",
-    "2000",
-    "--train-every",
-    "16",
-    "--target-update-every",
-    "64",
-]
 
 
 def flood_available() -> bool:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _budgets import TINY
 
 from experiments import paths
 from experiments import reproduce as rep
@@ -18,26 +19,6 @@ from experiments.validate import read_episodes
 
 REPO = Path(__file__).resolve().parents[1]
 COMMITTED = REPO / "results" / "validation"
-
-# A training budget of seconds (as in test_experiments.py): short episodes, few steps, small batches.
-TINY = [
-    "--total-swarm-steps",
-    "240",
-    "--episode-steps",
-    "40",
-    "--learning-starts",
-    "80",
-    "--n-envs",
-    "2",
-    "--batch-size",
-    "32",
-    "--buffer-size",
-    "2000",
-    "--train-every",
-    "16",
-    "--target-update-every",
-    "64",
-]
 
 
 def _tamper(csv: Path, seed: int, column: str = "metric") -> None:
