@@ -183,9 +183,8 @@ def _pair_row(state, i, feature_range, bank, feat_out, e_out, prox_scale):
 
 
 @njit(cache=True)
-def _terms(state, i, consts, bank, e, maps, terms_out, sums_out):
-    """Drone ``i``'s four reward terms and their sum (see :func:`observe`)."""
-    n = state.shape[0]
+def _map_terms(state, i, consts, bank, maps, terms_out):
+    """Drone ``i``'s reward terms r1, r2 and r3: those read from the maps and its own bank."""
     n_rows = maps.shape[1]
     n_cols = maps.shape[2]
     inv_cell = 1.0 / consts[C_CELL_SIZE]
@@ -202,14 +201,20 @@ def _terms(state, i, consts, bank, e, maps, terms_out, sums_out):
         if v < g:
             g = v
     d = consts[C_DIAGONAL] if g >= _FAR_F else math.sqrt(g) * consts[C_CELL_SIZE]
-    prox = 0.0
-    for m in range(n):  # in partner order
-        if m != i:
-            prox += e[i, m]
     nb = bank[i]
     terms_out[i, 0] = -consts[C_LAMBDA] * d / consts[C_DIST_SCALE]
     terms_out[i, 1] = -consts[C_LAMBDA + 1] * maps[1, cy, cx] / consts[C_DISK_AREA]
     terms_out[i, 2] = -consts[C_LAMBDA + 2] * nb * nb
+
+
+@njit(cache=True)
+def _proximity_and_sum(i, consts, e, terms_out, sums_out):
+    """Drone ``i``'s proximity term r4 (from the pair terms ``e``) and its reward, the sum of the four."""
+    n = e.shape[0]
+    prox = 0.0
+    for m in range(n):  # in partner order
+        if m != i:
+            prox += e[i, m]
     terms_out[i, 3] = -consts[C_LAMBDA + 3] * prox
     # the drone's own reward, summed as numpy's add.reduce(terms, axis=1) sums a row of 4
     # (from 0.0, in order): the same float, signed zeros included
@@ -265,7 +270,8 @@ def observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, 
     for i in range(n):
         _drone(state, i, consts, active, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e)
     for i in range(n):
-        _terms(state, i, consts, bank, e, maps, terms_out, sums_out)
+        _map_terms(state, i, consts, bank, maps, terms_out)
+        _proximity_and_sum(i, consts, e, terms_out, sums_out)
 
 
 @njit(cache=True)
@@ -289,8 +295,10 @@ def observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, f
 
     A thread takes drone k's camera and pair row together with drone
     N - 1 - k's (the two rows visit N - 1 pairs in all, so the threads get equal
-    shares). A pair writes only its own two feature blocks and proximity terms,
-    and the sums come after, per drone, in partner order as in :func:`observe`.
+    shares), and the drone's map terms. A pair writes only its own two feature
+    blocks and proximity terms; the proximity sums come after the threads, per
+    drone, in partner order as in :func:`observe` (one parallel region per step:
+    starting one costs about 4 us here).
     """
     n = state.shape[0]
     bank = _banks(state, consts, feat_out)
@@ -300,11 +308,14 @@ def observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, f
         buffers = np.empty((2, azimuths.shape[1]))
         idx_buf = np.empty(azimuths.shape[1] * ranges.shape[0], dtype=np.uint32)
         _drone(state, k, consts, active, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e)
+        _map_terms(state, k, consts, bank, maps, terms_out)
         j = n - 1 - k
         if j != k:
             _drone(state, j, consts, active, ranges, azimuths, bank, buffers, idx_buf, image_out, feat_out, e)
-    for i in prange(n):
-        _terms(state, i, consts, bank, e, maps, terms_out, sums_out)
+            _map_terms(state, j, consts, bank, maps, terms_out)
+    # r4 needs every pair: after the threads, on one (N^2 additions, a few us at N = 50)
+    for i in range(n):
+        _proximity_and_sum(i, consts, e, terms_out, sums_out)
 
 
 @njit(cache=True)

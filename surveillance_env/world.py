@@ -11,6 +11,7 @@ cells (points of interest) updated every ``update_every`` steps. Tasks
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from typing import NamedTuple
 
@@ -38,33 +39,36 @@ class ThreadChooser:
     speed. Threads pay off when the machine has idle cores; when other processes
     keep every core busy, a threaded step waits for its second thread to be
     scheduled and can take 100 times longer. So every ``every`` plain steps the
-    world flies two steps with each kernel, alternately, and uses the faster
-    (by its faster probe) until the next round.
+    world flies ``probes`` steps, the two kernels alternately, and uses the one
+    whose probes took less time at the median until the next round. A single
+    step's time moves by up to 2x on a shared machine, and the two kernels differ
+    by about 1.4x on two idle cores, so a round takes several probes of each.
     """
 
-    PROBES = 4  # serial, threaded, serial, threaded
-
-    def __init__(self, every: int = 1024) -> None:
-        self.every = require_int(every, "every", self.PROBES + 1)
+    def __init__(self, every: int = 1024, probes: int = 8) -> None:
+        self.probes = require_int(probes, "probes", 2)
+        if self.probes % 2:
+            raise ValueError(f"probes must be even (both kernels take turns), got {probes}")
+        self.every = require_int(every, "every", self.probes + 1)
         self.count = 0
         self.threaded = False
-        self._best = [math.inf, math.inf]
+        self._times: tuple[list[float], list[float]] = ([], [])
 
     def next(self) -> tuple[bool, bool]:
         """(threaded, timed) for the next plain step."""
         phase = self.count % self.every
         self.count += 1
-        if phase < self.PROBES:
+        if phase < self.probes:
             return bool(phase % 2), True
         return self.threaded, False
 
     def record(self, threaded: bool, seconds: float) -> None:
         """The time of a probe step; after the round's last probe, choose."""
-        k = int(threaded)
-        self._best[k] = min(self._best[k], seconds)
-        if (self.count - 1) % self.every == self.PROBES - 1:
-            self.threaded = self._best[1] < self._best[0]
-            self._best = [math.inf, math.inf]
+        self._times[int(threaded)].append(seconds)
+        if (self.count - 1) % self.every == self.probes - 1:
+            one, threads = (statistics.median(t) if t else math.inf for t in self._times)
+            self.threaded = threads < one
+            self._times = ([], [])
 
 
 class World:

@@ -248,13 +248,14 @@ def test_threaded_step_equals_the_one_thread_step_bit_for_bit(task, n):
     # from PARALLEL_MIN_DRONES on the world steps with the threaded kernels: same images,
     # features, terms and rewards as the one-thread kernels, cell updates included
     from surveillance_env import SurveillanceEnv, _kernels
+    from surveillance_env.world import ThreadChooser
 
     assert n >= _kernels.PARALLEL_MIN_DRONES
     runs = []
     for parallel in (False, True, None):  # one thread, threads, chosen by timing (the default)
         env = SurveillanceEnv(task, n_drones=n)
         assert env.world.parallel is None
-        env.world._chooser.every = 7  # a probe round every 7 steps: both kernels take turns
+        env.world._chooser = ThreadChooser(every=7, probes=4)  # a round every 7 steps: both kernels take turns
         env.world.parallel = parallel
         env.reset_swarm(seed=n)
         rng = np.random.default_rng(n)
@@ -276,7 +277,7 @@ def test_threaded_step_equals_the_one_thread_step_bit_for_bit(task, n):
 def test_thread_chooser_probes_both_kernels_and_keeps_the_faster():
     from surveillance_env.world import ThreadChooser
 
-    chooser = ThreadChooser(every=6)
+    chooser = ThreadChooser(every=6, probes=4)
     seen = []
     for step in range(18):
         threaded, timed = chooser.next()
@@ -291,7 +292,10 @@ def test_thread_chooser_probes_both_kernels_and_keeps_the_faster():
     assert seen[:6] == [(False, True), (True, True), (False, True), (True, True), (True, False), (True, False)]
     assert [t for t, _ in seen[10:12]] == [False, False] and not any(timed for _, timed in seen[10:12])
     with pytest.raises(ValueError, match="every"):
-        ThreadChooser(every=4)
+        ThreadChooser(every=4, probes=4)
+    with pytest.raises(ValueError, match="even"):
+        ThreadChooser(probes=3)
+    assert ThreadChooser().probes == 8
 
 
 # -- reduced observability: field of view and range ----------------------------------------------
