@@ -128,8 +128,12 @@ def coverage(world: ActiveCellWorld, range_m: float | None = None) -> float:
     if p.camera_fov_deg < 360.0:
         # bearing within +-F/2 <=> cos(bearing) >= cos(F/2), with cos(bearing) = (d . u_h) / |d|;
         # monotonic for bearings in [0, pi], so it holds for F above 180 degrees too
-        heading = state[:, 2:3]
-        along = dx * np.cos(heading) + dy * np.sin(heading)
+        # cos and sin from the C library, drone by drone: NumPy's vectorised cos / sin differ
+        # in the last bit between CPUs (SIMD on some, libm on others), and a cell exactly at the
+        # sector's edge would then count on one machine and not on another
+        cos_h = np.array([[math.cos(h)] for h in state[:, 2]])
+        sin_h = np.array([[math.sin(h)] for h in state[:, 2]])
+        along = dx * cos_h + dy * sin_h
         seen &= along >= math.cos(math.radians(0.5 * p.camera_fov_deg)) * np.sqrt(d2)
     return int(np.count_nonzero(seen.any(axis=0))) / n_active
 
