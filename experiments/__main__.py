@@ -15,6 +15,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 from experiments import paths  # noqa: E402
 from experiments.config import (  # noqa: E402
+    COVERAGE_RANGE_M,
     EXPERIMENTS,
     PRESETS,
     VALIDATION_SEEDS,
@@ -188,7 +189,18 @@ def cmd_validate(args: argparse.Namespace) -> int:
         # the experiment's own environment (e.g. a reduced camera), with what the command line shortens
         env_params = {**cfg.env_params(), **_env_params(args)}
     out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results, changes)
-    df = run_validation(policy, task, out, seeds, n_drones, env_params, progress=not args.no_progress, extra=extra)
+    df = run_validation(
+        policy,
+        task,
+        out,
+        seeds,
+        n_drones,
+        env_params,
+        progress=not args.no_progress,
+        extra=extra,
+        coverage=args.coverage,
+        coverage_range_m=COVERAGE_RANGE_M if args.coverage else None,
+    )
     print(
         f"{task}/{name}: mean episode metric {df.metric.mean():.1f} (std {df.metric.std():.1f}) over {len(df)} episodes "
         f"-> {(out / paths.EPISODES_CSV).as_posix()}"
@@ -440,6 +452,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-drones", type=int, default=2, help="swarm size for a baseline (default 2)")
     p.add_argument("--random-seed", type=int, default=0, help="seed of the random policy (default 0)")
     p.add_argument("--chunk-rows", type=int, default=50, help="drone rows per network call (default 50)")
+    p.add_argument(
+        "--coverage",
+        action="store_true",
+        help="also record each episode's mean coverage (the share of active cells within "
+        f"{COVERAGE_RANGE_M:g} m of a drone, in its field of view), as the sweeps do for wildfire runs",
+    )
     p.add_argument(
         "--device",
         default="cpu",

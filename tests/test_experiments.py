@@ -18,6 +18,7 @@ from _budgets import TINY
 from experiments import paths
 from experiments.__main__ import main
 from experiments.config import (
+    COVERAGE_RANGE_M,
     EXPERIMENTS,
     VALIDATION_SEEDS,
     ExperimentConfig,
@@ -502,6 +503,15 @@ def test_smoke_train_validate_compare_figures(tmp_path):
     assert scratch.parts[-4] == "scratch" and (scratch / paths.EPISODES_CSV).is_file()
     assert not paths.validation_dir("wildfire", "heuristic", results).exists()
     scratch.rename(paths.validation_dir("wildfire", "heuristic", results))
+    # --coverage: each episode's mean coverage after r4, and the record says so
+    covered = tmp_path / "covered"
+    assert main(["validate", "wildfire_dqn_independent", *val, "--out", str(covered), "--coverage"]) == 0
+    df = read_episodes(covered / paths.EPISODES_CSV)
+    assert list(df.columns).index("coverage") == list(df.columns).index("r4") + 1
+    assert df.coverage.between(0.0, 1.0).all() and df.coverage.notna().all()
+    record = json.loads((covered / "config.json").read_text())
+    assert record["coverage"] is True and record["coverage_range_m"] == COVERAGE_RANGE_M
+    assert "coverage" not in read_episodes(paths.validation_csv("wildfire", "random", results)).columns
     for policy in ("wildfire_dqn_independent__quick", "random", "heuristic"):
         df = read_episodes(paths.validation_csv("wildfire", policy, results))
         assert list(df.seed) == [10_000, 10_001]
