@@ -9,7 +9,8 @@
 ``fig_seed_validation``
     Every seed's 100 validation episodes (selected snapshot) as a box, per
     experiment, beside the random policy and the hand-written controller,
-    with the thesis's validation mean where it gives one.
+    with the thesis's validation mean where it gives one; the wildfire
+    experiments on the left, the flood's on the right.
 """
 
 from __future__ import annotations
@@ -95,17 +96,21 @@ def fig_training_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
     return _save(fig, out)
 
 
-def fig_seed_validation(out: Path, results: Path, preset: str = "cpu", snapshot: str = "best") -> Path:
-    """Validation episodes per training seed, per experiment, beside the baselines (module docstring)."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(12.0, 4.8), constrained_layout=True)
+FLOOD = (("flood_dqn", "DQN, independent reward", "#9467bd"),)
+
+
+def _validation_panel(
+    ax: Any, task: str, experiments: tuple[tuple[str, str, str], ...], results: Path, preset: str, snapshot: str
+) -> list[str]:
+    """One task's boxes: every seed of each experiment, then the random policy and the controller.
+
+    Returns the boxes' labels (empty where no run of ``preset`` is validated).
+    """
     data, labels, colours, position = [], [], [], 0
     ticks = []
-    for experiment, label, colour in WILDFIRE:
+    for experiment, label, colour in experiments:
         runs = {
-            seed: csv
-            for (snap, seed), csv in find_runs("wildfire", experiment, preset, results).items()
-            if snap == snapshot
+            seed: csv for (snap, seed), csv in find_runs(task, experiment, preset, results).items() if snap == snapshot
         }
         if not runs:
             continue
@@ -122,31 +127,43 @@ def fig_seed_validation(out: Path, results: Path, preset: str = "cpu", snapshot:
         data.append(np.array([]))
         labels.append("")
         colours.append("white")
+    if not ticks:
+        _missing(ax, f"no validated {preset} runs in {Path(results).as_posix()}/validation/{task}/")
+        return []
     for name, label, colour in (("random", "random", "0.5"), ("heuristic", "hand-written", "0.2")):
-        csv = paths.validation_csv("wildfire", name, results)
+        csv = paths.validation_csv(task, name, results)
         if csv.is_file():
             data.append(read_episodes(csv).metric.to_numpy())
             labels.append(label)
             colours.append(colour)
             position += 1
-    if not data:
-        _missing(ax, f"no validated {preset} runs in {Path(results).as_posix()}/validation/wildfire/")
-    else:
-        boxes = ax.boxplot(
-            [d if d.size else [np.nan] for d in data],
-            patch_artist=True,
-            widths=0.7,
-            showfliers=True,
-            flierprops={"ms": 2},
-        )
-        for patch, colour in zip(boxes["boxes"], colours):
-            patch.set_facecolor(colour)
-            patch.set_alpha(0.55)
-        ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
-        for x, label in ticks:
-            ax.text(x + 1, 1.01, label, transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=9)
-    ax.set_ylabel("episode metric (100 validation episodes per box)")
+    boxes = ax.boxplot(
+        [d if d.size else [np.nan] for d in data],
+        patch_artist=True,
+        widths=0.7,
+        showfliers=True,
+        flierprops={"ms": 2},
+    )
+    for patch, colour in zip(boxes["boxes"], colours):
+        patch.set_facecolor(colour)
+        patch.set_alpha(0.55)
+    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
+    for x, label in ticks:
+        ax.text(x + 1, 1.01, label, transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=9)
+    ax.set_title(f"{task}, 2 drones", fontsize=10, pad=16)
     ax.grid(alpha=0.3, axis="y")
+    return labels
+
+
+def fig_seed_validation(out: Path, results: Path, preset: str = "cpu", snapshot: str = "best") -> Path:
+    """Validation episodes per training seed, per experiment, beside the baselines (module docstring)."""
+    plt = _plt()
+    fig, (ax_w, ax_f) = plt.subplots(
+        1, 2, figsize=(14.0, 4.8), constrained_layout=True, gridspec_kw={"width_ratios": [3, 1.3]}
+    )
+    _validation_panel(ax_w, "wildfire", WILDFIRE, Path(results), preset, snapshot)
+    _validation_panel(ax_f, "flood", FLOOD, Path(results), preset, snapshot)
+    ax_w.set_ylabel("episode metric (100 validation episodes per box)")
     fig.suptitle(
         f"Validation per training seed ({snapshot} snapshot, {preset} preset) beside the baselines; "
         "dashed: the thesis's validation mean",

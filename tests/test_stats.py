@@ -120,8 +120,21 @@ def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
                 tmp_path, "wildfire", paths.policy_name(experiment, "cpu", seed, "best"), rng.normal(-2000, 300, 20)
             )
     _episodes(tmp_path, "wildfire", "heuristic", rng.normal(-2570, 200, 20))
+    for seed in (0, 2):  # the flood's panel: its seeds beside its own baselines
+        _episodes(tmp_path, "flood", paths.policy_name("flood_dqn", "cpu", seed, "best"), rng.normal(-6000, 900, 20))
+    _episodes(tmp_path, "flood", "heuristic", rng.normal(-6500, 900, 20))
     a = fig_training_seeds(tmp_path / "a.png", tmp_path, "cpu")
     b = fig_seed_validation(tmp_path / "b.png", tmp_path, "cpu")
     assert a.stat().st_size > 20_000 and b.stat().st_size > 20_000
+    import matplotlib.pyplot as plt
+
+    from experiments.seed_figures import FLOOD, WILDFIRE, _validation_panel
+
+    fig, (ax_w, ax_f) = plt.subplots(1, 2)
+    wildfire = _validation_panel(ax_w, "wildfire", WILDFIRE, tmp_path, "cpu", "best")
+    assert wildfire == ["s0", "s1", "s2", "", "s0", "s1", "s2", "", "hand-written"]  # no random policy here
+    assert _validation_panel(ax_f, "flood", FLOOD, tmp_path, "cpu", "best") == ["s0", "s2", "", "hand-written"]
+    assert _validation_panel(ax_f, "flood", FLOOD, tmp_path, "cpu", "last") == []  # no last snapshot validated
+    plt.close(fig)
     empty = fig_seed_validation(tmp_path / "c.png", tmp_path / "nothing", "cpu")  # says what is missing
     assert empty.stat().st_size > 5_000
