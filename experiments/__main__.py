@@ -129,20 +129,25 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from experiments.lockstep import ModelMismatchError, ModelPolicy, baseline, check_model, load_model
-    from experiments.validate import run_validation, seeds_text
+    from experiments.lockstep import ModelMismatchError, baseline, check_experiment_model, load_model
+    from experiments.validate import run_validation, validate_model, validation_changes
 
     seeds = _seeds(args)
-    changes: dict = {}
-    if seeds != list(VALIDATION_SEEDS):
-        changes["seeds"] = seeds_text(seeds)
-    if args.episode_steps is not None:
-        changes["episode_steps"] = args.episode_steps
+    coverage = {"coverage": args.coverage, "coverage_range_m": COVERAGE_RANGE_M if args.coverage else None}
     if args.policy in paths.BASELINES:
         task = args.task or "wildfire"
+        out = (
+            Path(args.out)
+            if args.out
+            else paths.validation_dir(
+                task, args.policy, args.results, validation_changes(seeds, episode_steps=args.episode_steps)
+            )
+        )
         policy = baseline(args.policy, args.random_seed)
-        name, n_drones, extra = args.policy, args.n_drones, {}
-        env_params = _env_params(args)
+        df = run_validation(
+            policy, task, out, seeds, args.n_drones, _env_params(args), progress=not args.no_progress, **coverage
+        )
+        name = args.policy
     else:
         cfg = get_config(args.policy, args.preset)
         if args.task and args.task != cfg.task:
@@ -160,14 +165,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
         paths.require(model_file, "model file")
         model = load_model(model_file, args.device)
         try:
-            check_model(
+            check_experiment_model(
                 model,
                 model_file,
-                task=cfg.task,
-                n_drones=cfg.n_drones,
-                experiment=args.policy,
-                algorithm=cfg.algorithm,
-                preset=args.preset,
+                cfg,
                 training_seed=None if args.model else args.train_seed,
                 snapshot=None if args.model else snapshot,
             )
@@ -181,26 +182,21 @@ def cmd_validate(args: argparse.Namespace) -> int:
             if legacy
             else paths.policy_name(args.policy, args.preset, meta["training_seed"], meta["snapshot"])
         )
-        if meta.get("changed_from_preset"):
-            changes["model"] = paths.variant_name(meta["changed_from_preset"])
-        policy = ModelPolicy(model, name, chunk_rows=args.chunk_rows, source=paths.for_record(model_file))
-        n_drones = policy.n_drones
-        extra = {"experiment": args.policy, "preset": args.preset, "model_metadata": meta}
-        # the experiment's own environment (e.g. a reduced camera), with what the command line shortens
-        env_params = {**cfg.env_params(), **_env_params(args)}
-    out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results, changes)
-    df = run_validation(
-        policy,
-        task,
-        out,
-        seeds,
-        n_drones,
-        env_params,
-        progress=not args.no_progress,
-        extra=extra,
-        coverage=args.coverage,
-        coverage_range_m=COVERAGE_RANGE_M if args.coverage else None,
-    )
+        changes = validation_changes(seeds, meta.get("changed_from_preset"), args.episode_steps)
+        out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results, changes)
+        df = validate_model(
+            model,
+            model_file,
+            name,
+            cfg,
+            out,
+            seeds,
+            # the experiment's own environment (e.g. a reduced camera), with what the command line shortens
+            {**cfg.env_params(), **_env_params(args)},
+            progress=not args.no_progress,
+            chunk_rows=args.chunk_rows,
+            coverage=args.coverage,
+        )
     print(
         f"{task}/{name}: mean episode metric {df.metric.mean():.1f} (std {df.metric.std():.1f}) over {len(df)} episodes "
         f"-> {(out / paths.EPISODES_CSV).as_posix()}"

@@ -115,6 +115,28 @@ def check_model(model: Any, path: str | Path, **expected: Any) -> None:
         raise ModelMismatchError(f"{Path(path).as_posix()} is not the model asked for: " + "; ".join(wrong))
 
 
+def check_experiment_model(
+    model: Any,
+    path: str | Path,
+    cfg: Any,
+    training_seed: int | None = None,
+    snapshot: str | None = None,
+) -> None:
+    """:func:`check_model` against the experiment ``cfg`` (an ``ExperimentConfig``): its task, N,
+    name, algorithm and preset, and the training seed and snapshot where given."""
+    check_model(
+        model,
+        path,
+        task=cfg.task,
+        n_drones=cfg.n_drones,
+        experiment=cfg.name,
+        algorithm=cfg.algorithm,
+        preset=cfg.preset,
+        training_seed=training_seed,
+        snapshot=snapshot,
+    )
+
+
 class ModelPolicy:
     """A trained model acting greedily on float64 Q-values, in fixed-size batches (module docstring).
 
@@ -363,6 +385,7 @@ __all__ = [
     "RandomPolicy",
     "ValidatedPolicy",
     "baseline",
+    "check_experiment_model",
     "load_model",
     "model_kind",
 ]

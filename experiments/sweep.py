@@ -52,7 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments import paths
-from experiments.config import COVERAGE_RANGE_M, VALIDATION_SEEDS, get_config
+from experiments.config import VALIDATION_SEEDS, get_config
 
 BACKENDS = ("local", "ray")
 
@@ -141,16 +141,15 @@ def _validated_already(folder: Path, model_file: Path, seeds: tuple[int, ...]) -
 
 
 def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str, float]:
-    """Validate the run's ``best`` (if kept) and ``last`` snapshots; returns their mean metrics."""
-    from experiments.lockstep import ModelPolicy, check_model, load_model
-    from experiments.validate import read_episodes, run_validation, seeds_text
+    """Validate the run's ``best`` (if kept) and ``last`` snapshots; returns their mean metrics.
+
+    Wildfire validations also record the episodes' coverage (the swarm-size study).
+    """
+    from experiments.lockstep import check_experiment_model, load_model
+    from experiments.validate import read_episodes, validate_model, validation_changes
 
     cfg, folder = spec.config(), spec.folder()
-    changes: dict[str, Any] = {}
-    if tuple(spec.validation_seeds) != VALIDATION_SEEDS:
-        changes["seeds"] = seeds_text(list(spec.validation_seeds))
-    if cfg.changes_from_preset():
-        changes["model"] = paths.variant_name(cfg.changes_from_preset())
+    changes = validation_changes(spec.validation_seeds, cfg.changes_from_preset())
     means = {}
     for snapshot in paths.SNAPSHOTS:
         model_file = folder / (paths.BEST_MODEL_NAME if snapshot == "best" else paths.MODEL_NAME)
@@ -162,23 +161,10 @@ def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str,
             means[snapshot] = float(read_episodes(out / paths.EPISODES_CSV).metric.mean())
             continue
         model = load_model(model_file)
-        check_model(
-            model, model_file, experiment=cfg.name, preset=cfg.preset, training_seed=spec.seed, snapshot=snapshot
-        )
+        check_experiment_model(model, model_file, cfg, training_seed=spec.seed, snapshot=snapshot)
         log(f"{spec.label}: validating the {snapshot} snapshot on {len(spec.validation_seeds)} seeds")
-        policy = ModelPolicy(model, name, source=paths.for_record(model_file))
-        df = run_validation(
-            policy,
-            cfg.task,
-            out,
-            spec.validation_seeds,
-            cfg.n_drones,
-            cfg.env_params(),
-            progress=False,
-            extra={"experiment": cfg.name, "preset": cfg.preset, "model_metadata": model.metadata},
-            # wildfire validations also record how closely the swarm watched the fire (swarm-size study)
-            coverage=cfg.task == "wildfire",
-            coverage_range_m=COVERAGE_RANGE_M if cfg.task == "wildfire" else None,
+        df = validate_model(
+            model, model_file, name, cfg, out, spec.validation_seeds, progress=False, coverage=cfg.task == "wildfire"
         )
         means[snapshot] = float(df.metric.mean())
     return means

@@ -237,12 +237,73 @@ def run_validation(
     return df
 
 
+def validation_changes(
+    seeds: Sequence[int], model_changes: dict[str, Any] | None = None, episode_steps: int | None = None
+) -> dict[str, Any]:
+    """What sets a validation apart from the standard one, for :func:`experiments.paths.validation_dir`.
+
+    Other seeds than :data:`~experiments.config.VALIDATION_SEEDS`, another episode
+    length, or a model trained with settings other than its preset's (``model_changes``,
+    as the model records them) send the validation to ``results/scratch/``.
+    """
+    changes: dict[str, Any] = {}
+    if list(seeds) != list(VALIDATION_SEEDS):
+        changes["seeds"] = seeds_text(list(seeds))
+    if episode_steps is not None:
+        changes["episode_steps"] = episode_steps
+    if model_changes:
+        changes["model"] = paths.variant_name(model_changes)
+    return changes
+
+
+def validate_model(
+    model: Any,
+    model_file: str | Path,
+    name: str,
+    cfg: Any,
+    folder: str | Path,
+    seeds: Sequence[int] = VALIDATION_SEEDS,
+    env_params: dict[str, Any] | None = None,
+    *,
+    progress: bool = True,
+    chunk_rows: int | None = None,
+    coverage: bool = False,
+) -> pd.DataFrame:
+    """Validate a trained model of the experiment ``cfg`` (an ``ExperimentConfig``) and write its folder.
+
+    The greedy policy on float64 Q-values (:class:`~experiments.lockstep.ModelPolicy`) flies
+    the experiment's environment (``env_params``: default ``cfg.env_params()``); the record
+    names the experiment, the preset and the model's metadata. ``coverage``: also each
+    episode's mean coverage within :data:`~experiments.config.COVERAGE_RANGE_M`. What the
+    ``validate`` command and the sweeps both run.
+    """
+    from experiments.config import COVERAGE_RANGE_M
+    from experiments.lockstep import DEFAULT_CHUNK_ROWS, ModelPolicy
+
+    rows = DEFAULT_CHUNK_ROWS if chunk_rows is None else chunk_rows
+    policy = ModelPolicy(model, name, chunk_rows=rows, source=paths.for_record(model_file))
+    return run_validation(
+        policy,
+        cfg.task,
+        folder,
+        seeds,
+        policy.n_drones,
+        cfg.env_params() if env_params is None else env_params,
+        progress=progress,
+        extra={"experiment": cfg.name, "preset": cfg.preset, "model_metadata": model.metadata},
+        coverage=coverage,
+        coverage_range_m=COVERAGE_RANGE_M if coverage else None,
+    )
+
+
 __all__ = [
     "COLUMNS",
     "COVERAGE_COLUMNS",
     "read_episodes",
     "run_validation",
     "seeds_text",
+    "validate_model",
     "validate_policy",
+    "validation_changes",
     "write_validation",
 ]
