@@ -242,7 +242,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_figures(args: argparse.Namespace) -> int:
     from experiments.figures import FIGURES, make_figures
-    from experiments.provenance import digests, run_record, write_config
+    from experiments.provenance import digests, figures_record, write_config
     from experiments.seed_figures import SEED_FIGURES
 
     shown = {**FIGURES, **SEED_FIGURES} if args.preset != "quick" and not args.only else FIGURES
@@ -260,9 +260,7 @@ def cmd_figures(args: argparse.Namespace) -> int:
         from experiments.seed_figures import make_seed_figures
 
         written += make_seed_figures(args.results, args.out, args.preset)
-    write_config(
-        args.out, run_record("figures", preset=args.preset, figures=[p.name for p in written]), outputs_before=before
-    )
+    write_config(args.out, figures_record(args.out, args.preset, [p.name for p in written]), outputs_before=before)
     for p in written:
         print(p.as_posix())
     return 0

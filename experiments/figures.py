@@ -288,9 +288,8 @@ def fig_flood_evolution(
         1, len(steps) + 1, figsize=(3.2 * (len(steps) + 1) + 1.2, 3.9), squeeze=False, constrained_layout=True
     )
     axes = axes[0]
-    # colours span the interior: on closed edges the uneroded boundary ring can stand far above it
     interior = elevation[1:-1, 1:-1]
-    vmin, vmax = float(interior.min()), float(np.percentile(interior, 99.5))
+    vmin, vmax = _interior_range(elevation)
     im = axes[0].imshow(
         elevation, origin="lower", extent=extent, cmap=land_cmap(), interpolation="bilinear", vmin=vmin, vmax=vmax
     )
@@ -373,11 +372,26 @@ def _detection_threshold(world: Any) -> float:
     return 0.05  # SPEC section 5
 
 
+def _interior_range(elevation: np.ndarray) -> tuple[float, float]:
+    """Elevation range of the map's colours and contours: the interior's, up to its 99.5th percentile.
+
+    On closed edges the uneroded boundary ring can stand far above the interior: a range
+    that includes it leaves the interior one flat colour with no contour line.
+    """
+    interior = np.asarray(elevation)[1:-1, 1:-1]
+    return float(interior.min()), float(np.percentile(interior, 99.5))
+
+
 def _contours(ax: Any, elevation: np.ndarray, size_m: float, n: int = 8) -> None:
+    """``n`` contour lines evenly spaced over :func:`_interior_range`."""
     rows, cols = elevation.shape
     x = (np.arange(cols) + 0.5) * size_m / cols
     y = (np.arange(rows) + 0.5) * size_m / rows
-    ax.contour(x, y, elevation, levels=n, colors="k", linewidths=0.4, alpha=0.6)
+    lo, hi = _interior_range(elevation)
+    if hi <= lo:  # a flat interior: no line to draw
+        return
+    levels = np.linspace(lo, hi, n + 2)[1:-1]
+    ax.contour(x, y, elevation, levels=levels, colors="k", linewidths=0.4, alpha=0.6)
 
 
 # -- Fig 5.3 ---------------------------------------------------------------------------------
@@ -615,7 +629,17 @@ def fig_episode(
         else:
             assert ep.elevation is not None
             # grey relief, so that blue only means water
-            ax.imshow(ep.elevation, origin="lower", extent=extent, cmap="Greys", interpolation="bilinear", alpha=0.55)
+            vmin, vmax = _interior_range(ep.elevation)
+            ax.imshow(
+                ep.elevation,
+                origin="lower",
+                extent=extent,
+                cmap="Greys",
+                interpolation="bilinear",
+                alpha=0.55,
+                vmin=vmin,
+                vmax=vmax,
+            )
             _contours(ax, ep.elevation, size)
             flooded = np.ma.masked_where(~m["active"], np.ones(m["active"].shape))
             from matplotlib.colors import ListedColormap

@@ -163,6 +163,26 @@ def write_config(
     return path
 
 
+def figures_record(folder: str | Path, preset: str, names: list[str]) -> dict[str, Any]:
+    """The record of a figures folder after drawing ``names`` with ``preset``.
+
+    ``figures`` lists what this command drew; ``drawn`` keeps, for every figure
+    of the folder that a figures command has drawn, the preset, commit and time
+    that made it, so that redrawing some figures (``figures --only 7.4``) does
+    not lose what made the others.
+    """
+    record = run_record("figures", preset=preset, figures=list(names))
+    old = read_config(folder)
+    drawn: dict[str, Any] = dict(old.get("drawn", {}))
+    if not drawn and old.get("command") == "figures":  # a record from before ``drawn``
+        made = {key: old.get(key) for key in ("preset", "git_commit", "git_dirty", "written")}
+        drawn = {name: made for name in old.get("figures", [])}
+    for name in names:
+        drawn[name] = {key: record[key] for key in ("preset", "git_commit", "git_dirty", "written")}
+    record["drawn"] = dict(sorted(drawn.items()))
+    return record
+
+
 def read_config(folder: str | Path) -> dict[str, Any]:
     """The record a run wrote into ``folder`` (``{}`` when there is none)."""
     path = Path(folder) / CONFIG_NAME
@@ -183,6 +203,7 @@ def relative(path: str | Path, root: str | Path | None = None) -> str:
 
 __all__ = [
     "CONFIG_NAME",
+    "figures_record",
     "OUTPUT_FOLDERS",
     "git_commit",
     "digests",

@@ -72,7 +72,7 @@ from typing import Any
 
 from experiments import paths
 from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, ExperimentConfig, get_config
-from experiments.provenance import digests, run_record, write_config
+from experiments.provenance import digests, figures_record, run_record, write_config
 
 #: Sampled validation episodes per folder by default.
 SAMPLE = 2
@@ -982,7 +982,7 @@ def reproduce(
             log(f"beyond: error: {err}")
     write_config(
         figures_out,
-        run_record("figures", preset=preset, figures=[f.name for f in written if f.name in order]),
+        figures_record(figures_out, preset, [f.name for f in written if f.name in order]),
         outputs_before=figures_before,
     )
 

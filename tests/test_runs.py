@@ -245,6 +245,27 @@ def test_a_command_that_changes_no_output_keeps_its_record(tmp_path):
     assert (folder / "config.json").read_bytes() != record
 
 
+def test_redrawing_some_figures_keeps_what_made_the_others(tmp_path):
+    import json
+
+    from experiments.provenance import figures_record, write_config
+
+    old = {"command": "figures", "preset": "quick", "figures": ["a.png", "b.png"], "git_commit": "abc"}
+    old.update(git_dirty=False, written="2026-01-01T00:00:00+00:00")
+    (tmp_path / "config.json").write_text(json.dumps(old))  # a record from before "drawn"
+    record = figures_record(tmp_path, "cpu", ["b.png", "c.png"])
+    assert record["figures"] == ["b.png", "c.png"] and record["preset"] == "cpu"
+    assert record["drawn"]["a.png"] == {"preset": "quick", "git_commit": "abc", "git_dirty": False,
+                                        "written": "2026-01-01T00:00:00+00:00"}  # fmt: skip
+    for name in ("b.png", "c.png"):
+        assert record["drawn"][name]["preset"] == "cpu" and record["drawn"][name]["git_commit"] == record["git_commit"]
+    write_config(tmp_path, record)
+    again = figures_record(tmp_path, "quick", ["a.png"])  # the new record's map carries on
+    assert sorted(again["drawn"]) == ["a.png", "b.png", "c.png"]
+    assert again["drawn"]["a.png"]["preset"] == "quick" and again["drawn"]["b.png"]["preset"] == "cpu"
+    assert figures_record(tmp_path / "new", "quick", ["a.png"])["drawn"].keys() == {"a.png"}
+
+
 @pytest.mark.parametrize(
     "experiment, algorithm, n_drones, camera",
     [
