@@ -291,6 +291,14 @@ def test_thread_chooser_probes_both_kernels_and_keeps_the_faster():
             assert not chooser.threaded
     assert seen[:6] == [(False, True), (True, True), (False, True), (True, True), (True, False), (True, False)]
     assert [t for t, _ in seen[10:12]] == [False, False] and not any(timed for _, timed in seen[10:12])
+    # one lucky probe does not decide: the kernels are compared at the median of their probes
+    chooser = ThreadChooser(every=9, probes=8)
+    for step in range(8):
+        threaded, timed = chooser.next()
+        assert timed and threaded == bool(step % 2)
+        lucky = threaded and step == 1  # one threaded step had both cores, the other three waited
+        chooser.record(threaded, 1e-5 if lucky else (1e-2 if threaded else 1e-4))
+    assert not chooser.threaded
     with pytest.raises(ValueError, match="every"):
         ThreadChooser(every=4, probes=4)
     with pytest.raises(ValueError, match="even"):
