@@ -3,9 +3,14 @@
 ``fig_training_seeds`` (Fig 7.1 over seeds)
     Left: each wildfire DQN experiment's training curve (episode metric,
     21-episode running average, against swarm steps), the mean over seeds
-    with a band from the lowest to the highest seed. Right: the greedy
-    evaluations on the held-out seeds that checkpoint selection used, mean
-    and band the same way; a marker where each seed's best snapshot was.
+    with its 95 % Student-t band (:func:`~experiments.stats.mean_interval`).
+    Right: the greedy evaluations on the held-out seeds that checkpoint
+    selection used, mean and band the same way; a marker where each seed's
+    best snapshot was.
+``fig_training_rewards_seeds`` (Fig 7.3 over seeds)
+    The unfiltered training reward per drone (each round's finished
+    episodes averaged, then mean and band over seeds), the wildfire's
+    independent-reward DQN beside the flood's DQN.
 ``fig_seed_validation``
     Every seed's 100 validation episodes (selected snapshot) as a box, per
     experiment, beside the random policy and the hand-written controller,
@@ -24,6 +29,7 @@ import pandas as pd
 from experiments import paths
 from experiments.figures import RUNNING_WINDOW, _missing, _plt, _save, running_average
 from experiments.seed_tables import THESIS_MEANS, find_runs
+from experiments.stats import mean_interval
 from experiments.validate import read_episodes
 
 WILDFIRE = (
@@ -45,13 +51,21 @@ def _training_runs(experiment: str, preset: str, results: Path) -> dict[int, Pat
     return dict(sorted(runs.items()))
 
 
-def _band(ax: Any, curves: list[pd.Series], colour: str, label: str) -> None:
-    """Mean over the seeds' curves (aligned on their common x) and a min-max band."""
+def _band(ax: Any, curves: list[pd.Series], colour: str, label: str) -> pd.DataFrame:
+    """Mean over the seeds' curves (aligned on their common x) and its 95 % Student-t band.
+
+    Returns the drawn table (columns ``mean``, ``low``, ``high``, indexed by x); empty where
+    the curves share no x. With one seed only the mean is drawn.
+    """
     table = pd.concat(curves, axis=1).sort_index().dropna()
     if table.empty:
-        return
-    ax.fill_between(table.index, table.min(axis=1), table.max(axis=1), color=colour, alpha=0.18, lw=0)
-    ax.plot(table.index, table.mean(axis=1), "-", color=colour, lw=2, label=f"{label} ({table.shape[1]} seeds)")
+        return pd.DataFrame(columns=["mean", "low", "high"])
+    mean, low, high = mean_interval(table.to_numpy())
+    if table.shape[1] > 1:
+        ax.fill_between(table.index, low, high, color=colour, alpha=0.18, lw=0)
+    n = table.shape[1]
+    ax.plot(table.index, mean, "-", color=colour, lw=2, label=f"{label} ({n} seed{'s' if n > 1 else ''})")
+    return pd.DataFrame({"mean": mean, "low": low, "high": high}, index=table.index)
 
 
 def fig_training_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
@@ -91,12 +105,42 @@ def fig_training_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
     right.set_ylabel("greedy mean metric on the 10 evaluation seeds")
     right.set_title("evaluations for checkpoint selection (stars: each seed's best)", fontsize=10)
     fig.suptitle(
-        f"Fig 7.1 over training seeds: wildfire DQN, 2 drones ({preset} preset; bands: lowest to highest seed)"
+        f"Fig 7.1 over training seeds: wildfire DQN, 2 drones ({preset} preset; lines: mean over seeds, "
+        "bands: its 95 % Student-t interval)"
     )
     return _save(fig, out)
 
 
 FLOOD = (("flood_dqn", "DQN, independent reward", "#9467bd"),)
+
+#: Fig 7.3's two experiments: (experiment, task, colour).
+REWARD_RUNS = (("wildfire_dqn_independent", "wildfire", "#e65100"), ("flood_dqn", "flood", "#1565c0"))
+
+
+def fig_training_rewards_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
+    """Fig 7.3 over seeds: the unfiltered training reward per drone, wildfire vs flood (module docstring)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12.0, 4.4), constrained_layout=True)
+    for ax, (experiment, task, colour) in zip(axes, REWARD_RUNS):
+        curves = []
+        for folder in _training_runs(experiment, preset, results).values():
+            log = pd.read_csv(folder / paths.TRAINING_LOG)
+            per_round = log.groupby("swarm_steps").mean_drone_return.mean()
+            curves.append(pd.Series(per_round.to_numpy(), per_round.index))
+        if not curves or _band(ax, curves, colour, f"{task}: {experiment}").empty:
+            _missing(ax, f"no finished {preset} run of {experiment} in {Path(results).as_posix()}/training/")
+        else:
+            ax.legend(fontsize=8.5, loc="lower right")
+        ax.set_xlabel("swarm steps (0.1 s each)")
+        ax.set_ylabel("episode return per drone (training, unfiltered)")
+        ax.set_title(f"{task} ({'5000' if task == 'wildfire' else '10000'}-step episodes)", fontsize=10)
+        ax.grid(alpha=0.3)
+    fig.suptitle(
+        f"Fig 7.3 over training seeds: training rewards, wildfire vs flood (DQN, independent reward, {preset} preset;"
+        " mean over seeds of each round's episodes, band: its 95 % Student-t interval)",
+        fontsize=10,
+    )
+    return _save(fig, out)
 
 
 def _validation_panel(
@@ -172,15 +216,27 @@ def fig_seed_validation(out: Path, results: Path, preset: str = "cpu", snapshot:
     return _save(fig, out)
 
 
-SEED_FIGURES = {"7.1-seeds": "fig_7_1_training_seeds.png", "validation-seeds": "fig_validation_seeds.png"}
+SEED_FIGURES = {
+    "7.1-seeds": "fig_7_1_training_seeds.png",
+    "7.3-seeds": "fig_7_3_training_rewards_seeds.png",
+    "validation-seeds": "fig_validation_seeds.png",
+}
 
 
 def make_seed_figures(results: str | Path, out: str | Path, preset: str = "cpu") -> list[Path]:
     results, out = Path(results), Path(out)
     return [
         fig_training_seeds(out / SEED_FIGURES["7.1-seeds"], results, preset),
+        fig_training_rewards_seeds(out / SEED_FIGURES["7.3-seeds"], results, preset),
         fig_seed_validation(out / SEED_FIGURES["validation-seeds"], results, preset),
     ]
 
 
-__all__ = ["SEED_FIGURES", "fig_seed_validation", "fig_training_seeds", "make_seed_figures"]
+__all__ = [
+    "REWARD_RUNS",
+    "SEED_FIGURES",
+    "fig_seed_validation",
+    "fig_training_rewards_seeds",
+    "fig_training_seeds",
+    "make_seed_figures",
+]

@@ -14,7 +14,9 @@ model's mean episode metric over the validation seeds) and gives
 - :func:`probability_of_improvement`: P(X > Y) for a random run X of method
   A and Y of method B (ties count half; the Mann-Whitney statistic divided
   by n_A n_B), with a bootstrap interval resampling the seeds of both;
-- :func:`seed_welch`: Welch's t-test on the per-seed means.
+- :func:`seed_welch`: Welch's t-test on the per-seed means;
+- :func:`mean_interval`: the mean over seeds and its 95 % Student-t interval,
+  row by row (the bands of the curves over seeds).
 
 With 5 seeds the intervals are wide; they say so honestly.
 
@@ -114,11 +116,37 @@ def seed_welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
     return float(res.statistic), float(res.pvalue)
 
 
+def mean_interval(table: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over the columns (seeds) of each row and its Student-t interval: ``(mean, low, high)``.
+
+    ``mean +- t_{(1+level)/2, n-1} * s / sqrt(n)`` with ``s`` the sample standard
+    deviation of the row's ``n`` seeds, as :func:`scipy.stats.t.interval` gives it.
+    With one seed the interval is NaN (no spread to estimate).
+
+    >>> mean, low, high = mean_interval(np.array([[1.0, 3.0], [2.0, 2.0]]))
+    >>> mean.tolist(), np.round(low, 3).tolist(), np.round(high, 3).tolist()
+    ([2.0, 2.0], [-10.706, 2.0], [14.706, 2.0])
+    """
+    x = np.asarray(table, dtype=float)
+    if x.ndim != 2:
+        raise ValueError(f"mean_interval takes a 2-d table (rows x seeds), got shape {x.shape}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must lie in (0, 1), got {level}")
+    n = x.shape[1]
+    mean = x.mean(axis=1)
+    if n < 2:
+        nan = np.full_like(mean, np.nan)
+        return mean, nan, nan.copy()
+    half = stats.t.ppf((1.0 + level) / 2.0, n - 1) * x.std(axis=1, ddof=1) / np.sqrt(n)
+    return mean, mean - half, mean + half
+
+
 __all__ = [
     "BOOTSTRAP_SEED",
     "N_RESAMPLES",
     "bootstrap_ci",
     "iqm",
+    "mean_interval",
     "probability_of_improvement",
     "probability_of_improvement_ci",
     "seed_welch",

@@ -97,7 +97,7 @@ def test_seed_table_has_a_row_per_seed_aggregates_tests_and_verdicts(tmp_path):
 
 
 def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
-    from experiments.seed_figures import fig_seed_validation, fig_training_seeds
+    from experiments.seed_figures import fig_seed_validation, fig_training_rewards_seeds, fig_training_seeds
 
     rng = np.random.default_rng(0)
     for experiment in ("wildfire_dqn_independent", "wildfire_dqn_team"):
@@ -111,6 +111,7 @@ def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
                     "episode": np.arange(1, 81),
                     "swarm_steps": steps,
                     "episode_metric": -4000 + steps / 30 + rng.normal(0, 200, 80),
+                    "mean_drone_return": -2000 + steps / 60 + rng.normal(0, 100, 80),
                 }
             ).to_csv(run / paths.TRAINING_LOG, index=False)
             pd.DataFrame({"swarm_steps": [10_000, 20_000, 30_000], "mean_metric": rng.normal(-2500, 300, 3)}).to_csv(
@@ -125,7 +126,8 @@ def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
     _episodes(tmp_path, "flood", "heuristic", rng.normal(-6500, 900, 20))
     a = fig_training_seeds(tmp_path / "a.png", tmp_path, "cpu")
     b = fig_seed_validation(tmp_path / "b.png", tmp_path, "cpu")
-    assert a.stat().st_size > 20_000 and b.stat().st_size > 20_000
+    c = fig_training_rewards_seeds(tmp_path / "r.png", tmp_path, "cpu")  # the flood has no run: its panel says so
+    assert a.stat().st_size > 20_000 and b.stat().st_size > 20_000 and c.stat().st_size > 20_000
     import matplotlib.pyplot as plt
 
     from experiments.seed_figures import FLOOD, WILDFIRE, _validation_panel
@@ -138,3 +140,46 @@ def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
     plt.close(fig)
     empty = fig_seed_validation(tmp_path / "c.png", tmp_path / "nothing", "cpu")  # says what is missing
     assert empty.stat().st_size > 5_000
+
+
+def test_mean_interval_is_the_student_t_interval_of_each_row():
+    from experiments.stats import mean_interval
+
+    rng = np.random.default_rng(3)
+    table = rng.normal(-2000, 150, (6, 5))
+    mean, low, high = mean_interval(table)
+    for row, m, lo, hi in zip(table, mean, low, high):
+        want = scipy_stats.t.interval(0.95, len(row) - 1, loc=row.mean(), scale=scipy_stats.sem(row))
+        assert m == pytest.approx(row.mean()) and (lo, hi) == pytest.approx(want)
+    wider = mean_interval(table, level=0.99)
+    assert np.all(wider[1] < low) and np.all(wider[2] > high)
+    one = mean_interval(table[:, :1])  # one seed: a mean, no interval
+    assert np.array_equal(one[0], table[:, 0]) and np.isnan(one[1]).all() and np.isnan(one[2]).all()
+    with pytest.raises(ValueError, match="2-d"):
+        mean_interval(table[0])
+    with pytest.raises(ValueError, match="level"):
+        mean_interval(table, level=1.0)
+
+
+def test_seed_band_draws_the_mean_interval_on_the_common_steps():
+    import matplotlib.pyplot as plt
+
+    from experiments.seed_figures import _band
+    from experiments.stats import mean_interval
+
+    a = pd.Series([1.0, 2.0, 3.0, 4.0], index=[10, 20, 30, 40])
+    b = pd.Series([3.0, 2.0, 5.0], index=[10, 20, 30])  # a shorter run: the band stops where it stops
+    fig, ax = plt.subplots()
+    drawn = _band(ax, [a, b], "k", "x")
+    assert list(drawn.index) == [10, 20, 30]
+    mean, low, high = mean_interval(np.array([[1.0, 3.0], [2.0, 2.0], [3.0, 5.0]]))
+    assert np.allclose(drawn["mean"], mean) and np.allclose(drawn["low"], low) and np.allclose(drawn["high"], high)
+    assert len(ax.collections) == 1 and ax.get_legend_handles_labels()[1] == ["x (2 seeds)"]
+    _, ax1 = plt.subplots()
+    alone = _band(ax1, [a], "k", "y")  # one seed: its curve, no band
+    assert (
+        len(ax1.collections) == 0
+        and np.isnan(alone["low"]).all()
+        and ax1.get_legend_handles_labels()[1] == ["y (1 seed)"]
+    )
+    plt.close("all")
