@@ -535,6 +535,7 @@ def train(
     import torch as th
 
     from algorithms.checkpoint import StopTraining, load_checkpoint, remaining_timesteps, save_checkpoint
+    from algorithms.memory import keep_freed_memory
 
     check_training_seed(cfg, seed)
     if checkpoint_every is not None and (isinstance(checkpoint_every, bool) or checkpoint_every < 1):
@@ -546,6 +547,7 @@ def train(
     work.mkdir(parents=True, exist_ok=True)
     checkpoint = work / paths.CHECKPOINT_NAME
     th.set_num_threads(cfg.torch_threads)
+    keep_freed_memory()  # no page faults for the updates' temporaries (algorithms.memory)
     tb_dir = work / "tensorboard" if tensorboard else None
     record = run_record(
         "train",
