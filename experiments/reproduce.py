@@ -178,32 +178,34 @@ def run_job(
     device: str = "cpu",
 ) -> str:
     """Run one validation (in a worker process) and write its folder; returns a one-line summary."""
-    from experiments.lockstep import ModelPolicy, baseline, load_model
-    from experiments.validate import run_validation
+    from experiments.lockstep import baseline, check_experiment_model, load_model
+    from experiments.validate import run_validation, validate_model
 
-    if job.model is not None:
-        policy: Any = ModelPolicy(load_model(job.model, device), job.policy, source=paths.for_record(job.model))
-        extra = {"experiment": job.experiment, "preset": job.preset}
-        if job.experiment is not None and job.preset is not None:  # its own environment (a camera), as validate flies
-            env_params = {**get_config(job.experiment, job.preset).env_params(), **env_params}
+    label = f"{job.task}/{job.policy}"
+    folder = paths.validation_dir(job.task, job.policy, results)
+    t0 = time.perf_counter()
+    if job.model is not None:  # as the validate command flies it: checked, its own environment, its metadata
+        assert job.experiment is not None and job.preset is not None
+        cfg = get_config(job.experiment, job.preset)
+        model = load_model(job.model, device)
+        check_experiment_model(model, job.model, cfg)
+        df = validate_model(
+            model,
+            job.model,
+            job.policy,
+            cfg,
+            folder,
+            seeds,
+            {**cfg.env_params(), **env_params},
+            progress=False,
+            wrap=(lambda policy: _Reporting(policy, label, len(seeds))) if progress else None,
+        )
     else:
         assert job.baseline is not None
-        policy = baseline(job.baseline)
-        extra = {}
-    label = f"{job.task}/{job.policy}"
-    if progress:
-        policy = _Reporting(policy, label, len(seeds))
-    t0 = time.perf_counter()
-    df = run_validation(
-        policy,
-        job.task,
-        paths.validation_dir(job.task, job.policy, results),
-        seeds,
-        job.n_drones,
-        env_params,
-        progress=False,
-        extra=extra,
-    )
+        policy: Any = baseline(job.baseline)
+        if progress:
+            policy = _Reporting(policy, label, len(seeds))
+        df = run_validation(policy, job.task, folder, seeds, job.n_drones, env_params, progress=False)
     return f"{label}: validated, mean metric {df.metric.mean():.1f} over {len(df)} episodes ({_duration(time.perf_counter() - t0)})"
 
 

@@ -53,7 +53,7 @@ True
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -268,6 +268,7 @@ def validate_model(
     progress: bool = True,
     chunk_rows: int | None = None,
     coverage: bool = False,
+    wrap: Callable[[Any], Any] | None = None,
 ) -> pd.DataFrame:
     """Validate a trained model of the experiment ``cfg`` (an ``ExperimentConfig``) and write its folder.
 
@@ -275,19 +276,23 @@ def validate_model(
     the experiment's environment (``env_params``: default ``cfg.env_params()``); the record
     names the experiment, the preset and the model's metadata. ``coverage``: also each
     episode's mean coverage within :data:`~experiments.config.COVERAGE_RANGE_M`. What the
-    ``validate`` command and the sweeps both run.
+    ``validate`` command, the sweeps and ``reproduce --retrain`` all run. ``wrap``: a function
+    of the policy that returns what flies instead (a wrapper that reports progress).
     """
     from experiments.config import COVERAGE_RANGE_M
     from experiments.lockstep import DEFAULT_CHUNK_ROWS, ModelPolicy
 
     rows = DEFAULT_CHUNK_ROWS if chunk_rows is None else chunk_rows
-    policy = ModelPolicy(model, name, chunk_rows=rows, source=paths.for_record(model_file))
+    policy: Any = ModelPolicy(model, name, chunk_rows=rows, source=paths.for_record(model_file))
+    n_drones = policy.n_drones
+    if wrap is not None:
+        policy = wrap(policy)
     return run_validation(
         policy,
         cfg.task,
         folder,
         seeds,
-        policy.n_drones,
+        n_drones,
         cfg.env_params() if env_params is None else env_params,
         progress=progress,
         extra={"experiment": cfg.name, "preset": cfg.preset, "model_metadata": model.metadata},

@@ -284,6 +284,34 @@ class _Recorder:
         return self.actions[-1]
 
 
+def test_validate_model_flies_what_wrap_returns_and_records_the_model(tmp_path):
+    from experiments.validate import validate_model
+
+    model = _tiny_model()
+    model.metadata = {"experiment": "wildfire_dqn_independent", "training_seed": 3}
+    cfg = get_config("wildfire_dqn_independent", "quick")
+    wrapped = []
+
+    class Passing(_Recorder):
+        def describe(self):
+            return self.policy.describe()
+
+    def wrap(policy):
+        wrapped.append(Passing(policy))
+        return wrapped[-1]
+
+    df = validate_model(
+        model, tmp_path / "m.zip", "tiny", cfg, tmp_path / "val", [10_000, 10_001], SHORT, progress=False, wrap=wrap
+    )
+    [recorder] = wrapped
+    assert len(recorder.actions) == SHORT["episode_steps"]  # every step went through the wrapper
+    assert all(a.shape == (4,) for a in recorder.actions)  # 2 episodes x 2 drones: N from the model, not the wrapper
+    plain = validate_policy(ModelPolicy(model, "tiny"), "wildfire", [10_000, 10_001], env_params=SHORT, progress=False)
+    pd.testing.assert_frame_equal(df, plain, check_exact=True)
+    record = json.loads((tmp_path / "val" / "config.json").read_text())
+    assert record["model_metadata"] == model.metadata and record["experiment"] == "wildfire_dqn_independent"
+
+
 def _float64_q_independently(model, observations):
     """Q-values (T, rows, actions) of the steps ``observations``, from ``model.q_net.double()`` on a copy.
 

@@ -234,6 +234,17 @@ def test_smoke_reproduce_with_retrain(tmp_path, capsys):
     folders = rep.validation_folders(results)
     assert len(folders) == len(rep.validation_jobs("quick", results, tasks=tasks)[0])  # every model, the baselines
     assert all(list(read_episodes(f / paths.EPISODES_CSV).seed) == [10_000, 10_001] for f in folders)
+    # validated as the validate command does it: the record says which model flew
+    record = json.loads(
+        (paths.validation_dir("wildfire", "wildfire_dqn_independent__quick", results) / "config.json").read_text()
+    )
+    meta = record["model_metadata"]
+    assert (meta["experiment"], meta["preset"], meta["training_seed"], meta["snapshot"]) == (
+        "wildfire_dqn_independent",
+        "quick",
+        0,
+        "last",
+    )
     if flood:
         assert {"fig_5_2_flood.png", "fig_7_4_flood_episode.png"} <= pngs and "table_flood.md" in tables
 
