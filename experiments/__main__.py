@@ -315,6 +315,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             overrides=overrides,
             checkpoint_every=args.checkpoint_every or None,
             validation_seeds=validation_seeds,
+            snapshots=tuple(args.snapshots.split(",")) if args.snapshots else None,
         )
     except (TypeError, ValueError) as err:
         print(f"python -m experiments sweep: error: {err}", file=sys.stderr)
@@ -526,7 +527,8 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep",
         help="train and validate the grid of experiments x training seeds (resumable; local or Ray)",
         description="Train every (experiment, seed) run that is not finished (interrupted ones resume from "
-        "their checkpoints), then validate each run's best and last snapshots on the validation seeds. "
+        "their checkpoints), then validate each run's snapshots on the validation seeds (the thesis's "
+        "experiments: best and last; the others: best; --snapshots chooses). "
         "Run the same command again after an interruption.",
     )
     p.add_argument(
@@ -545,6 +547,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="checkpoint every N swarm steps (default 50000; 0: only on SIGINT / SIGTERM)",
     )
     p.add_argument("--n-seeds", type=int, help="validate on the first N validation seeds only (smoke tests)")
+    p.add_argument(
+        "--snapshots",
+        help="snapshots to validate, e.g. best,last (default: best,last for the thesis's experiments, best for "
+        "the others; a run without a best snapshot validates its last)",
+    )
     p.add_argument("--report-every", type=float, default=60.0, help="seconds between progress lines (default 60)")
     common(p, default_preset="cpu")
     add_config_options(p)

@@ -469,6 +469,28 @@ EXPERIMENTS: dict[str, dict[str, ExperimentConfig]] = {
 }
 
 
+#: The thesis's experiments (Tables 7.1 and 7.2, DRQN vs DQN, the flood); the others go beyond it.
+THESIS_EXPERIMENTS: tuple[str, ...] = ("wildfire_dqn_independent", "wildfire_dqn_team", "wildfire_drqn", "flood_dqn")
+
+
+def validated_snapshots(name: str) -> tuple[str, ...]:
+    """The snapshots a sweep validates by default for experiment ``name``.
+
+    The thesis's experiments: ``("best", "last")`` (their tables show the
+    selected snapshot beside the last network, which the thesis validated).
+    The studies beyond the thesis compare selected snapshots only, so their
+    experiments validate ``("best",)``: a validation costs 5-17 min of one
+    core, a third of a run. A run without a selected snapshot validates its
+    last network instead (:func:`experiments.sweep.validate_run`).
+
+    >>> validated_snapshots("wildfire_drqn"), validated_snapshots("wildfire_qmix")
+    (('best', 'last'), ('best',))
+    """
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; choose one of {', '.join(EXPERIMENTS)}")
+    return ("best", "last") if name in THESIS_EXPERIMENTS else ("best",)
+
+
 def get_config(name: str, preset: str = "quick") -> ExperimentConfig:
     """The config of experiment ``name`` under ``preset``."""
     if name not in EXPERIMENTS:
@@ -602,10 +624,12 @@ __all__ = [
     "ExperimentConfig",
     "PRESETS",
     "TASKS",
+    "THESIS_EXPERIMENTS",
     "VALIDATION_SEEDS",
     "add_config_options",
     "check_training_seed",
     "config_from_args",
     "get_config",
     "option_names",
+    "validated_snapshots",
 ]

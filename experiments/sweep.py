@@ -8,10 +8,13 @@ time. Each run (:func:`run_one`) is a whole unit of work:
    run resumes from its checkpoint (:func:`experiments.train.train` with
    ``resume=True``), a new one starts, and a checkpoint is saved every
    ``checkpoint_every`` swarm steps;
-2. validate its ``best`` snapshot (where the run selected one) and its
-   ``last`` one on the validation seeds, into
+2. validate its snapshots on the validation seeds, into
    ``results/validation/TASK/EXP__PRESET__seedS_SNAPSHOT/``, unless that
-   folder already holds the validation of the same model file.
+   folder already holds the validation of the same model file: by default
+   (:func:`experiments.config.validated_snapshots`) the ``best`` snapshot
+   and the ``last`` network for the thesis's experiments, the ``best`` one
+   only for the studies beyond it (``--snapshots`` chooses); a run without
+   a selected snapshot validates its last network.
 
 So a sweep can be stopped at any moment (Ctrl-C: every run saves a
 checkpoint) and the same command picks up where it stopped; a finished
@@ -69,6 +72,34 @@ class RunSpec:
     checkpoint_every: int | None = 50_000
     validation_seeds: tuple[int, ...] = VALIDATION_SEEDS
     device: str | None = None  # None: the preset's
+    snapshots: tuple[str, ...] | None = None  # None: the experiment's (validated_snapshots)
+
+    def __post_init__(self) -> None:
+        if self.snapshots is not None:
+            bad = [s for s in self.snapshots if s not in paths.SNAPSHOTS]
+            if bad or not self.snapshots:
+                raise ValueError(f"snapshots are some of {', '.join(paths.SNAPSHOTS)}; got {list(self.snapshots)}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunSpec:
+        """The spec of :func:`dataclasses.asdict`'s ``data`` (after a JSON round trip: tuples come back as lists)."""
+        snapshots = data.get("snapshots")
+        return cls(
+            **{
+                **data,
+                "validation_seeds": tuple(data["validation_seeds"]),
+                "snapshots": None if snapshots is None else tuple(snapshots),
+            }
+        )
+
+    def snapshots_to_validate(self) -> tuple[str, ...]:
+        """The snapshots of this run to validate, of those it has (module docstring, step 2)."""
+        from experiments.config import validated_snapshots
+
+        wanted = set(self.snapshots or validated_snapshots(self.experiment))
+        if "best" in wanted and not (self.folder() / paths.BEST_MODEL_NAME).is_file():
+            wanted = (wanted - {"best"}) | {"last"}  # no snapshot was selected: the last network is the run's model
+        return tuple(s for s in paths.SNAPSHOTS if s in wanted)
 
     @property
     def label(self) -> str:
@@ -141,7 +172,7 @@ def _validated_already(folder: Path, model_file: Path, seeds: tuple[int, ...]) -
 
 
 def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str, float]:
-    """Validate the run's ``best`` (if kept) and ``last`` snapshots; returns their mean metrics.
+    """Validate the run's snapshots (:meth:`RunSpec.snapshots_to_validate`); returns their mean metrics.
 
     Wildfire validations also record the episodes' coverage (the swarm-size study).
     """
@@ -151,7 +182,7 @@ def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str,
     cfg, folder = spec.config(), spec.folder()
     changes = validation_changes(spec.validation_seeds, cfg.changes_from_preset())
     means = {}
-    for snapshot in paths.SNAPSHOTS:
+    for snapshot in spec.snapshots_to_validate():
         model_file = folder / (paths.BEST_MODEL_NAME if snapshot == "best" else paths.MODEL_NAME)
         if not model_file.is_file():
             continue
@@ -340,7 +371,7 @@ def _run_ray(
 
 def _ray_task(spec_dict: dict[str, Any]) -> dict[str, Any]:
     os.environ["OMP_NUM_THREADS"] = "1"  # Landlab's threads, for the flood
-    spec = RunSpec(**{**spec_dict, "validation_seeds": tuple(spec_dict["validation_seeds"])})
+    spec = RunSpec.from_dict(spec_dict)
     return run_one(spec, log=lambda line: None)
 
 
@@ -389,7 +420,7 @@ def _child_main(argv: list[str]) -> int:
     from experiments.train import TrainingInterrupted
 
     data = json.loads(argv[0])
-    spec = RunSpec(**{**data, "validation_seeds": tuple(data["validation_seeds"])})
+    spec = RunSpec.from_dict(data)
     try:
         result = run_one(spec, log=lambda line: print(line, flush=True))
     except TrainingInterrupted as err:

@@ -283,15 +283,16 @@ def test_beyond_thesis_experiments_train_and_validate_through_the_sweep(
     overrides = {k: v for k, v in overrides.items() if get_config(experiment, "cpu").flat()[k] != v}
     spec = RunSpec(experiment, 0, "cpu", tmp_path.as_posix(), overrides, None, (10_000,))
     outcome = run_one(spec, log=lambda line: None)
-    assert set(outcome["validation"]) == {"best", "last"}
+    assert set(outcome["validation"]) == {"best"}  # beyond the thesis: the selected snapshot only
+    assert (spec.folder() / paths.BEST_MODEL_NAME).is_file()
     model = load_model(spec.folder() / paths.MODEL_NAME)
     assert model.metadata["algorithm"] == algorithm and model.metadata["n_drones"] == n_drones
     assert model.metadata["env_params"].get("camera_max_range_m") == camera
     assert model.observation_space["features"].shape == (1 + 4 * (n_drones - 1),)
     [record] = [
-        json.loads(p.read_text()) for p in (tmp_path / "scratch").rglob("config.json") if "seed0_last" in p.parent.name
+        json.loads(p.read_text()) for p in (tmp_path / "scratch").rglob("config.json") if "seed0_best" in p.parent.name
     ]
     assert record["policy_details"]["algorithm"] == algorithm and record["n_drones"] == n_drones
     assert record["env_params"].get("camera_max_range_m") == camera and record["coverage_range_m"] == 100.0
-    episodes = pd.read_csv(next((tmp_path / "scratch").rglob("*seed0_last*/episodes.csv")))
+    episodes = pd.read_csv(next((tmp_path / "scratch").rglob("*seed0_best*/episodes.csv")))
     assert 0.0 <= episodes.coverage.iloc[0] <= 1.0 and len(episodes) == 1

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import pandas as pd
@@ -48,6 +49,20 @@ def test_seed_ranges_and_bad_settings_fail_before_any_run(tmp_path):
     with pytest.raises(TypeError, match="unknown experiment setting"):
         plan(["wildfire_dqn_independent"], [0], "cpu", tmp_path, overrides={"batchsize": 3})
     assert not any(tmp_path.iterdir())
+
+
+def test_sweeps_validate_both_snapshots_of_the_thesis_experiments_and_the_selected_one_beyond(tmp_path):
+    thesis, beyond = plan(["wildfire_drqn", "wildfire_dqn_cam100"], [0], "cpu", tmp_path)
+    assert thesis.snapshots_to_validate() == beyond.snapshots_to_validate() == ("last",)  # nothing selected
+    for spec in (thesis, beyond):
+        spec.folder().mkdir(parents=True)
+        (spec.folder() / paths.BEST_MODEL_NAME).write_bytes(b"")
+    assert thesis.snapshots_to_validate() == ("best", "last") and beyond.snapshots_to_validate() == ("best",)
+    chosen = RunSpec("wildfire_dqn_cam100", 0, "cpu", tmp_path.as_posix(), snapshots=("last", "best"))
+    assert chosen.snapshots_to_validate() == ("best", "last")
+    assert RunSpec.from_dict(json.loads(json.dumps(asdict(chosen)))) == chosen  # as a child process gets it
+    with pytest.raises(ValueError, match="snapshots are some of best, last"):
+        RunSpec("wildfire_qmix", 0, "cpu", tmp_path.as_posix(), snapshots=("final",))
 
 
 def test_local_sweep_trains_validates_resumes_and_skips(tmp_path):
