@@ -446,17 +446,24 @@ def test_committed_baseline_validation_is_reproduced_exactly(baseline):
 
 
 def _committed_seed_validations() -> list[str]:
-    """One validation folder per experiment and preset of the committed multi-seed runs (EXP__PRESET__seedS_SNAP).
+    """Committed validation folders of multi-seed runs (EXP__PRESET__seedS_SNAP) that the test below checks.
 
-    The folder ``reproduce`` checks by default (:func:`experiments.reproduce.sample_folders`): one
-    model per experiment keeps the test's cost flat as seed runs accumulate (a sampled episode
-    costs about a minute of one core); ``reproduce --every-folder`` checks them all.
+    Of the thesis's experiments, the folder ``reproduce`` checks by default
+    (:func:`experiments.reproduce.sample_folders`: one model per experiment and preset); of the
+    experiments beyond the thesis, one folder of all of them (the smallest SHA-256 of its name,
+    as ``sample_folders`` chooses). A sampled episode costs about a minute of one core, so the
+    test's cost stays flat as runs and experiments accumulate; ``reproduce`` checks one folder of
+    every experiment and ``reproduce --every-folder`` all of them.
     """
-    from experiments.reproduce import sample_folders
+    from experiments.config import THESIS_EXPERIMENTS
+    from experiments.reproduce import _SEED_FOLDER, _digest, sample_folders
 
     root = REPO / "results" / "validation"
     folders = [p.parent for p in root.glob("*/*__*__seed*_*/config.json")]
-    return sorted(f.relative_to(root).as_posix() for f in sample_folders(folders))
+    thesis = [f for f in folders if _SEED_FOLDER.match(f.name)["experiment"] in THESIS_EXPERIMENTS]
+    beyond = [f for f in folders if f not in thesis]
+    chosen = sample_folders(thesis) + ([min(beyond, key=lambda f: _digest(f.name))] if beyond else [])
+    return sorted(f.relative_to(root).as_posix() for f in chosen)
 
 
 @pytest.mark.slow
