@@ -163,13 +163,16 @@ def write_config(
     return path
 
 
-def figures_record(folder: str | Path, preset: str, names: list[str]) -> dict[str, Any]:
+def figures_record(
+    folder: str | Path, preset: str, names: list[str], presets: dict[str, str] | None = None
+) -> dict[str, Any]:
     """The record of a figures folder after drawing ``names`` with ``preset``.
 
     ``figures`` lists what this command drew; ``drawn`` keeps, for every figure
     of the folder that a figures command has drawn, the preset, commit and time
     that made it, so that redrawing some figures (``figures --only 7.4``) does
-    not lose what made the others.
+    not lose what made the others. ``presets`` names the figures drawn from
+    another preset than ``preset`` (the figures over training seeds).
     """
     record = run_record("figures", preset=preset, figures=list(names))
     old = read_config(folder)
@@ -179,6 +182,7 @@ def figures_record(folder: str | Path, preset: str, names: list[str]) -> dict[st
         drawn = {name: made for name in old.get("figures", [])}
     for name in names:
         drawn[name] = {key: record[key] for key in ("preset", "git_commit", "git_dirty", "written")}
+        drawn[name]["preset"] = (presets or {}).get(name, preset)
     record["drawn"] = dict(sorted(drawn.items()))
     return record
 

@@ -940,11 +940,16 @@ def reproduce(
     seed_presets = sorted(
         {m["preset"] for f in validation_folders(results, tasks) if (m := _SEED_FOLDER.match(f.name))}
     )
+    from experiments.beyond import FIGURE_NAMES as BEYOND_FIGURES
     from experiments.seed_figures import SEED_FIGURES
 
     fig_files = [figures_out / figures.FIGURES[k] for k in fig_names]
-    if seed_presets:
-        fig_files += [figures_out / name for name in SEED_FIGURES.values()]
+    other_presets: dict[str, str] = {}  # the figures drawn from a multi-seed preset's runs
+    for seed_preset in seed_presets:
+        other_presets.update({name: seed_preset for name in SEED_FIGURES.values()})
+    if "cpu" in seed_presets:
+        other_presets.update({name: "cpu" for name in BEYOND_FIGURES.values()})
+    fig_files += [figures_out / name for name in other_presets]
     figures_before = digests(fig_files)
     outcomes = run_jobs(todo, jobs, log)
     failed = [o.line for o in outcomes if o.error]
@@ -984,7 +989,7 @@ def reproduce(
             log(f"beyond: error: {err}")
     write_config(
         figures_out,
-        figures_record(figures_out, preset, [f.name for f in written if f.name in order]),
+        figures_record(figures_out, preset, [f.name for f in written if f.name in order], other_presets),
         outputs_before=figures_before,
     )
 

@@ -290,6 +290,10 @@ def test_reproduce_checks_a_sample_or_everything_and_finds_a_row_changed_in_its_
         assert f"{paths.tables_dir(results).as_posix()}{where}/ (" in out
     assert "not yet measured" in (paths.tables_dir(results) / "beyond" / "qmix.md").read_text()
     assert (figs / "fig_validation_seeds.png").is_file() and (figs / "beyond_qmix.png").is_file()
+    drawn = json.loads((figs / "config.json").read_text())["drawn"]  # which preset made each figure
+    assert drawn["fig_7_2_wildfire_episode.png"]["preset"] == "quick"
+    for name in ("fig_7_1_training_seeds.png", "fig_7_3_training_rewards_seeds.png", "beyond_qmix.png"):
+        assert drawn[name]["preset"] == "cpu", name
     assert _bytes(results / "validation") == before
     outputs = [results / "validation", paths.tables_dir(results), figs / "config.json"]
     before = _bytes(*outputs[:2]) | {"figures": (figs / "config.json").read_text()}

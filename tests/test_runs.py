@@ -264,6 +264,8 @@ def test_redrawing_some_figures_keeps_what_made_the_others(tmp_path):
     assert sorted(again["drawn"]) == ["a.png", "b.png", "c.png"]
     assert again["drawn"]["a.png"]["preset"] == "quick" and again["drawn"]["b.png"]["preset"] == "cpu"
     assert figures_record(tmp_path / "new", "quick", ["a.png"])["drawn"].keys() == {"a.png"}
+    mixed = figures_record(tmp_path, "quick", ["a.png", "s.png"], {"s.png": "cpu"})  # a figure over cpu seeds
+    assert mixed["drawn"]["a.png"]["preset"] == "quick" and mixed["drawn"]["s.png"]["preset"] == "cpu"
 
 
 @pytest.mark.parametrize(
