@@ -441,7 +441,8 @@ def test_committed_baseline_validation_is_reproduced_exactly(baseline):
     stored = read_episodes(csv).set_index("seed")
     policy = HeuristicLockstep() if baseline == "heuristic" else RandomPolicy(0)
     seeds = list(stored.index[:2])
-    again = validate_policy(policy, "wildfire", seeds, progress=False).set_index("seed")
+    coverage = {"coverage": True, "coverage_range_m": COVERAGE_RANGE_M} if "coverage" in stored else {}
+    again = validate_policy(policy, "wildfire", seeds, progress=False, **coverage).set_index("seed")
     pd.testing.assert_frame_equal(again, stored.loc[seeds], check_exact=True)
 
 
