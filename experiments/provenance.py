@@ -2,8 +2,8 @@
 
 Each command writes, beside what it produced, a JSON record of its settings,
 its seed, the package version, the git commit of the source tree, whether the
-tree had uncommitted changes, and the versions of the main libraries (CleanRL
-keeps the same next to its runs). The commit is read from the ``.git`` folder
+tree had uncommitted changes, the versions of the main libraries and the
+processor it ran on (CleanRL keeps much the same next to its runs). The commit is read from the ``.git`` folder
 directly, so no ``git`` program is needed; it is ``None`` outside a
 repository. ``git_dirty`` comes from ``git status --porcelain``: True when a
 tracked file is modified or an untracked file is not ignored, outside the
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -107,6 +108,36 @@ def library_versions() -> dict[str, str]:
     return versions
 
 
+def machine_info() -> dict[str, Any]:
+    """The processor a run ran on (its name, CPU count and instruction-set level), so that timings can be compared.
+
+    Wall times are only comparable between runs on the same kind of processor: the
+    name comes from ``/proc/cpuinfo`` on Linux (``platform.processor()`` elsewhere).
+    ``simd`` is the widest vector extension the processor reports (``avx512_bf16``,
+    ``avx512f``, ``avx2`` or ``other``); float32 kernels, and bf16's speed, depend on it.
+    """
+    name, flags = "", set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key == "model name" and not name:
+                name = value.strip()
+            elif key == "flags" and not flags:
+                flags = set(value.split())
+            if name and flags:
+                break
+    except OSError:
+        pass
+    simd = next((f for f in ("avx512_bf16", "avx512f", "avx2") if f in flags), "other" if flags else None)
+    return {
+        "processor": name or platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "simd": simd,
+        "system": platform.system(),
+    }
+
+
 def _jsonable(value: Any) -> Any:
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
@@ -128,6 +159,7 @@ def run_record(command: str, **fields: Any) -> dict[str, Any]:
         "git_commit": git_commit(),
         "git_dirty": git_dirty(),
         "versions": library_versions(),
+        "machine": machine_info(),
         "written": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
 
@@ -212,6 +244,7 @@ __all__ = [
     "git_commit",
     "digests",
     "git_dirty",
+    "machine_info",
     "package_version",
     "read_config",
     "relative",

@@ -104,6 +104,7 @@ _RECORD_KEYS = {
     "git_commit",
     "git_dirty",
     "versions",
+    "machine",
     "written",
 }
 

@@ -662,6 +662,26 @@ def test_git_dirty_flag(tmp_path):
     assert git_dirty(tmp_path / "pkg") is True
 
 
+def test_records_name_the_processor(monkeypatch, tmp_path):
+    import os
+
+    from experiments import provenance
+
+    machine = provenance.run_record("test")["machine"]
+    assert machine["cpus"] == os.cpu_count() and machine["processor"]
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text(
+        "processor\t: 0\nmodel name\t: Some CPU 9000\nflags\t\t: fpu sse2 avx2 avx512f\n\n"
+        "processor\t: 1\nmodel name\t: Some CPU 9000\nflags\t\t: fpu sse2 avx2 avx512f\n"
+    )
+    real_path = provenance.Path
+    monkeypatch.setattr(provenance, "Path", lambda p: real_path(cpuinfo) if p == "/proc/cpuinfo" else real_path(p))
+    assert provenance.machine_info()["processor"] == "Some CPU 9000"
+    assert provenance.machine_info()["simd"] == "avx512f"
+    cpuinfo.write_text("model name\t: Old CPU\nflags\t\t: fpu sse2\n")
+    assert provenance.machine_info()["simd"] == "other"
+
+
 # -- figures ---------------------------------------------------------------------------------
 def test_fly_episode_keeps_positions_and_the_rollouts_metric():
     from experiments.figures import fly_episode
