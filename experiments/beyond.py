@@ -4,7 +4,8 @@
     Does memory help when the drones see less (thesis 8.2.1)? DRQN with
     traces of 8 and of 32 steps vs DQN, at camera ranges of 500, 200 and 100 m.
 ``swarm_size``
-    How do the score per drone and the coverage change with the swarm's size?
+    How do the score per drone, the coverage and the proximity term r4 change
+    with the swarm's size?
     Independent-reward DQN with 1, 3 and 5 drones vs the thesis's 2.
 ``qmix``
     Does centralized training help? QMIX vs DQN with team and with
@@ -387,6 +388,8 @@ def verdict(seeds_a: int, seeds_b: int, p_low: float, p_high: float, seed_p: flo
 def _seed_value(df: pd.DataFrame, quantity: str, n_drones: int) -> float:
     if quantity == "coverage":
         return float(df["coverage"].mean()) if "coverage" in df else math.nan
+    if quantity == "r4_per_drone":  # the proximity term, summed over the drones in episodes.csv
+        return float(df["r4"].mean()) / n_drones
     mean = float(df["metric"].mean())
     return mean / n_drones if quantity == "metric_per_drone" else mean
 
@@ -430,6 +433,7 @@ def aggregate_columns(study: str) -> list[str]:
     if study == "swarm_size":
         columns += ["per_drone_iqm", "per_drone_iqm_low", "per_drone_iqm_high", "heuristic_per_drone"]
         columns += ["coverage_seeds", "coverage_iqm", "coverage_iqm_low", "coverage_iqm_high", "heuristic_coverage"]
+        columns += ["r4_per_drone_iqm", "r4_per_drone_iqm_low", "r4_per_drone_iqm_high", "heuristic_r4_per_drone"]
     return columns
 
 
@@ -463,7 +467,7 @@ def baseline_columns(study: str) -> list[str]:
     cond = CONDITION_COLUMN[_check_study(study)]
     columns = [*([cond] if cond else []), "baseline", "folder", "episodes", "mean_metric"]
     if study == "swarm_size":
-        columns += ["metric_per_drone", "mean_coverage"]
+        columns += ["metric_per_drone", "mean_coverage", "r4_per_drone"]
     return columns
 
 
@@ -588,7 +592,7 @@ def build_study(
                 row.update(
                     metric_per_drone=_seed_value(df, "metric_per_drone", arm.n_drones),
                     mean_coverage=_seed_value(df, "coverage", arm.n_drones),
-                    r4_per_drone=float(df["r4"].mean()) / arm.n_drones,
+                    r4_per_drone=_seed_value(df, "r4_per_drone", arm.n_drones),
                 )
                 if "coverage" not in df:
                     no_coverage.setdefault(f"{arm.experiment} ({snap})", []).append(str(seed))
@@ -626,6 +630,9 @@ def build_study(
             row["coverage_seeds"] = int(np.isfinite(covered).sum())
             row.update({k: coverage[k] for k in ("coverage_iqm", "coverage_iqm_low", "coverage_iqm_high")})
             row["heuristic_coverage"] = baseline_value(arm.condition, "heuristic", "coverage")
+            r4 = _summary([_seed_value(df, "r4_per_drone", arm.n_drones) for df in seeds.values()], "r4_per_drone_")
+            row.update({k: r4[k] for k in ("r4_per_drone_iqm", "r4_per_drone_iqm_low", "r4_per_drone_iqm_high")})
+            row["heuristic_r4_per_drone"] = baseline_value(arm.condition, "heuristic", "r4_per_drone")
         aggregates.append(row)
 
     baselines = []
@@ -640,6 +647,7 @@ def build_study(
         if study == "swarm_size":
             row["metric_per_drone"] = row["mean_metric"] / condition
             row["mean_coverage"] = baseline_value(condition, baseline, "coverage")
+            row["r4_per_drone"] = baseline_value(condition, baseline, "r4_per_drone")
         baselines.append(row)
 
     tests, findings = [], []
@@ -791,7 +799,7 @@ def _head(cells: Sequence[str], left: int) -> list[str]:
 _AGGREGATE_HEAD = "method|snapshot|seeds|IQM [95 % CI]|mean|worst seed|best seed|heuristic|random".split("|")
 _SWARM_HEAD = (
     "method|snapshot|seeds|IQM per drone [95 % CI]|IQM [95 % CI]|worst seed|coverage IQM [95 % CI]|"
-    "heuristic per drone|heuristic coverage"
+    "heuristic per drone|heuristic coverage|r4 per drone IQM [95 % CI]|heuristic r4 per drone"
 ).split("|")
 _TEST_HEAD = "quantity|A|B|snapshot|seeds|pooled Welch T (p)|per-seed Welch T (p)|P(A > B) [95 % CI]|verdict".split("|")
 
@@ -813,6 +821,7 @@ def _md_aggregates(table: BeyondTable) -> list[str]:
             if swarm:
                 cells += [_ci(a, "per_drone_"), _ci(a), _f(a.worst_seed), _ci(a, "coverage_", 3)]
                 cells += [_f(a.heuristic_per_drone), _f(a.heuristic_coverage, 3)]
+                cells += [_ci(a, "r4_per_drone_", 1), _f(a.heuristic_r4_per_drone, 1)]
             else:
                 cells += [_ci(a), _f(a["mean"]), _f(a.worst_seed), _f(a.best_seed), _f(a.heuristic), _f(a.random)]
             lines.append(_row(where + cells))
@@ -823,7 +832,8 @@ def _md_baselines(table: BeyondTable) -> list[str]:
     study, cond = table.study, CONDITION_COLUMN[table.study]
     swarm = study == "swarm_size"
     head = (["condition"] if cond else []) + ["baseline", "folder", "episodes", "mean metric"]
-    lines = _head(head + (["per drone", "coverage"] if swarm else []), len(head) - 2)
+    extra = ["per drone", "coverage", "r4 per drone"] if swarm else []
+    lines = _head(head + extra, len(head) - 2)
     have = {(r["baseline"], r[cond] if cond else None): r for _, r in table.baselines.iterrows()}
     for condition in conditions(study):
         where = [_condition_text(study, condition)] if cond else []
@@ -831,10 +841,12 @@ def _md_baselines(table: BeyondTable) -> list[str]:
             b = have.get((baseline, condition))
             if b is None:
                 folder = baseline_folder(baseline, *condition_settings(study, condition))
-                lines.append(_row(where + [baseline, folder, "-", "no validation yet"] + ([""] * 2 if swarm else [])))
+                lines.append(_row(where + [baseline, folder, "-", "no validation yet"] + [""] * len(extra)))
                 continue
             cells = [baseline, b.folder, str(b.episodes), _f(b.mean_metric)]
-            lines.append(_row(where + cells + ([_f(b.metric_per_drone), _f(b.mean_coverage, 3)] if swarm else [])))
+            if swarm:
+                cells += [_f(b.metric_per_drone), _f(b.mean_coverage, 3), _f(b.r4_per_drone, 1)]
+            lines.append(_row(where + cells))
     return lines
 
 
@@ -874,7 +886,8 @@ def to_markdown(table: BeyondTable) -> str:
     swarm = table.study == "swarm_size"
     coverage = (
         f", divided by N for the metric per drone; coverage: the mean share of the burning cells within "
-        f"{COVERAGE_RANGE_M:g} m of some drone"
+        f"{COVERAGE_RANGE_M:g} m of some drone; r4 per drone: the proximity term (the penalty for flying close "
+        "to another drone) summed over an episode's drones, averaged over the episodes and divided by N"
     )
     lines = [f"## {table.title} (over training seeds)", ""]
     lines.append(
@@ -998,15 +1011,20 @@ def fig_observability(table: BeyondTable, out: str | Path) -> Path:
 
 
 def fig_swarm_size(table: BeyondTable, out: str | Path) -> Path:
-    """Metric per drone and coverage against N: IQM with 95 % CI, the seeds as points, the heuristic at each N."""
+    """Metric per drone, coverage and proximity term r4 per drone against N: IQM with 95 % CI, seeds as points, the heuristic at each N."""
     from experiments.figures import _missing, _plt, _save
 
     plt = _plt()
-    fig, (left, right) = plt.subplots(1, 2, figsize=(11.5, 4.4), layout="constrained")
+    fig, (left, right, close) = plt.subplots(1, 3, figsize=(15.5, 4.4), layout="constrained")
     agg, seeds = _selected(table)
     colour = _COLOURS[DQN_INDEPENDENT]
     agg = agg.sort_values("n_drones")
-    for ax, prefix, value in ((left, "per_drone_", "metric_per_drone"), (right, "coverage_", "mean_coverage")):
+    panels = (
+        (left, "per_drone_", "metric_per_drone"),
+        (right, "coverage_", "mean_coverage"),
+        (close, "r4_per_drone_", "r4_per_drone"),
+    )
+    for ax, prefix, value in panels:
         shown = agg[np.isfinite(agg[prefix + "iqm"].to_numpy(dtype=float))]
         if not shown.empty:
             ax.errorbar(
@@ -1036,8 +1054,10 @@ def fig_swarm_size(table: BeyondTable, out: str | Path) -> Path:
     left.set_title("metric per drone", fontsize=10)
     right.set_ylabel(f"mean share of burning cells within {COVERAGE_RANGE_M:g} m of a drone")
     right.set_title(f"coverage within {COVERAGE_RANGE_M:g} m", fontsize=10)
+    close.set_ylabel("mean proximity term r4 per drone (episode sum)")
+    close.set_title("proximity penalty r4 per drone", fontsize=10)
     legend: dict[str, Any] = {}
-    for ax in (left, right):
+    for ax in (left, right, close):
         for handle, label in zip(*ax.get_legend_handles_labels()):
             legend.setdefault(label, handle)
     if legend:

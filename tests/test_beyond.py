@@ -51,8 +51,8 @@ def synthetic_results(root: Path) -> Path:
     write_run(root, "wildfire_drqn32_cam100", 0, -2100.0)
     write_baseline(root, "heuristic__cam100", -2600.0)
     # swarm size: 5 drones with coverage, the thesis's 2 drones without (as the committed runs)
-    for seed, (mean, cov) in enumerate([(-6000.0, 0.5), (-6500.0, 0.6), (-7000.0, 0.7)]):
-        write_run(root, "wildfire_dqn_n5", seed, mean, coverage=cov, r4=-10.0)
+    for seed, (mean, cov, r4) in enumerate([(-6000.0, 0.5, -10.0), (-6500.0, 0.6, -20.0), (-7000.0, 0.7, -30.0)]):
+        write_run(root, "wildfire_dqn_n5", seed, mean, coverage=cov, r4=r4)
     for seed, mean in enumerate([-1500.0, -1550.0, -1600.0]):
         write_run(root, "wildfire_dqn_independent", seed, mean)
         write_run(root, "wildfire_dqn_independent", seed, mean - 100.0, snapshot="last")
@@ -133,7 +133,7 @@ def test_swarm_size_rows_per_seed_per_drone_and_coverage(results):
     assert list(n5.mean_metric) == pytest.approx([-6000.0, -6500.0, -7000.0])
     assert list(n5.metric_per_drone) == pytest.approx([-1200.0, -1300.0, -1400.0])
     assert list(n5.mean_coverage) == pytest.approx([0.5, 0.6, 0.7])
-    assert list(n5.r4_per_drone) == pytest.approx([-2.0] * 3)
+    assert list(n5.r4_per_drone) == pytest.approx([-2.0, -4.0, -6.0])
     n2 = table.seeds[(table.seeds.n_drones == 2) & (table.seeds.snapshot == "best")]
     assert n2.mean_coverage.isna().all() and list(n2.metric_per_drone) == pytest.approx([-750.0, -775.0, -800.0])
     [note] = [n for n in table.notes if "no coverage column" in n]
@@ -149,6 +149,12 @@ def test_swarm_size_rows_per_seed_per_drone_and_coverage(results):
     assert agg["worst_seed"] == -7000.0 and agg["coverage_seeds"] == 3
     assert agg["heuristic"] == pytest.approx(-7000.0) and agg["heuristic_per_drone"] == pytest.approx(-1400.0)
     assert agg["heuristic_coverage"] == pytest.approx(0.4)
+    assert agg["r4_per_drone_iqm"] == pytest.approx(stats.iqm([-2.0, -4.0, -6.0]))
+    assert agg["heuristic_r4_per_drone"] == pytest.approx(-4.0 / 5)
+    [base] = table.baselines[table.baselines.folder == "heuristic__n5"].to_dict("records")
+    assert base["r4_per_drone"] == pytest.approx(-0.8)
+    md = beyond.to_markdown(table)
+    assert "r4 per drone IQM [95 % CI]" in md and f"| {stats.iqm([-2.0, -4.0, -6.0]):.1f} [" in md
     # coverage vs N = 2 cannot be measured (no seed at N = 2 has it); the metric per drone can
     tests = table.tests[(table.tests.n_drones_a == 5) & (table.tests.snapshot == "best")].set_index("quantity")
     assert tests.loc["metric_per_drone", "verdict"] == "worse" and "coverage" not in tests.index
