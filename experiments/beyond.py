@@ -1011,7 +1011,10 @@ def fig_observability(table: BeyondTable, out: str | Path) -> Path:
 
 
 def fig_swarm_size(table: BeyondTable, out: str | Path) -> Path:
-    """Metric per drone, coverage and proximity term r4 per drone against N: IQM with 95 % CI, seeds as points, the heuristic at each N."""
+    """Metric per drone, coverage and proximity term r4 per drone against N.
+
+    Each panel: the IQM over seeds with its 95 % CI, the seeds as points, the heuristic at each N.
+    """
     from experiments.figures import _missing, _plt, _save
 
     plt = _plt()

@@ -3,9 +3,9 @@
 Each command writes, beside what it produced, a JSON record of its settings,
 its seed, the package version, the git commit of the source tree, whether the
 tree had uncommitted changes, the versions of the main libraries and the
-processor it ran on (CleanRL keeps much the same next to its runs). The commit is read from the ``.git`` folder
-directly, so no ``git`` program is needed; it is ``None`` outside a
-repository. ``git_dirty`` comes from ``git status --porcelain``: True when a
+processor it ran on (CleanRL keeps much the same next to its runs). The
+commit is read from the ``.git`` folder directly, so no ``git`` program is
+needed; it is ``None`` outside a repository. ``git_dirty`` comes from ``git status --porcelain``: True when a
 tracked file is modified or an untracked file is not ignored, outside the
 output folders ``results/`` and ``thesis_figures/`` (a run's own outputs do not
 make its code dirty); ``None`` without a repository or a ``git`` program.
