@@ -108,17 +108,17 @@ def library_versions() -> dict[str, str]:
     return versions
 
 
-def machine_info() -> dict[str, Any]:
+def machine_info(cpuinfo: str | Path = "/proc/cpuinfo") -> dict[str, Any]:
     """The processor a run ran on (its name, CPU count and instruction-set level), so that timings can be compared.
 
     Wall times are only comparable between runs on the same kind of processor: the
-    name comes from ``/proc/cpuinfo`` on Linux (``platform.processor()`` elsewhere).
+    name comes from ``cpuinfo`` (``/proc/cpuinfo`` on Linux; ``platform.processor()`` where it is missing).
     ``simd`` is the widest vector extension the processor reports (``avx512_bf16``,
     ``avx512f``, ``avx2`` or ``other``); float32 kernels, and bf16's speed, depend on it.
     """
     name, flags = "", set()
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
+        for line in Path(cpuinfo).read_text().splitlines():
             key, _, value = line.partition(":")
             key = key.strip()
             if key == "model name" and not name:

@@ -662,7 +662,7 @@ def test_git_dirty_flag(tmp_path):
     assert git_dirty(tmp_path / "pkg") is True
 
 
-def test_records_name_the_processor(monkeypatch, tmp_path):
+def test_records_name_the_processor(tmp_path):
     import os
 
     from experiments import provenance
@@ -674,12 +674,10 @@ def test_records_name_the_processor(monkeypatch, tmp_path):
         "processor\t: 0\nmodel name\t: Some CPU 9000\nflags\t\t: fpu sse2 avx2 avx512f\n\n"
         "processor\t: 1\nmodel name\t: Some CPU 9000\nflags\t\t: fpu sse2 avx2 avx512f\n"
     )
-    real_path = provenance.Path
-    monkeypatch.setattr(provenance, "Path", lambda p: real_path(cpuinfo) if p == "/proc/cpuinfo" else real_path(p))
-    assert provenance.machine_info()["processor"] == "Some CPU 9000"
-    assert provenance.machine_info()["simd"] == "avx512f"
+    assert provenance.machine_info(cpuinfo)["processor"] == "Some CPU 9000"
+    assert provenance.machine_info(cpuinfo)["simd"] == "avx512f"
     cpuinfo.write_text("model name\t: Old CPU\nflags\t\t: fpu sse2\n")
-    assert provenance.machine_info()["simd"] == "other"
+    assert provenance.machine_info(cpuinfo)["simd"] == "other"
 
 
 # -- figures ---------------------------------------------------------------------------------
