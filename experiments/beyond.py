@@ -730,9 +730,11 @@ def _phrase(study: str, c: Comparison, word: str) -> str:
         return "memory helps" if better else "memory hurts"
     if study == "qmix":
         return "centralized training helps" if better else "centralized training hurts"
+    a, b = (f"{n} drone{'' if n == 1 else 's'}" for n in (c.a.condition, c.b.condition))
     if c.quantity == "coverage":
-        return f"{c.a.condition} drones keep {'more' if better else 'less'} of the fire in view than {c.b.condition}"
-    return f"each drone scores {'higher' if better else 'lower'} with {c.a.condition} drones than with {c.b.condition}"
+        keep = "keeps" if c.a.condition == 1 else "keep"
+        return f"{a} {keep} {'more' if better else 'less'} of the fire in view than {b}"
+    return f"each drone scores {'higher' if better else 'lower'} with {a} than with {b}"
 
 
 def _number(x: float, quantity: str) -> str:

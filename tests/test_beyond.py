@@ -160,7 +160,17 @@ def test_swarm_size_rows_per_seed_per_drone_and_coverage(results):
     assert tests.loc["metric_per_drone", "verdict"] == "worse" and "coverage" not in tests.index
     assert any(f.startswith("DQN (independent reward), mean coverage within 100 m, N = 5 vs N = 2: not yet")
                for f in table.findings)  # fmt: skip
-    assert any("each drone scores lower with 5 drones than with 2" in f for f in table.findings)
+    assert any("each drone scores lower with 5 drones than with 2 drones" in f for f in table.findings)
+
+
+def test_findings_count_one_drone_in_the_singular():
+    one, two = (beyond.Arm("swarm_size", n, "DQN", f"wildfire_dqn_n{n}") for n in (1, 2))
+    assert beyond._phrase("swarm_size", beyond.Comparison("coverage", one, two), "worse") == (
+        "1 drone keeps less of the fire in view than 2 drones"
+    )
+    assert beyond._phrase("swarm_size", beyond.Comparison("metric_per_drone", two, one), "better") == (
+        "each drone scores higher with 2 drones than with 1 drone"
+    )
 
 
 def test_observability_findings_say_memory_helps_or_not_yet_measured(results):

@@ -120,12 +120,12 @@ def test_ctrl_c_stops_a_sweep_and_every_run_keeps_a_checkpoint(tmp_path):
         "n_envs": 2, "episode_steps": 40, "total_swarm_steps": 500000, "learning_starts": 60, "eval_every": None,
         "batch_size": 16, "buffer_size": 2000})  # fmt: skip
     progress = [paths.partial_dir(spec.folder()) / paths.PROGRESS_NAME for spec in specs]
-    deadline = time.time() + 180
+    deadline = time.time() + 420  # both workers import torch and SB3 first: minutes on loaded cores
     while not all(p.exists() for p in progress) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)
     assert "swarm steps" in progress_line(specs[0])
     proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=180)
+    _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 130 and "Traceback" not in stderr, stderr
     assert "run the same command to resume" in stderr
     for spec in specs:
