@@ -18,6 +18,7 @@ experiment                    task      algorithm     reward       thesis item
 ``wildfire_dqn_team``         wildfire  DQN           team (mean)  Table 7.1, Fig 7.1
 ``wildfire_drqn``             wildfire  DRQN (L = 8)  independent  DRQN vs DQN
 ``flood_dqn``                 flood     DQN           independent  flood table, Figs 7.3, 7.4
+``flood_dqn_team``            flood     DQN           team (mean)  flood table
 ============================  ========  ============  ===========  ==========================
 
 Presets
@@ -55,7 +56,8 @@ its ``n_envs`` with its own stream, a child of
 swarm draw from that stream. Two training seeds share no episode, and no
 training episode is a validation episode: validation uses the fixed integer
 seeds :data:`VALIDATION_SEEDS` (10000..10099), checkpoint selection the
-integer seeds :data:`EVALUATION_SEEDS` (20000..20009), whose streams lack the tag.
+integer seeds :data:`EVALUATION_SEEDS` (20000..20029; the wildfire flies the first 10), whose
+streams lack the tag.
 
 Examples
 --------
@@ -85,7 +87,7 @@ from surveillance_env.rewards import REWARD_SCHEMES
 #: The 100 validation seeds, shared by every model and baseline (SPEC section 8).
 VALIDATION_SEEDS: tuple[int, ...] = tuple(range(10_000, 10_100))
 #: Held-out seeds on which training scores its snapshots to select the best (never validated on).
-EVALUATION_SEEDS: tuple[int, ...] = tuple(range(20_000, 20_010))
+EVALUATION_SEEDS: tuple[int, ...] = tuple(range(20_000, 20_030))
 
 TASKS = ("wildfire", "flood")
 ALGORITHMS = ("dqn", "drqn", "qmix")
@@ -160,7 +162,10 @@ class ExperimentConfig:
         snapshot is kept as ``best.zip`` beside the last one (a deviation from
         the thesis, which validated its last network). None: no evaluation.
     eval_episodes : int
-        How many of the evaluation seeds each evaluation flies (1..10).
+        How many of the evaluation seeds each evaluation flies (1..30).
+    keep_snapshots : bool
+        Keep every evaluated network (``snapshots/swarm_steps_<k>.zip``), so
+        that selection scores can be compared on validations of each one.
     algo : SwarmDQNConfig or DRQNConfig
         The algorithm and its hyperparameters (schedule in swarm steps, sizes
         in transitions; see those classes); its class says which algorithm
@@ -185,6 +190,7 @@ class ExperimentConfig:
     # -- checkpoint selection on held-out seeds (not in the thesis) ------------------------
     eval_every: int | None = None
     eval_episodes: int = 10
+    keep_snapshots: bool = False
     # -- the algorithm: its own config, thesis defaults (algorithms.madqn / algorithms.drqn)
     algo: Any = field(default_factory=_default_algo)
 
@@ -199,6 +205,8 @@ class ExperimentConfig:
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
+        if not isinstance(self.keep_snapshots, bool):
+            raise ValueError(f"keep_snapshots must be true or false, got {self.keep_snapshots!r}")
         if not isinstance(self.eval_episodes, int) or not 1 <= self.eval_episodes <= len(EVALUATION_SEEDS):
             raise ValueError(
                 f"eval_episodes must be an integer in 1..{len(EVALUATION_SEEDS)}, got {self.eval_episodes!r}"
@@ -431,20 +439,28 @@ BEYOND_SWARM_SIZES: tuple[int, ...] = (1, 2, 3, 5)
 #: the camera samples the ground densely (with the full 500 m two drones see every burning cell).
 COVERAGE_RANGE_M = 100.0
 
+#: The cpu preset of every flood experiment, both rewards (results/tuning.md, "The flood"):
+#: 60 flood episodes (twice as long as the wildfire's), epsilon 0.1 at 210k swarm steps; 8
+#: evaluations on 30 held-out seeds (10 selected poorly: floods that vanish dominate a
+#: 10-episode mean), every evaluated network kept for the selection study.
+FLOOD_CPU: dict[str, Any] = dict(total_swarm_steps=600_000, eval_every=75_000, eval_episodes=30, keep_snapshots=True)
+
 #: experiment name -> preset name -> config.
 EXPERIMENTS: dict[str, dict[str, ExperimentConfig]] = {
     "wildfire_dqn_independent": _experiment("wildfire_dqn_independent", task="wildfire", reward_scheme="independent"),
     "wildfire_dqn_team": _experiment("wildfire_dqn_team", task="wildfire", reward_scheme="team"),
     "wildfire_drqn": _experiment("wildfire_drqn", task="wildfire", reward_scheme="independent", algorithm="drqn"),
-    "flood_dqn": _experiment(
-        "flood_dqn",
-        task="flood",
-        reward_scheme="independent",
-        # 40 flood episodes of 10000 steps (5 rounds of 8): the last round ends inside the budget
-        quick=dict(total_swarm_steps=400_000),
-        # flood episodes are twice as long: 400k swarm steps, 5 evaluations (~80 s each) and the final one
-        cpu=dict(total_swarm_steps=400_000, eval_every=80_000),
-    ),
+    **{
+        name: _experiment(
+            name,
+            task="flood",
+            reward_scheme=scheme,
+            # 40 flood episodes of 10000 steps (5 rounds of 8): the last round ends inside the budget
+            quick=dict(total_swarm_steps=400_000),
+            cpu=FLOOD_CPU,
+        )
+        for name, scheme in (("flood_dqn", "independent"), ("flood_dqn_team", "team"))
+    },
     # -- beyond the thesis (README "Beyond the thesis"): centralized training ----------------
     "wildfire_qmix": _experiment("wildfire_qmix", task="wildfire", reward_scheme="team", algorithm="qmix"),
     # -- memory when the drones see less (thesis 8.2.1): 500 m is wildfire_dqn_independent / _drqn
@@ -470,7 +486,13 @@ EXPERIMENTS: dict[str, dict[str, ExperimentConfig]] = {
 
 
 #: The thesis's experiments (Tables 7.1 and 7.2, DRQN vs DQN, the flood); the others go beyond it.
-THESIS_EXPERIMENTS: tuple[str, ...] = ("wildfire_dqn_independent", "wildfire_dqn_team", "wildfire_drqn", "flood_dqn")
+THESIS_EXPERIMENTS: tuple[str, ...] = (
+    "wildfire_dqn_independent",
+    "wildfire_dqn_team",
+    "wildfire_drqn",
+    "flood_dqn",
+    "flood_dqn_team",
+)
 
 
 def validated_snapshots(name: str) -> tuple[str, ...]:

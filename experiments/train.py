@@ -247,6 +247,28 @@ class ProgressBarCallback(BaseCallback):
 
 
 EVAL_COLUMNS = ["swarm_steps", "mean_metric", "std_metric", "episodes", "wall_time_s"]
+#: Every evaluation episode: the score options of the selection study are computed from these.
+EVAL_EPISODE_COLUMNS = ["swarm_steps", "seed", "metric"]
+EVAL_EPISODES_CSV = "evaluation_episodes.csv"
+SNAPSHOTS_DIR = "snapshots"
+
+
+def snapshot_name(swarm_steps: int) -> str:
+    """File name of the network evaluated at ``swarm_steps`` (``keep_snapshots``).
+
+    >>> snapshot_name(75_000)
+    'swarm_steps_0075000.zip'
+    """
+    return f"swarm_steps_{swarm_steps:07d}.zip"
+
+
+def _append_rows(path: Path, columns: list[str], rows: list[list[Any]]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.writer(f)
+        if new:
+            writer.writerow(columns)
+        writer.writerows(rows)
 
 
 class EvaluationCallback(BestSnapshotCallback):
@@ -267,6 +289,7 @@ class EvaluationCallback(BestSnapshotCallback):
         assert cfg.eval_every is not None
         super().__init__(self._evaluate, cfg.eval_every)
         self.cfg, self.csv_path, self.seeds, self.tensorboard_dir = cfg, Path(csv_path), tuple(seeds), tensorboard_dir
+        self.episodes_path = self.csv_path.parent / EVAL_EPISODES_CSV
         self._t0 = time.perf_counter()
         self._resumed: dict[str, Any] | None = None
         self._writer: Any = None
@@ -281,12 +304,15 @@ class EvaluationCallback(BestSnapshotCallback):
         )
         mean, std = float(df.metric.mean()), float(df.metric.std(ddof=1)) if len(df) > 1 else 0.0
         steps = int(model.num_timesteps) // self.cfg.n_drones
-        new = not self.csv_path.exists()
-        with self.csv_path.open("a", newline="") as f:
-            writer = csv.writer(f)
-            if new:
-                writer.writerow(EVAL_COLUMNS)
-            writer.writerow([steps, repr(mean), repr(std), len(df), round(time.perf_counter() - self._t0, 2)])
+        _append_rows(self.episodes_path, EVAL_EPISODE_COLUMNS, [[steps, int(s), repr(float(m))] for s, m in zip(df.seed, df.metric)])
+        _append_rows(
+            self.csv_path, EVAL_COLUMNS, [[steps, repr(mean), repr(std), len(df), round(time.perf_counter() - self._t0, 2)]]
+        )
+        if self.cfg.keep_snapshots:
+            folder = self.csv_path.parent / SNAPSHOTS_DIR
+            folder.mkdir(exist_ok=True)
+            written = model.save(folder / (snapshot_name(steps) + ".tmp"))
+            Path(written).replace(folder / snapshot_name(steps))
         if self.tensorboard_dir is not None:
             if self._writer is None:  # one events file for all the evaluations of this process
                 from torch.utils.tensorboard import SummaryWriter
@@ -313,6 +339,7 @@ class EvaluationCallback(BestSnapshotCallback):
             "best_state": self.best_state,
             "next": self._next,
             "csv_bytes": self.csv_path.stat().st_size if self.csv_path.exists() else 0,
+            "episodes_csv_bytes": self.episodes_path.stat().st_size if self.episodes_path.exists() else 0,
             "elapsed_s": time.perf_counter() - self._t0,
         }
 
@@ -320,9 +347,10 @@ class EvaluationCallback(BestSnapshotCallback):
         self.history = [tuple(h) for h in state["history"]]
         self.best_score, self.best_swarm_steps = state["best_score"], state["best_swarm_steps"]
         self.best_state, self._next = state["best_state"], state["next"]
-        if self.csv_path.exists():
-            with self.csv_path.open("r+b") as f:
-                f.truncate(int(state["csv_bytes"]))
+        for path, key in ((self.csv_path, "csv_bytes"), (self.episodes_path, "episodes_csv_bytes")):
+            if path.exists():
+                with path.open("r+b") as f:
+                    f.truncate(int(state.get(key, 0)))
         self._t0 = time.perf_counter() - float(state["elapsed_s"])
 
 
