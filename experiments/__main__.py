@@ -130,24 +130,24 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from experiments.lockstep import ModelMismatchError, baseline, check_experiment_model, load_model
+    from experiments.runs import BaselineRun, TrainedRun
     from experiments.validate import run_validation, validate_model, validation_changes
 
     seeds = _seeds(args)
     coverage = {"coverage": args.coverage, "coverage_range_m": COVERAGE_RANGE_M if args.coverage else None}
     if args.policy in paths.BASELINES:
         task = args.task or "wildfire"
+        base = BaselineRun(args.policy, n_drones=args.n_drones)
         out = (
             Path(args.out)
             if args.out
-            else paths.validation_dir(
-                task, args.policy, args.results, validation_changes(seeds, episode_steps=args.episode_steps)
-            )
+            else base.validation_dir(task, args.results, validation_changes(seeds, episode_steps=args.episode_steps))
         )
         policy = baseline(args.policy, args.random_seed)
         df = run_validation(
             policy, task, out, seeds, args.n_drones, _env_params(args), progress=not args.no_progress, **coverage
         )
-        name = args.policy
+        name = base.name
     else:
         cfg = get_config(args.policy, args.preset)
         if args.task and args.task != cfg.task:
@@ -159,9 +159,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
             model_file = Path(args.model)
         else:
             if snapshot is None:  # the selected snapshot where the run kept one
-                best = paths.model_path(args.policy, args.preset, args.train_seed, args.results, "best")
+                best = TrainedRun(args.policy, args.preset, args.train_seed, "best").model_file(args.results)
                 snapshot = "best" if best.is_file() else "last"
-            model_file = paths.model_path(args.policy, args.preset, args.train_seed, args.results, snapshot)
+            model_file = TrainedRun(args.policy, args.preset, args.train_seed, snapshot).model_file(args.results)
         paths.require(model_file, "model file")
         model = load_model(model_file, args.device)
         try:
@@ -176,12 +176,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             print(f"python -m experiments validate: error: {err}", file=sys.stderr)
             return 2
         meta = model.metadata
-        legacy = args.preset == "quick"  # the single quick run per experiment keeps its folder name
-        name = (
-            paths.policy_name(args.policy, args.preset)
-            if legacy
-            else paths.policy_name(args.policy, args.preset, meta["training_seed"], meta["snapshot"])
-        )
+        name = TrainedRun(args.policy, args.preset, int(meta["training_seed"]), meta["snapshot"]).name
         changes = validation_changes(seeds, meta.get("changed_from_preset"), args.episode_steps)
         out = Path(args.out) if args.out else paths.validation_dir(task, name, args.results, changes)
         df = validate_model(

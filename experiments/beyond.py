@@ -13,7 +13,7 @@
 
 Each trained run counts once: its model's mean over the validation episodes
 (``results/validation/wildfire/EXP__PRESET__seedS_SNAPSHOT/episodes.csv``,
-found with :func:`experiments.seed_tables.find_runs`). The thesis's conditions
+found with :func:`experiments.runs.find_validations`). The thesis's conditions
 (500 m, 2 drones) reuse the thesis's experiments (``wildfire_dqn_independent``,
 ``wildfire_drqn``); the others are the ``wildfire_*_cam*`` and
 ``wildfire_dqn_n*`` experiments of :mod:`experiments.config`.
@@ -22,7 +22,7 @@ Baselines
 ---------
 The random policy and the hand-written controller are validated at every
 condition (:func:`validate_baselines`), in the folders that
-:func:`baseline_folder` names: ``heuristic`` and ``random`` at the thesis's
+:class:`experiments.runs.BaselineRun` names: ``heuristic`` and ``random`` at the thesis's
 conditions, ``heuristic__cam100``, ``random__n5`` ... elsewhere. At a reduced
 camera range the controller is built for that camera (it reads the image's
 range rings). The swarm-size baselines record the coverage within
@@ -66,8 +66,6 @@ side and 1 in 20 with 3.
 
 Examples
 --------
->>> baseline_folder("heuristic"), baseline_folder("random", n_drones=5), baseline_folder("heuristic", camera_range_m=100)
-('heuristic', 'random__n5', 'heuristic__cam100')
 >>> verdict(3, 3, 0.8, 1.0, 0.01), verdict(3, 3, 0.4, 1.0, 0.01), verdict(1, 3, 1.0, 1.0, 0.01)
 ('better', 'no difference shown', 'not yet measured')
 """
@@ -85,15 +83,12 @@ import pandas as pd
 
 from experiments import paths, stats
 from experiments.config import BEYOND_CAMERA_RANGES_M, BEYOND_SWARM_SIZES, COVERAGE_RANGE_M, VALIDATION_SEEDS
-from experiments.seed_tables import find_runs
+from experiments.runs import THESIS_CAMERA_RANGE_M, THESIS_N_DRONES, BaselineRun, find_validations
 from experiments.tables import IncomparableError, check_comparable, welch_test
 from experiments.validate import read_episodes
 
 TASK = "wildfire"
 STUDIES = ("observability", "swarm_size", "qmix")
-#: The thesis's conditions: baselines there keep the folder names ``heuristic`` and ``random``.
-THESIS_CAMERA_RANGE_M = 500
-THESIS_N_DRONES = 2
 #: Training seeds a side below which a comparison is "not yet measured".
 MIN_SEEDS = 2
 #: Level of the per-seed Welch test in the wording rule.
@@ -245,42 +240,6 @@ def _condition_text(study: str, condition: int | None) -> str:
 
 
 # -- baselines ---------------------------------------------------------------------------
-def baseline_folder(
-    baseline: str, n_drones: int = THESIS_N_DRONES, camera_range_m: float = THESIS_CAMERA_RANGE_M
-) -> str:
-    """The validation folder of a baseline at a condition (one condition differs from the thesis's at a time).
-
-    Parameters
-    ----------
-    baseline : {"heuristic", "random"}
-    n_drones : int
-        Swarm size (the thesis's: 2).
-    camera_range_m : float
-        Camera range in metres (the thesis's: 500).
-
-    Returns
-    -------
-    str
-        ``baseline`` at the thesis's conditions, else ``f"{baseline}__n{N}"`` or ``f"{baseline}__cam{r}"``.
-    """
-    if baseline not in paths.BASELINES:
-        raise ValueError(f"unknown baseline {baseline!r}; choose one of {', '.join(paths.BASELINES)}")
-    if isinstance(n_drones, bool) or not isinstance(n_drones, int) or n_drones < 1:
-        raise ValueError(f"n_drones must be a positive integer, got {n_drones!r}")
-    if isinstance(camera_range_m, bool) or not isinstance(camera_range_m, (int, float)) or not camera_range_m > 0:
-        raise ValueError(f"camera_range_m must be a positive number, got {camera_range_m!r}")
-    other_n, other_camera = n_drones != THESIS_N_DRONES, camera_range_m != THESIS_CAMERA_RANGE_M
-    if other_n and other_camera:
-        raise ValueError(
-            f"one condition differs from the thesis's at a time: got {n_drones} drones and a {camera_range_m:g} m camera"
-        )
-    if other_n:
-        return f"{baseline}__n{n_drones}"
-    if other_camera:
-        return f"{baseline}__cam{camera_range_m:g}"
-    return baseline
-
-
 def baseline_policy(baseline: str, camera_range_m: float = THESIS_CAMERA_RANGE_M) -> Any:
     """The random policy (seed 0) or the hand-written controller built for a camera of ``camera_range_m``."""
     from experiments.lockstep import HeuristicLockstep, RandomPolicy
@@ -344,7 +303,7 @@ def validate_baselines(
     for condition in conditions(study):
         n_drones, camera = condition_settings(study, condition)
         for baseline in paths.BASELINES:
-            folder = paths.validation_dir(TASK, baseline_folder(baseline, n_drones, camera), Path(results), changes)
+            folder = BaselineRun(baseline, n_drones, camera).validation_dir(TASK, Path(results), changes)
             csv = folder / paths.EPISODES_CSV
             if csv.is_file():
                 have = [int(s) for s in read_episodes(csv)["seed"]]
@@ -354,7 +313,7 @@ def validate_baselines(
                     f"{paths.for_record(csv)} holds the episodes of other seeds ({len(have)} seeds; {len(seeds)} "
                     "asked for); move it away to validate again"
                 )
-            params = {} if camera == THESIS_CAMERA_RANGE_M else {"camera_max_range_m": float(camera)}
+            params = BaselineRun(baseline, n_drones, camera).env_params()
             params.update(extra_params)
             run_validation(
                 baseline_policy(baseline, camera),
@@ -549,7 +508,7 @@ def build_study(
     runs: Runs = {}
     run_csvs: dict[tuple[Arm, str], dict[int, Path]] = {}
     for arm in arms(study):
-        found = find_runs(TASK, arm.experiment, preset, results)
+        found = find_validations(TASK, arm.experiment, preset, results)
         if not found:
             where = _condition_text(study, arm.condition)
             notes.append(
@@ -563,7 +522,7 @@ def build_study(
     for condition in conditions(study):
         n_drones, camera = condition_settings(study, condition)
         for baseline in paths.BASELINES:
-            folder = baseline_folder(baseline, n_drones, camera)
+            folder = BaselineRun(baseline, n_drones, camera).name
             csv = paths.validation_csv(TASK, folder, results)
             if csv.is_file():
                 base[condition, baseline], base_csvs[condition, baseline] = read_episodes(csv), csv
@@ -842,7 +801,7 @@ def _md_baselines(table: BeyondTable) -> list[str]:
         for baseline in paths.BASELINES:
             b = have.get((baseline, condition))
             if b is None:
-                folder = baseline_folder(baseline, *condition_settings(study, condition))
+                folder = BaselineRun(baseline, *condition_settings(study, condition)).name
                 lines.append(_row(where + [baseline, folder, "-", "no validation yet"] + [""] * len(extra)))
                 continue
             cells = [baseline, b.folder, str(b.episodes), _f(b.mean_metric)]
@@ -1171,7 +1130,6 @@ __all__ = [
     "aggregate_columns",
     "arms",
     "baseline_columns",
-    "baseline_folder",
     "baseline_policy",
     "build_study",
     "comparison_columns",

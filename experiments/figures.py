@@ -34,6 +34,7 @@ import pandas as pd
 from experiments import paths
 from experiments.config import VALIDATION_SEEDS
 from experiments.lockstep import HeuristicLockstep, LockstepPolicy, ModelPolicy, load_model
+from experiments.runs import TrainedRun
 
 DPI = 130
 # visible over green, grey, orange (fire) and blue (water)
@@ -198,12 +199,12 @@ def _policy_for(experiment: str, preset: str, results: Path, seed: int = 0) -> t
     flies by default, else its last network; the description names experiment, preset, seed
     and snapshot.
     """
-    best = paths.model_path(experiment, preset, seed, results, "best")
+    best = TrainedRun(experiment, preset, seed, "best").model_file(results)
     snapshot = "best" if best.is_file() else "last"
-    path = paths.model_path(experiment, preset, seed, results, snapshot)
+    path = TrainedRun(experiment, preset, seed, snapshot).model_file(results)
     if path.is_file():
         model = load_model(path)
-        policy = ModelPolicy(model, paths.policy_name(experiment, preset, seed, snapshot))
+        policy = ModelPolicy(model, TrainedRun(experiment, preset, seed, snapshot).name)
         kind = "DRQN" if policy.recurrent else {"qmix": "QMIX"}.get((model.metadata or {}).get("algorithm"), "DQN")
         return policy, f"the trained {kind} {experiment} ({preset} preset, training seed {seed}, {snapshot} snapshot)"
     return HeuristicLockstep(), f"the hand-written controller (no trained model at {path.as_posix()})"
@@ -498,7 +499,9 @@ def running_average(values: Sequence[float], window: int = RUNNING_WINDOW) -> np
 
 
 def _episode_axis_label(results: Path, preset: str, seed: int) -> str:
-    log = read_training_log(paths.training_log("wildfire_dqn_independent", preset, seed, results))
+    log = read_training_log(
+        TrainedRun("wildfire_dqn_independent", preset, seed).training_dir(results) / paths.TRAINING_LOG
+    )
     if log is None or log.empty:
         return "training episode"
     per = log.swarm_steps.max() / len(log)
@@ -518,7 +521,7 @@ def fig_training_curves(out: Path, results: Path, preset: str = "quick", seed: i
         ("wildfire_dqn_independent", "independent reward", "#1f77b4"),
         ("wildfire_dqn_team", "team reward (swarm mean)", "#d62728"),
     ):
-        log = read_training_log(paths.training_log(exp, preset, seed, results))
+        log = read_training_log(TrainedRun(exp, preset, seed).training_dir(results) / paths.TRAINING_LOG)
         if log is None or log.empty:
             continue
         ax.plot(log.episode, log.episode_metric, ".", ms=3, color=colour, alpha=0.3)
@@ -549,7 +552,7 @@ def fig_training_rewards(out: Path, results: Path, preset: str = "quick", seed: 
     for ax, (exp, task, colour) in zip(
         axes, (("wildfire_dqn_independent", "wildfire", "#e65100"), ("flood_dqn", "flood", WATER))
     ):
-        log = read_training_log(paths.training_log(exp, preset, seed, results))
+        log = read_training_log(TrainedRun(exp, preset, seed).training_dir(results) / paths.TRAINING_LOG)
         if log is None or log.empty:
             _missing(ax, f"no finished training episode of {exp} ({preset}) logged")
         else:

@@ -12,8 +12,10 @@
       scratch/                                  runs and validations with non-preset settings
     thesis_figures/                             figures: fig_*.png (+ config.json)
 
-``<policy>`` is ``<experiment>__<preset>`` for a trained model, ``random`` or
-``heuristic`` for the baselines.
+``<policy>`` is a run's name (:mod:`experiments.runs`, which builds and parses
+every name): ``<experiment>__<preset>__seed<s>_<snapshot>`` for a trained
+network, ``random`` or ``heuristic`` (``heuristic__n5``, ``random__cam100`` at
+other conditions) for the baselines.
 
 A run writes into its ``.partial`` folder and renames it into place when it
 finishes, so the canonical folder only ever holds a finished run. A run
@@ -92,35 +94,6 @@ def partial_dir(run: str | Path) -> Path:
 SNAPSHOTS = ("best", "last")
 
 
-def model_path(
-    experiment: str, preset: str, seed: int = 0, results: str | Path = RESULTS, snapshot: str = "last"
-) -> Path:
-    """A run's model file: ``best.zip`` (the snapshot selected on held-out seeds) or ``model.zip`` (the last)."""
-    if snapshot not in SNAPSHOTS:
-        raise ValueError(f"snapshot must be one of {SNAPSHOTS}, got {snapshot!r}")
-    return run_dir(experiment, preset, seed, results) / (BEST_MODEL_NAME if snapshot == "best" else MODEL_NAME)
-
-
-def training_log(experiment: str, preset: str, seed: int = 0, results: str | Path = RESULTS) -> Path:
-    return run_dir(experiment, preset, seed, results) / TRAINING_LOG
-
-
-def policy_name(experiment: str, preset: str, seed: int | None = None, snapshot: str | None = None) -> str:
-    """Name of a trained model's validation folder: ``EXP__PRESET__seedS_SNAPSHOT``.
-
-    Without a seed, ``EXP__PRESET``: the single training run (seed 0, last
-    snapshot) of the earlier quick preset.
-
-    >>> policy_name("wildfire_drqn", "cpu", 3, "best"), policy_name("flood_dqn", "quick")
-    ('wildfire_drqn__cpu__seed3_best', 'flood_dqn__quick')
-    """
-    if seed is None:
-        return f"{experiment}__{preset}"
-    if snapshot not in SNAPSHOTS:
-        raise ValueError(f"snapshot must be one of {SNAPSHOTS}, got {snapshot!r}")
-    return f"{experiment}__{preset}__seed{seed}_{snapshot}"
-
-
 def validation_dir(task: str, policy: str, results: str | Path = RESULTS, changes: dict | None = None) -> Path:
     """Folder of one policy's validation episodes on ``task``; other seeds or settings go under ``scratch/``."""
     root = Path(results) / SCRATCH if changes else Path(results)
@@ -177,12 +150,9 @@ __all__ = [
     "RESULTS",
     "TRAINING_LOG",
     "for_record",
-    "model_path",
-    "policy_name",
     "require",
     "run_dir",
     "tables_dir",
-    "training_log",
     "validation_csv",
     "validation_dir",
 ]

@@ -8,7 +8,7 @@ Sampled (the default)
     ``config.json`` that says what flew them) and compares the new rows with the
     committed ones bit for bit (:func:`check_committed`). **The sample**: the
     folders of every single-run model (the ``quick`` preset's
-    ``EXP__quick``) and of every baseline (``heuristic``, ``random``, and the
+    ``EXP__quick__seed0_last``) and of every baseline (``heuristic``, ``random``, and the
     baselines per condition such as ``heuristic__cam100``), and, of each
     experiment trained on several seeds (``EXP__PRESET__seedS_SNAPSHOT``), one
     seed's folder: the seed and snapshot whose folder name has the smallest
@@ -63,7 +63,6 @@ import hashlib
 import json
 import math
 import queue as queue_module
-import re
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -73,6 +72,7 @@ from typing import Any
 from experiments import paths
 from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, ExperimentConfig, get_config
 from experiments.provenance import digests, figures_record, run_record, write_config
+from experiments.runs import TrainedRun, parse_run
 
 #: Sampled validation episodes per folder by default.
 SAMPLE = 2
@@ -82,10 +82,11 @@ SAMPLED_TIME = "about 7 min on 2 idle CPU cores (13 min of CPU time; 20 min meas
 #: Wall time of ``reproduce --all`` with 2 jobs: the 26 committed validations recorded 146 min of
 #: one core each (a wildfire model 5-10 min, the flood model 14 min); it grows with the runs.
 FULL_TIME = "about 75 min with 2 jobs (the 26 committed validations took 146 min of one core)"
+#: The preset of the single-run tables in ``results/tables/`` (one training seed, its last network).
+SINGLE_RUN_PRESET = "quick"
 #: Seconds between a long job's progress lines.
 REPORT_EVERY_S = 60.0
 
-_SEED_FOLDER = re.compile(r"^(?P<experiment>.+)__(?P<preset>[^_]+)__seed(?P<seed>\d+)_(?P<snapshot>best|last)$")
 #: Fields of a validation record that :func:`~experiments.validate.run_validation` writes itself.
 _RECORD_KEYS = {
     "command",
@@ -155,15 +156,12 @@ def validation_jobs(
         cfg = get_config(name, preset)
         if cfg.task not in tasks:
             continue
-        model = paths.model_path(name, preset, 0, results)
+        run = TrainedRun(name, preset, 0, "last")
+        model = run.model_file(results)
         if not model.is_file():
             notes.append(f"no trained model for {name} ({preset}) at {model.as_posix()}: its rows are left out")
             continue
-        jobs.append(
-            ValidationJob(
-                cfg.task, paths.policy_name(name, preset), name, preset, model.as_posix(), n_drones=cfg.n_drones
-            )
-        )
+        jobs.append(ValidationJob(cfg.task, run.name, name, preset, model.as_posix(), n_drones=cfg.n_drones))
     for task in tasks:
         for b in paths.BASELINES:
             jobs.append(ValidationJob(task, b, baseline=b))
@@ -246,11 +244,11 @@ def sample_folders(folders: Sequence[Path]) -> list[Path]:
     """
     kept, groups = [], {}
     for folder in folders:
-        match = _SEED_FOLDER.match(folder.name)
-        if match is None:
+        run = parse_run(folder.name)
+        if not isinstance(run, TrainedRun):
             kept.append(folder)
         else:
-            groups.setdefault((folder.parent.name, match["experiment"], match["preset"]), []).append(folder)
+            groups.setdefault((folder.parent.name, run.experiment, run.preset), []).append(folder)
     kept += [min(group, key=lambda f: _digest(f.name)) for group in groups.values()]
     return sorted(kept)
 
@@ -855,7 +853,7 @@ def reproduce(
     untrained = [
         n
         for n in EXPERIMENTS
-        if get_config(n, preset).task in tasks and not paths.model_path(n, preset, 0, results).is_file()
+        if get_config(n, preset).task in tasks and not TrainedRun(n, preset, 0, "last").model_file(results).is_file()
     ]
     if untrained:
         log(f"no trained model of the {preset} preset for {', '.join(untrained)}: their rows are left out")
@@ -939,7 +937,7 @@ def reproduce(
     )
 
     seed_presets = sorted(
-        {m["preset"] for f in validation_folders(results, tasks) if (m := _SEED_FOLDER.match(f.name))}
+        {r.preset for f in validation_folders(results, tasks) if isinstance(r := parse_run(f.name), TrainedRun)}
     )
     from experiments.beyond import FIGURE_NAMES as BEYOND_FIGURES
     from experiments.seed_figures import SEED_FIGURES
@@ -966,8 +964,11 @@ def reproduce(
     made, tables_dirs = [], []
     table_names = [n for n, spec in tables.TABLES.items() if spec.task in tasks]
     try:
-        made += _main_tables(results, preset, table_names, len(seeds), log)
-        tables_dirs.append(f"{paths.tables_dir(results).as_posix()}/ ({preset} preset)")
+        if preset == SINGLE_RUN_PRESET:
+            made += _main_tables(results, preset, table_names, len(seeds), log)
+            tables_dirs.append(f"{paths.tables_dir(results).as_posix()}/ ({preset} preset, single runs)")
+        else:  # a preset trained on several seeds has its tables over seeds, below
+            log(f"the single-run tables ({paths.tables_dir(results).as_posix()}/) are the {SINGLE_RUN_PRESET} preset's")
     except tables.IncomparableError as err:
         failed.append(f"tables ({preset}): {err}")
         log(f"tables ({preset}): error: {err}")

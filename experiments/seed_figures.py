@@ -28,7 +28,8 @@ import pandas as pd
 
 from experiments import paths
 from experiments.figures import RUNNING_WINDOW, _missing, _plt, _save, running_average
-from experiments.seed_tables import THESIS_MEANS, find_runs
+from experiments.runs import TrainedRun, find_validations, training_seeds
+from experiments.seed_tables import THESIS_MEANS
 from experiments.stats import mean_interval
 from experiments.validate import read_episodes
 
@@ -41,14 +42,10 @@ WILDFIRE = (
 
 def _training_runs(experiment: str, preset: str, results: Path) -> dict[int, Path]:
     """``{seed: run folder}`` of the finished runs of ``experiment`` under ``preset``."""
-    root = Path(results) / "training" / experiment
-    runs = {}
-    if root.is_dir():
-        for folder in root.glob(f"{preset}_seed*"):
-            tail = folder.name[len(preset) + len("_seed") :]
-            if tail.isdigit() and (folder / paths.MODEL_NAME).is_file():
-                runs[int(tail)] = folder
-    return dict(sorted(runs.items()))
+    return {
+        seed: TrainedRun(experiment, preset, seed).training_dir(results)
+        for seed in training_seeds(experiment, preset, results)
+    }
 
 
 def _band(ax: Any, curves: list[pd.Series], colour: str, label: str) -> pd.DataFrame:
@@ -154,7 +151,9 @@ def _validation_panel(
     ticks = []
     for experiment, label, colour in experiments:
         runs = {
-            seed: csv for (snap, seed), csv in find_runs(task, experiment, preset, results).items() if snap == snapshot
+            seed: csv
+            for (snap, seed), csv in find_validations(task, experiment, preset, results).items()
+            if snap == snapshot
         }
         if not runs:
             continue

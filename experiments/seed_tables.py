@@ -23,7 +23,6 @@ The statistics are those of :mod:`experiments.stats`.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from experiments import paths, stats
+from experiments.runs import find_validations
 from experiments.tables import TABLES, IncomparableError, check_comparable, welch_test
 from experiments.validate import read_episodes
 
@@ -87,8 +87,6 @@ TEST_COLUMNS = [
     "thesis_p",
 ]
 
-_SEED_FOLDER = re.compile(r"^(?P<experiment>.+)__(?P<preset>[^_]+)__seed(?P<seed>\d+)_(?P<snapshot>best|last)$")
-
 
 @dataclass
 class SeedTable:
@@ -105,22 +103,6 @@ class SeedTable:
     notes: list[str]
 
 
-def find_runs(
-    task: str, experiment: str, preset: str, results: str | Path = paths.RESULTS
-) -> dict[tuple[str, int], Path]:
-    """``{(snapshot, seed): episodes.csv}`` of every validated run of ``experiment`` under ``preset``."""
-    found = {}
-    root = Path(results) / "validation" / task
-    if not root.is_dir():
-        return found
-    for folder in root.iterdir():
-        match = _SEED_FOLDER.match(folder.name)
-        csv = folder / paths.EPISODES_CSV
-        if match and match["experiment"] == experiment and match["preset"] == preset and csv.is_file():
-            found[(match["snapshot"], int(match["seed"]))] = csv
-    return found
-
-
 def build_seed_table(name: str, preset: str, results: str | Path = paths.RESULTS) -> SeedTable:
     """The seed-level version of table ``name`` (a key of :data:`experiments.tables.TABLES`)."""
     spec = TABLES[name]
@@ -131,7 +113,7 @@ def build_seed_table(name: str, preset: str, results: str | Path = paths.RESULTS
     for row in spec.rows:
         if row.experiment is None:
             continue
-        runs = find_runs(spec.task, row.experiment, preset, results)
+        runs = find_validations(spec.task, row.experiment, preset, results)
         if not runs:
             notes.append(f"no validated {preset} runs of {row.experiment}")
         for (snapshot, seed), csv in sorted(runs.items()):
@@ -375,7 +357,6 @@ __all__ = [
     "THESIS_MEANS",
     "THESIS_TESTS",
     "build_seed_table",
-    "find_runs",
     "make_seed_tables",
     "to_markdown",
     "verdicts",

@@ -56,6 +56,7 @@ from typing import Any
 
 from experiments import paths
 from experiments.config import VALIDATION_SEEDS, get_config
+from experiments.runs import TrainedRun
 
 BACKENDS = ("local", "ray")
 
@@ -186,7 +187,7 @@ def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str,
         model_file = folder / (paths.BEST_MODEL_NAME if snapshot == "best" else paths.MODEL_NAME)
         if not model_file.is_file():
             continue
-        name = paths.policy_name(cfg.name, cfg.preset, spec.seed, snapshot)
+        name = TrainedRun(cfg.name, cfg.preset, spec.seed, snapshot).name
         out = paths.validation_dir(cfg.task, name, spec.results, changes)
         if _validated_already(out, model_file, tuple(spec.validation_seeds)):
             means[snapshot] = float(read_episodes(out / paths.EPISODES_CSV).metric.mean())

@@ -37,6 +37,7 @@ import pandas as pd
 from scipy import stats
 
 from experiments import paths
+from experiments.runs import TrainedRun
 from experiments.validate import read_episodes
 
 SUMMARY_COLUMNS = [
@@ -67,7 +68,7 @@ class Row:
         if self.experiment is None:
             assert self.baseline is not None
             return self.baseline
-        return paths.policy_name(self.experiment, preset)
+        return TrainedRun(self.experiment, preset, 0, "last").name
 
 
 @dataclass(frozen=True)

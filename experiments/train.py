@@ -304,9 +304,15 @@ class EvaluationCallback(BestSnapshotCallback):
         )
         mean, std = float(df.metric.mean()), float(df.metric.std(ddof=1)) if len(df) > 1 else 0.0
         steps = int(model.num_timesteps) // self.cfg.n_drones
-        _append_rows(self.episodes_path, EVAL_EPISODE_COLUMNS, [[steps, int(s), repr(float(m))] for s, m in zip(df.seed, df.metric)])
         _append_rows(
-            self.csv_path, EVAL_COLUMNS, [[steps, repr(mean), repr(std), len(df), round(time.perf_counter() - self._t0, 2)]]
+            self.episodes_path,
+            EVAL_EPISODE_COLUMNS,
+            [[steps, int(s), repr(float(m))] for s, m in zip(df.seed, df.metric)],
+        )
+        _append_rows(
+            self.csv_path,
+            EVAL_COLUMNS,
+            [[steps, repr(mean), repr(std), len(df), round(time.perf_counter() - self._t0, 2)]],
         )
         if self.cfg.keep_snapshots:
             folder = self.csv_path.parent / SNAPSHOTS_DIR

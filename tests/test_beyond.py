@@ -11,6 +11,7 @@ import pytest
 
 from experiments import beyond, paths, stats
 from experiments.__main__ import main
+from experiments.runs import BaselineRun, TrainedRun, parse_run
 from experiments.tables import IncomparableError, welch_test
 
 SEEDS = list(range(10_000, 10_010))  # ten validation episodes per synthetic run
@@ -29,7 +30,7 @@ def episodes(mean: float, coverage: float | None = None, r4: float = -4.0) -> pd
 
 
 def write_run(results: Path, experiment: str, seed: int, mean: float, snapshot: str = "best", **kw) -> Path:
-    folder = paths.validation_dir("wildfire", paths.policy_name(experiment, "cpu", seed, snapshot), results)
+    folder = paths.validation_dir("wildfire", TrainedRun(experiment, "cpu", seed, snapshot).name, results)
     folder.mkdir(parents=True)
     episodes(mean, **kw).to_csv(folder / paths.EPISODES_CSV, index=False)
     return folder
@@ -74,17 +75,19 @@ def results(tmp_path: Path) -> Path:
 
 # -- baselines ---------------------------------------------------------------------------
 def test_baseline_folders_name_the_one_condition_that_differs():
-    assert beyond.baseline_folder("heuristic") == "heuristic"
-    assert beyond.baseline_folder("random", camera_range_m=500.0) == "random"
-    assert beyond.baseline_folder("random", n_drones=3) == "random__n3"
-    assert beyond.baseline_folder("heuristic", camera_range_m=100) == "heuristic__cam100"
-    assert beyond.baseline_folder("heuristic", camera_range_m=200.0) == "heuristic__cam200"
+    assert BaselineRun("heuristic").name == "heuristic"
+    assert BaselineRun("random", camera_range_m=500.0).name == "random"
+    assert BaselineRun("random", n_drones=3).name == "random__n3"
+    assert BaselineRun("heuristic", camera_range_m=100).name == "heuristic__cam100"
+    assert BaselineRun("heuristic", camera_range_m=200.0).name == "heuristic__cam200"
     with pytest.raises(ValueError, match="one condition differs"):
-        beyond.baseline_folder("heuristic", n_drones=3, camera_range_m=100)
+        BaselineRun("heuristic", n_drones=3, camera_range_m=100)
     with pytest.raises(ValueError, match="unknown baseline 'greedy'"):
-        beyond.baseline_folder("greedy")
+        BaselineRun("greedy")
     with pytest.raises(ValueError, match="n_drones must be a positive integer"):
-        beyond.baseline_folder("random", n_drones=0)
+        BaselineRun("random", n_drones=0)
+    for name in ("heuristic", "random__n3", "heuristic__cam100"):
+        assert parse_run(name).name == name
 
 
 def test_the_heuristic_baseline_reads_the_reduced_camera():

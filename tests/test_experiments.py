@@ -28,6 +28,7 @@ from experiments.config import (
     get_config,
 )
 from experiments.lockstep import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
+from experiments.runs import TrainedRun
 from experiments.tables import TABLES, IncomparableError, build_table, make_tables, to_markdown, welch_test, write_table
 from experiments.validate import read_episodes, validate_policy, write_validation
 
@@ -165,8 +166,8 @@ def _write_episodes(results: Path, task: str, policy: str, metrics: list[float])
 
 def test_table_7_1_from_synthetic_csvs_matches_a_hand_computed_welch_test(tmp_path):
     independent, team = [1.0, 2.0, 3.0, 4.0], [2.0, 4.0, 6.0]
-    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_independent__quick", independent)
-    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_team__quick", team)
+    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_independent__quick__seed0_last", independent)
+    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_team__quick__seed0_last", team)
     _write_episodes(tmp_path, "wildfire", "random", [-10.0, -12.0, -11.0])
     _write_episodes(tmp_path, "wildfire", "heuristic", [-5.0, -6.0])
     with pytest.raises(IncomparableError, match="seeds differ"):  # compare refuses samples of other seeds
@@ -174,7 +175,12 @@ def test_table_7_1_from_synthetic_csvs_matches_a_hand_computed_welch_test(tmp_pa
     spec = TABLES["table_7_1"]
     episodes = {
         policy: read_episodes(paths.validation_csv("wildfire", policy, tmp_path))
-        for policy in ("wildfire_dqn_independent__quick", "wildfire_dqn_team__quick", "random", "heuristic")
+        for policy in (
+            "wildfire_dqn_independent__quick__seed0_last",
+            "wildfire_dqn_team__quick__seed0_last",
+            "random",
+            "heuristic",
+        )
     }
     result = build_table(spec, episodes, "quick")
     write_table(result, paths.tables_dir(tmp_path))
@@ -457,11 +463,17 @@ def _committed_seed_validations() -> list[str]:
     every experiment and ``reproduce --every-folder`` all of them.
     """
     from experiments.config import THESIS_EXPERIMENTS
-    from experiments.reproduce import _SEED_FOLDER, _digest, sample_folders
+    from experiments.reproduce import _digest, sample_folders
+    from experiments.runs import parse_run
 
     root = REPO / "results" / "validation"
-    folders = [p.parent for p in root.glob("*/*__*__seed*_*/config.json")]
-    thesis = [f for f in folders if _SEED_FOLDER.match(f.name)["experiment"] in THESIS_EXPERIMENTS]
+    # the quick preset's single runs are checked by the test below
+    folders = [
+        p.parent
+        for p in root.glob("*/*/config.json")
+        if isinstance(run := parse_run(p.parent.name), TrainedRun) and run.preset != "quick"
+    ]
+    thesis = [f for f in folders if parse_run(f.name).experiment in THESIS_EXPERIMENTS]
     beyond = [f for f in folders if f not in thesis]
     chosen = sample_folders(thesis) + ([min(beyond, key=lambda f: _digest(f.name))] if beyond else [])
     return sorted(f.relative_to(root).as_posix() for f in chosen)
@@ -482,8 +494,8 @@ def test_committed_seed_run_validation_is_reproduced_exactly(folder):
 @pytest.mark.parametrize("experiment", list(EXPERIMENTS))
 def test_committed_model_validation_is_reproduced_exactly(experiment):
     cfg = get_config(experiment, "quick")
-    model = paths.model_path(experiment, "quick", 0, REPO / "results")
-    csv = _committed(cfg.task, paths.policy_name(experiment, "quick"))
+    model = TrainedRun(experiment, "quick", 0, "last").model_file(REPO / "results")
+    csv = _committed(cfg.task, TrainedRun(experiment, "quick", 0, "last").name)
     if not (model.is_file() and csv.is_file()):
         pytest.skip(f"no committed quick model and validation of {experiment}")
     stored = read_episodes(csv).set_index("seed")
@@ -531,7 +543,10 @@ def test_smoke_train_validate_compare_figures(tmp_path):
     assert any((run / "tensorboard").rglob("events.out.tfevents.*"))
 
     val = ["--n-seeds", "2", "--episode-steps", "40", *common]
-    for policy, name in (("wildfire_dqn_independent", "wildfire_dqn_independent__quick"), ("random", "random")):
+    for policy, name in (
+        ("wildfire_dqn_independent", "wildfire_dqn_independent__quick__seed0_last"),
+        ("random", "random"),
+    ):
         out = paths.validation_dir("wildfire", name, results)
         assert main(["validate", policy, *val, "--out", str(out)]) == 0
     assert main(["validate", "heuristic", "--task", "wildfire", *val]) == 0  # to scratch/: other seeds and length
@@ -548,7 +563,7 @@ def test_smoke_train_validate_compare_figures(tmp_path):
     record = json.loads((covered / "config.json").read_text())
     assert record["coverage"] is True and record["coverage_range_m"] == COVERAGE_RANGE_M
     assert "coverage" not in read_episodes(paths.validation_csv("wildfire", "random", results)).columns
-    for policy in ("wildfire_dqn_independent__quick", "random", "heuristic"):
+    for policy in ("wildfire_dqn_independent__quick__seed0_last", "random", "heuristic"):
         df = read_episodes(paths.validation_csv("wildfire", policy, results))
         assert list(df.seed) == [10_000, 10_001]
         assert (
@@ -704,7 +719,7 @@ def test_episode_figure_names_its_model(tmp_path, monkeypatch):
     titles = []
     monkeypatch.setattr(figures, "_save", lambda fig, path: titles.append(fig._suptitle.get_text()) or path)
     model = _tiny_model()
-    target = paths.model_path("wildfire_dqn_independent", "quick", 0, tmp_path)
+    target = TrainedRun("wildfire_dqn_independent", "quick", 0, "last").model_file(tmp_path)
     target.parent.mkdir(parents=True)
     model.save(target)
     figures.fig_episode(
@@ -712,7 +727,7 @@ def test_episode_figure_names_its_model(tmp_path, monkeypatch):
     )
     assert "wildfire_dqn_independent (quick preset, training seed 0, last snapshot)" in titles[0]
     assert "seed 10000" in titles[0]
-    model.save(paths.model_path("wildfire_dqn_independent", "quick", 0, tmp_path, "best"))
+    model.save(TrainedRun("wildfire_dqn_independent", "quick", 0, "best").model_file(tmp_path))
     figures.fig_episode(
         tmp_path / "f.png", tmp_path, "wildfire", "wildfire_dqn_independent", "quick", env_params={"episode_steps": 30}
     )
@@ -750,7 +765,7 @@ def test_training_reward_legends_stay_off_the_data(tmp_path, monkeypatch):
     kept = []
     monkeypatch.setattr(figures, "_save", lambda fig, path: kept.append(fig) or path)
     for exp in ("wildfire_dqn_independent", "flood_dqn"):
-        log = paths.training_log(exp, "quick", 0, tmp_path)
+        log = TrainedRun(exp, "quick", 0).training_dir(tmp_path) / paths.TRAINING_LOG
         log.parent.mkdir(parents=True)
         # returns spread over the whole panel, corners included
         returns = np.r_[-100.0, -5000.0, np.linspace(-5000, -100, 38), -100.0, -5000.0]

@@ -15,6 +15,7 @@ from _budgets import TINY
 from experiments import paths
 from experiments import reproduce as rep
 from experiments.__main__ import main
+from experiments.runs import TrainedRun
 from experiments.validate import read_episodes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,10 +44,12 @@ def _bytes(*roots: Path) -> dict[str, str]:
 def test_sample_seeds_are_k_of_the_folders_seeds_the_same_every_time_and_move_with_the_folder():
     seeds = list(range(10_000, 10_100))
     for k in (1, 2, 7):
-        picked = rep.sample_seeds("wildfire_drqn__quick", seeds, k)
+        picked = rep.sample_seeds("wildfire_drqn__quick__seed0_last", seeds, k)
         assert len(picked) == len(set(picked)) == k and set(picked) <= set(seeds) and picked == sorted(picked)
-        assert picked == rep.sample_seeds("wildfire_drqn__quick", list(reversed(seeds)), k)  # order of the CSV
-    assert rep.sample_seeds("wildfire_drqn__quick", seeds[:3], 5) == seeds[:3]
+        assert picked == rep.sample_seeds(
+            "wildfire_drqn__quick__seed0_last", list(reversed(seeds)), k
+        )  # order of the CSV
+    assert rep.sample_seeds("wildfire_drqn__quick__seed0_last", seeds[:3], 5) == seeds[:3]
     names = [f"wildfire_dqn_team__cpu__seed{s}_best" for s in range(6)]
     assert len({tuple(rep.sample_seeds(n, seeds, 2)) for n in names}) > 1  # other folders, other episodes
     with pytest.raises(ValueError, match="at least one"):
@@ -58,7 +61,7 @@ def test_the_sample_keeps_single_runs_and_baselines_and_one_folder_per_multi_see
     names = [
         "heuristic",
         "random__n3",
-        "wildfire_drqn__quick",
+        "wildfire_drqn__quick__seed0_last",
         *(f"wildfire_dqn_independent__cpu__seed{s}_{snap}" for s in range(3) for snap in ("best", "last")),
         "wildfire_dqn_team__cpu__seed0_best",
         "wildfire_dqn_team__cpu__seed0_last",
@@ -67,7 +70,7 @@ def test_the_sample_keeps_single_runs_and_baselines_and_one_folder_per_multi_see
     kept = rep.sample_folders(folders)
     assert kept == rep.sample_folders(list(reversed(folders)))
     kept_names = {f.name for f in kept}
-    assert {"heuristic", "random__n3", "wildfire_drqn__quick"} <= kept_names and len(kept) == 5
+    assert {"heuristic", "random__n3", "wildfire_drqn__quick__seed0_last"} <= kept_names and len(kept) == 5
     assert len([n for n in kept_names if n.startswith("wildfire_dqn_independent__cpu")]) == 1
     assert len([n for n in kept_names if n.startswith("wildfire_dqn_team__cpu")]) == 1
 
@@ -83,7 +86,7 @@ def _fake_validation(results: Path, task: str, policy: str, **record) -> Path:
 def test_default_every_folder_all_and_retrain_choose_their_jobs(tmp_path):
     results = tmp_path / "results"
     for exp in ("wildfire_dqn_independent", "wildfire_drqn"):  # trained; the DRQN not validated yet
-        model = paths.model_path(exp, "quick", 0, results)
+        model = TrainedRun(exp, "quick", 0, "last").model_file(results)
         model.parent.mkdir(parents=True)
         model.write_bytes(b"")
     validated = sorted(
@@ -92,7 +95,7 @@ def test_default_every_folder_all_and_retrain_choose_their_jobs(tmp_path):
             for name in (
                 "heuristic",
                 "random",
-                "wildfire_dqn_independent__quick",
+                "wildfire_dqn_independent__quick__seed0_last",
                 "wildfire_dqn_independent__cpu__seed0_best",
                 "wildfire_dqn_independent__cpu__seed0_last",
                 "wildfire_dqn_independent__cpu__seed1_best",
@@ -105,9 +108,14 @@ def test_default_every_folder_all_and_retrain_choose_their_jobs(tmp_path):
 
     default = rep.plan("quick", results, tasks)
     assert default.committed == 7 and not default.revalidations and not default.validations
-    assert default.unvalidated == ["wildfire/wildfire_drqn__quick"]  # noted: its rows are left out
+    assert default.unvalidated == ["wildfire/wildfire_drqn__quick__seed0_last"]  # noted: its rows are left out
     names = {f.name for f in default.checks}
-    assert {"heuristic", "random", "wildfire_dqn_independent__quick", "wildfire_dqn_team__cpu__seed0_best"} <= names
+    assert {
+        "heuristic",
+        "random",
+        "wildfire_dqn_independent__quick__seed0_last",
+        "wildfire_dqn_team__cpu__seed0_best",
+    } <= names
     assert len(names) == 5 and len([n for n in names if n.startswith("wildfire_dqn_independent__cpu")]) == 1
     assert "in each of 5 of the 7 committed validation folders" in rep.sample_text(default, 2, False)
 
@@ -116,12 +124,12 @@ def test_default_every_folder_all_and_retrain_choose_their_jobs(tmp_path):
 
     full = rep.plan("quick", results, tasks, all_=True)
     assert full.revalidations == validated and not full.checks and not full.validations
-    assert full.unvalidated == ["wildfire/wildfire_drqn__quick"]
+    assert full.unvalidated == ["wildfire/wildfire_drqn__quick__seed0_last"]
 
     retrain = rep.plan("quick", results, tasks, retrain=True)
     assert not retrain.checks and not retrain.revalidations
     assert sorted(j.policy for j in retrain.validations) == sorted(
-        ["wildfire_dqn_independent__quick", "wildfire_drqn__quick", "heuristic", "random"]
+        ["wildfire_dqn_independent__quick__seed0_last", "wildfire_drqn__quick__seed0_last", "heuristic", "random"]
     )
 
 
@@ -236,7 +244,9 @@ def test_smoke_reproduce_with_retrain(tmp_path, capsys):
     assert all(list(read_episodes(f / paths.EPISODES_CSV).seed) == [10_000, 10_001] for f in folders)
     # validated as the validate command does it: the record says which model flew
     record = json.loads(
-        (paths.validation_dir("wildfire", "wildfire_dqn_independent__quick", results) / "config.json").read_text()
+        (
+            paths.validation_dir("wildfire", "wildfire_dqn_independent__quick__seed0_last", results) / "config.json"
+        ).read_text()
     )
     meta = record["model_metadata"]
     assert (meta["experiment"], meta["preset"], meta["training_seed"], meta["snapshot"]) == (
@@ -257,13 +267,13 @@ def _tiny_results(results: Path) -> list[Path]:
     )
     val = ["--n-seeds", "2", "--episode-steps", "40", "--results", str(results), "--no-progress"]
     for policy, name in (
-        ("wildfire_dqn_independent", "wildfire_dqn_independent__quick"),
+        ("wildfire_dqn_independent", "wildfire_dqn_independent__quick__seed0_last"),
         *((b, b) for b in paths.BASELINES),
     ):
         assert main(["validate", policy, *val, "--out", str(paths.validation_dir("wildfire", name, results))]) == 0
-    quick = paths.validation_dir("wildfire", "wildfire_dqn_independent__quick", results)
+    quick = paths.validation_dir("wildfire", "wildfire_dqn_independent__quick__seed0_last", results)
     for seed in (0, 1):  # the same model standing in for two training seeds of a multi-seed preset
-        shutil.copytree(quick, quick.with_name(paths.policy_name("wildfire_dqn_independent", "cpu", seed, "best")))
+        shutil.copytree(quick, quick.with_name(TrainedRun("wildfire_dqn_independent", "cpu", seed, "best").name))
     return rep.validation_folders(results)
 
 
@@ -280,7 +290,7 @@ def test_reproduce_checks_a_sample_or_everything_and_finds_a_row_changed_in_its_
     assert main(["reproduce", "--jobs", "2", "--no-gifs", *common]) == 0
     out = capsys.readouterr().out
     assert "checking 2 sampled episode(s) in each of 4 of the 5 committed validation folders" in out
-    assert "wildfire/wildfire_dqn_team__quick" not in out  # not trained: left out
+    assert "wildfire/wildfire_dqn_team__quick__seed0_last" not in out  # not trained: left out
     if rep.task_available("flood"):
         assert "flood/heuristic has no validation: its rows are left out" in out
     assert out.count("2 sampled episode(s) equal the committed rows") == 4
@@ -306,7 +316,7 @@ def test_reproduce_checks_a_sample_or_everything_and_finds_a_row_changed_in_its_
     assert _bytes(*outputs[:2]) | {"figures": (figs / "config.json").read_text()} == before
 
     # a row changed in its last bit: found, the tables still written, exit status 1 and no traceback
-    folder = paths.validation_dir("wildfire", "wildfire_dqn_independent__quick", results)
+    folder = paths.validation_dir("wildfire", "wildfire_dqn_independent__quick__seed0_last", results)
     [seed] = rep.sample_seeds(folder.name, [10_000, 10_001], 1)
     _tamper(folder / paths.EPISODES_CSV, seed)
     (paths.tables_dir(results) / "table_7_1.md").unlink()
@@ -316,3 +326,20 @@ def test_reproduce_checks_a_sample_or_everything_and_finds_a_row_changed_in_its_
     assert f"DIFFERENT: wildfire/wildfire_dqn_independent__quick: seeds {seed}" in captured.out
     assert "Traceback" not in captured.err and "not reproduced bit for bit" in captured.err
     assert f"wildfire/wildfire_dqn_independent__quick: episodes of seeds {seed} differ" in captured.err
+
+
+@pytest.mark.slow
+def test_reproduce_of_a_multi_seed_preset_writes_its_tables_over_seeds_not_the_single_run_tables(tmp_path, capsys):
+    """``reproduce --preset cpu`` once wrote ``results/tables/`` with rows for single-run folders that do not exist."""
+    results, figs = tmp_path / "results", tmp_path / "figs"
+    _tiny_results(results)
+    quick = TrainedRun("wildfire_dqn_independent", "quick", 0).training_dir(results)
+    shutil.copytree(quick, TrainedRun("wildfire_dqn_independent", "cpu", 0).training_dir(results))
+    common = ["--results", str(results), "--figures", str(figs), "--no-progress", "--episode-steps", "40"]
+    capsys.readouterr()
+    assert main(["reproduce", "--preset", "cpu", "--jobs", "1", "--no-gifs", *common]) == 0
+    out = capsys.readouterr().out
+    assert not (paths.tables_dir(results) / "table_7_1.md").exists()
+    assert "the single-run tables" in out and "are the quick preset's" in out
+    over_seeds = (paths.tables_dir(results) / "cpu" / "table_7_1.md").read_text()
+    assert "DQN, independent reward" in over_seeds

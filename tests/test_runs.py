@@ -18,6 +18,7 @@ from experiments import paths
 from experiments.__main__ import main
 from experiments.config import get_config
 from experiments.lockstep import load_model
+from experiments.runs import TrainedRun
 from experiments.train import RunFolderError, TrainingInterrupted, run_status, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -174,7 +175,7 @@ def test_sigint_and_sigterm_save_a_checkpoint_and_exit_without_a_traceback(tmp_p
     ],
 )
 def test_validate_refuses_a_model_file_of_another_experiment(tmp_path, capsys, policy, model, complaint):
-    model_file = paths.model_path(model, "quick", 0, REPO / "results")
+    model_file = TrainedRun(model, "quick", 0, "last").model_file(REPO / "results")
     args = ["validate", policy, "--model", str(model_file), "--results", str(tmp_path), "--no-progress"]
     assert main(args) == 2
     assert complaint in capsys.readouterr().err
@@ -298,3 +299,47 @@ def test_beyond_thesis_experiments_train_and_validate_through_the_sweep(
     assert record["env_params"].get("camera_max_range_m") == camera and record["coverage_range_m"] == 100.0
     episodes = pd.read_csv(next((tmp_path / "scratch").rglob("*seed0_best*/episodes.csv")))
     assert 0.0 <= episodes.coverage.iloc[0] <= 1.0 and len(episodes) == 1
+
+
+# -- the run identity -------------------------------------------------------------------------
+def test_every_committed_validation_folder_is_a_run_whose_name_is_the_folders():
+    from experiments.runs import BaselineRun, TrainedRun, parse_run, validated_runs
+
+    root = REPO / "results" / "validation"
+    folders = [p.parent for p in root.glob("*/*/episodes.csv")]
+    assert len(folders) > 50
+    for folder in folders:
+        run = parse_run(folder.name)
+        assert run is not None, f"{folder.name} is in no folder-name format of experiments.runs"
+        assert run.name == folder.name
+        if isinstance(run, TrainedRun):
+            assert run.task == folder.parent.name and run.episodes_csv(REPO / "results") == folder / "episodes.csv"
+            assert run.model_file(REPO / "results").is_file(), f"{folder.name}: no model file"
+        else:
+            assert isinstance(run, BaselineRun)
+            assert run.episodes_csv(folder.parent.name, REPO / "results") == folder / "episodes.csv"
+    found = validated_runs("wildfire", REPO / "results")
+    assert len(found) == len([f for f in folders if f.parent.name == "wildfire"])
+
+
+def test_run_names_round_trip_and_bad_runs_are_refused():
+    from experiments.runs import BaselineRun, TrainedRun, parse_run
+
+    for run in (
+        TrainedRun("wildfire_dqn_n5", "cpu", 4, "best"),
+        TrainedRun("flood_dqn_team", "quick", 0, "last"),
+        TrainedRun("wildfire_drqn32_cam100", "thesis", 12, "last"),
+        BaselineRun("random", n_drones=1),
+        BaselineRun("heuristic", camera_range_m=200),
+        BaselineRun("heuristic", camera_range_m=500),  # the thesis's camera: no condition
+    ):
+        assert parse_run(run.name) == run
+    assert BaselineRun("heuristic", camera_range_m=500).name == "heuristic"
+    assert TrainedRun("wildfire_dqn_n5", "cpu", 4).config.n_drones == 5  # the condition is a config field
+    assert TrainedRun("wildfire_drqn32_cam100", "cpu", 0).config.camera_range_m == 100.0
+    for bad in ("heuristic__n3__cam100", "wildfire_dqn__cpu__seed1_middle", "wildfire_dqn__cpu__seedx_best", ""):
+        assert parse_run(bad) is None
+    with pytest.raises(ValueError, match="snapshot must be one of"):
+        TrainedRun("wildfire_drqn", "cpu", 0, "middle")
+    with pytest.raises(ValueError, match="training seed must be an integer >= 0"):
+        TrainedRun("wildfire_drqn", "cpu", -1)

@@ -10,6 +10,7 @@ import pytest
 from scipy import stats as scipy_stats
 
 from experiments import paths
+from experiments.runs import TrainedRun
 from experiments.seed_tables import build_seed_table, make_seed_tables
 from experiments.stats import bootstrap_ci, iqm, probability_of_improvement, probability_of_improvement_ci, seed_welch
 
@@ -70,7 +71,7 @@ def test_seed_table_has_a_row_per_seed_aggregates_tests_and_verdicts(tmp_path):
                 _episodes(
                     tmp_path,
                     "wildfire",
-                    paths.policy_name(name, "cpu", seed, snapshot),
+                    TrainedRun(name, "cpu", seed, snapshot).name,
                     mean + shift + noise - noise.mean(),
                 )
     _episodes(tmp_path, "wildfire", "random", np.full(20, -3800.0))
@@ -118,11 +119,11 @@ def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
                 run / paths.EVALUATIONS_CSV, index=False
             )
             _episodes(
-                tmp_path, "wildfire", paths.policy_name(experiment, "cpu", seed, "best"), rng.normal(-2000, 300, 20)
+                tmp_path, "wildfire", TrainedRun(experiment, "cpu", seed, "best").name, rng.normal(-2000, 300, 20)
             )
     _episodes(tmp_path, "wildfire", "heuristic", rng.normal(-2570, 200, 20))
     for seed in (0, 2):  # the flood's panel: its seeds beside its own baselines
-        _episodes(tmp_path, "flood", paths.policy_name("flood_dqn", "cpu", seed, "best"), rng.normal(-6000, 900, 20))
+        _episodes(tmp_path, "flood", TrainedRun("flood_dqn", "cpu", seed, "best").name, rng.normal(-6000, 900, 20))
     _episodes(tmp_path, "flood", "heuristic", rng.normal(-6500, 900, 20))
     a = fig_training_seeds(tmp_path / "a.png", tmp_path, "cpu")
     b = fig_seed_validation(tmp_path / "b.png", tmp_path, "cpu")

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 
 from experiments import paths
+from experiments.runs import TrainedRun
 from experiments.sweep import RunSpec, parse_seeds, plan, progress_line, sweep
 from experiments.train import TrainingInterrupted, run_status, train
 
@@ -78,7 +79,7 @@ def test_local_sweep_trains_validates_resumes_and_skips(tmp_path):
     for spec in specs:
         assert run_status(spec.folder()) == "finished"
         for snapshot in paths.SNAPSHOTS:
-            name = paths.policy_name(spec.experiment, "cpu", spec.seed, snapshot)
+            name = TrainedRun(spec.experiment, "cpu", spec.seed, snapshot).name
             folder = paths.validation_dir("wildfire", name, results, {"seeds": "10000:10002", "model": "x"})
             (csv,) = folder.parent.glob(f"{name}-*/episodes.csv")  # scratch/, named by what differs
             assert list(pd.read_csv(csv).seed) == list(VALIDATION)

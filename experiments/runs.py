@@ -1,0 +1,224 @@
+"""The identity of a run: what every command resolves folders, files and names through.
+
+Two kinds of run are validated and compared:
+
+:class:`TrainedRun`
+    One network of a training run: experiment, preset, training seed and
+    snapshot (``best``, the network selected on held-out seeds, or ``last``).
+    It owns the training folder, the model file, the validation folder and
+    the name ``EXP__PRESET__seedS_SNAPSHOT``.
+:class:`BaselineRun`
+    A policy that is not trained (``random``, ``heuristic``) under one
+    condition of the studies: the swarm size N and the camera range. Its name
+    is the policy alone at the thesis's conditions (N = 2, 500 m), else the
+    policy and the condition that differs (``heuristic__n5``,
+    ``random__cam100``).
+
+One folder-name format holds for every validation, ``results/validation/TASK/NAME/``,
+and :func:`parse_run` reads any such name back; :func:`validated_runs` lists
+the runs whose validation a results folder holds. Nothing else builds or
+parses these names.
+
+Examples
+--------
+>>> run = TrainedRun("wildfire_drqn", "cpu", 3, "best")
+>>> run.name, run.task, run.model_file("results").as_posix()
+('wildfire_drqn__cpu__seed3_best', 'wildfire', 'results/training/wildfire_drqn/cpu_seed3/best.zip')
+>>> parse_run("wildfire_drqn__cpu__seed3_best") == run
+True
+>>> BaselineRun("heuristic", n_drones=5).name, parse_run("random__cam100")
+('heuristic__n5', BaselineRun(policy='random', n_drones=2, camera_range_m=100.0))
+>>> parse_run("no such run") is None
+True
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from experiments import paths
+
+#: Snapshots of a training run: the network selected on held-out seeds, and the last one.
+SNAPSHOTS: tuple[str, ...] = paths.SNAPSHOTS
+#: The thesis's conditions, at which a baseline's name is its policy alone.
+THESIS_N_DRONES = 2
+THESIS_CAMERA_RANGE_M = 500.0
+
+_TRAINED = re.compile(r"^(?P<experiment>\w+?)__(?P<preset>[a-z]+)__seed(?P<seed>\d+)_(?P<snapshot>best|last)$")
+_BASELINE = re.compile(r"^(?P<policy>random|heuristic)(?:__n(?P<n>\d+)|__cam(?P<cam>\d+(?:\.\d+)?))?$")
+
+
+@dataclass(frozen=True, order=True)
+class TrainedRun:
+    """One network of a training run (module docstring)."""
+
+    experiment: str
+    preset: str
+    seed: int
+    snapshot: str = "best"
+
+    def __post_init__(self) -> None:
+        if self.snapshot not in SNAPSHOTS:
+            raise ValueError(f"snapshot must be one of {SNAPSHOTS}, got {self.snapshot!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"the training seed must be an integer >= 0, got {self.seed!r}")
+
+    @property
+    def config(self) -> Any:
+        """The experiment's :class:`~experiments.config.ExperimentConfig` under this preset."""
+        from experiments.config import get_config
+
+        return get_config(self.experiment, self.preset)
+
+    @property
+    def task(self) -> str:
+        return str(self.config.task)
+
+    @property
+    def name(self) -> str:
+        """``EXP__PRESET__seedS_SNAPSHOT``: the name of its validation folder."""
+        return f"{self.experiment}__{self.preset}__seed{self.seed}_{self.snapshot}"
+
+    def training_dir(self, results: str | Path = paths.RESULTS) -> Path:
+        """``training/EXP/PRESET_seedS/``: the run's folder (both snapshots share it)."""
+        return paths.run_dir(self.experiment, self.preset, self.seed, results)
+
+    def model_file(self, results: str | Path = paths.RESULTS) -> Path:
+        """``best.zip`` or ``model.zip`` (the last network) in the training folder."""
+        name = paths.BEST_MODEL_NAME if self.snapshot == "best" else paths.MODEL_NAME
+        return self.training_dir(results) / name
+
+    def validation_dir(self, results: str | Path = paths.RESULTS, changes: dict | None = None) -> Path:
+        return paths.validation_dir(self.task, self.name, results, changes)
+
+    def episodes_csv(self, results: str | Path = paths.RESULTS) -> Path:
+        return self.validation_dir(results) / paths.EPISODES_CSV
+
+    def with_snapshot(self, snapshot: str) -> TrainedRun:
+        return TrainedRun(self.experiment, self.preset, self.seed, snapshot)
+
+
+@dataclass(frozen=True, order=True)
+class BaselineRun:
+    """A policy that is not trained, under one condition (module docstring)."""
+
+    policy: str
+    n_drones: int = THESIS_N_DRONES
+    camera_range_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.policy not in paths.BASELINES:
+            raise ValueError(f"unknown baseline {self.policy!r}; choose one of {', '.join(paths.BASELINES)}")
+        n, camera = self.n_drones, self.camera_range_m
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n_drones must be a positive integer, got {n!r}")
+        if camera is not None:
+            if isinstance(camera, bool) or not isinstance(camera, (int, float)) or not camera > 0:
+                raise ValueError(f"camera_range_m must be a positive number, got {camera!r}")
+            # the thesis's camera is no condition: one name, one folder
+            object.__setattr__(self, "camera_range_m", None if camera == THESIS_CAMERA_RANGE_M else float(camera))
+        if n != THESIS_N_DRONES and self.camera_range_m is not None:
+            raise ValueError(
+                f"one condition differs from the thesis's at a time: got {n} drones and a {camera:g} m camera"
+            )
+
+    @property
+    def name(self) -> str:
+        """``POLICY``, ``POLICY__nN`` or ``POLICY__camR``."""
+        if self.n_drones != THESIS_N_DRONES:
+            return f"{self.policy}__n{self.n_drones}"
+        if self.camera_range_m is not None:
+            return f"{self.policy}__cam{self.camera_range_m:g}"
+        return self.policy
+
+    def env_params(self) -> dict[str, Any]:
+        """Environment parameters of the condition beyond N (the camera range)."""
+        return {} if self.camera_range_m is None else {"camera_max_range_m": self.camera_range_m}
+
+    def validation_dir(self, task: str, results: str | Path = paths.RESULTS, changes: dict | None = None) -> Path:
+        return paths.validation_dir(task, self.name, results, changes)
+
+    def episodes_csv(self, task: str, results: str | Path = paths.RESULTS) -> Path:
+        return self.validation_dir(task, results) / paths.EPISODES_CSV
+
+
+def parse_run(name: str) -> TrainedRun | BaselineRun | None:
+    """The run a validation folder's name stands for, or None for a name of no run."""
+    match = _TRAINED.match(name)
+    if match:
+        return TrainedRun(match["experiment"], match["preset"], int(match["seed"]), match["snapshot"])
+    match = _BASELINE.match(name)
+    if match:
+        if match["n"] is not None:
+            return BaselineRun(match["policy"], n_drones=int(match["n"]))
+        cam = float(match["cam"]) if match["cam"] is not None else None
+        return BaselineRun(match["policy"], camera_range_m=cam)
+    return None
+
+
+def validated_runs(task: str, results: str | Path = paths.RESULTS) -> list[TrainedRun | BaselineRun]:
+    """Every run whose validation ``results`` holds for ``task`` (folders with an ``episodes.csv``), sorted by name."""
+    root = Path(results) / "validation" / task
+    if not root.is_dir():
+        return []
+    found = []
+    for folder in sorted(root.iterdir()):
+        run = parse_run(folder.name)
+        if run is not None and (folder / paths.EPISODES_CSV).is_file():
+            found.append(run)
+    return found
+
+
+def trained_runs(
+    task: str,
+    results: str | Path = paths.RESULTS,
+    experiment: str | None = None,
+    preset: str | None = None,
+    snapshot: str | None = None,
+) -> list[TrainedRun]:
+    """The validated :class:`TrainedRun` of ``task``, optionally of one experiment, preset and snapshot."""
+    return [
+        run
+        for run in validated_runs(task, results)
+        if isinstance(run, TrainedRun)
+        and (experiment is None or run.experiment == experiment)
+        and (preset is None or run.preset == preset)
+        and (snapshot is None or run.snapshot == snapshot)
+    ]
+
+
+def find_validations(
+    task: str, experiment: str, preset: str, results: str | Path = paths.RESULTS
+) -> dict[tuple[str, int], Path]:
+    """``{(snapshot, seed): episodes.csv}`` of every validated run of ``experiment`` under ``preset``."""
+    return {
+        (run.snapshot, run.seed): run.episodes_csv(results)
+        for run in trained_runs(task, results, experiment=experiment, preset=preset)
+    }
+
+
+def training_seeds(experiment: str, preset: str, results: str | Path = paths.RESULTS) -> list[int]:
+    """Training seeds of ``experiment`` under ``preset`` with a finished training folder, in order."""
+    root = Path(results) / "training" / experiment
+    seeds = []
+    if root.is_dir():
+        for folder in root.iterdir():
+            head, _, seed = folder.name.rpartition("_seed")
+            if head == preset and seed.isdigit() and (folder / paths.MODEL_NAME).is_file():
+                seeds.append(int(seed))
+    return sorted(seeds)
+
+
+__all__ = [
+    "SNAPSHOTS",
+    "BaselineRun",
+    "TrainedRun",
+    "find_validations",
+    "parse_run",
+    "trained_runs",
+    "training_seeds",
+    "validated_runs",
+]
