@@ -46,6 +46,7 @@ commands:
               re-validates every episode (~75 min), --retrain trains from scratch first
   beyond      the studies beyond the thesis (camera range, swarm size, QMIX) over training seeds:
               tables into results/tables/beyond/, figures thesis_figures/beyond_*.png
+  report      results/REPORT.md and the README's results block, composed from the tables
 
 experiments: {experiments}
 presets: thesis (the thesis's hyperparameters and network; a GPU job), quick (compact network;
@@ -292,6 +293,23 @@ def cmd_beyond(args: argparse.Namespace) -> int:
     write_config(tables_out, record, outputs_before=before)
     for path in written:
         print(path.as_posix())
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from experiments.report import README, ReportError, write_report
+
+    paths.require(args.results, "results folder")
+    readme = None if args.no_readme else (Path(args.readme) if args.readme else README)
+    try:
+        changed = write_report(args.results, readme)
+    except ReportError as err:
+        print(f"python -m experiments report: error: {err}", file=sys.stderr)
+        return 2
+    for path in changed:
+        print(f"wrote {Path(path).as_posix()}")
+    if not changed:
+        print("report unchanged")
     return 0
 
 
@@ -551,6 +569,19 @@ def build_parser() -> argparse.ArgumentParser:
     common(p, default_preset="cpu")
     add_config_options(p)
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "report",
+        help="the results pages (results/REPORT.md) and the README's results block, from the tables",
+        description="Compose results/REPORT.md (every table: over training seeds, beyond the thesis, then the "
+        "quick preset's single runs) and the README's generated results block from the Markdown tables that "
+        "compare and beyond wrote. Computes nothing and types no number; a file whose text is unchanged is "
+        "not rewritten.",
+    )
+    p.add_argument("--readme", help="the README whose block to write (default: the repository's README.md)")
+    p.add_argument("--no-readme", action="store_true", help="write results/REPORT.md only")
+    common(p, preset=False)
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser(
         "reproduce",

@@ -995,6 +995,16 @@ def reproduce(
         outputs_before=figures_before,
     )
 
+    # the report: results/REPORT.md, and the README's block when these are the repository's results
+    from experiments.report import README, ReportError, write_report
+
+    try:
+        readme = README if Path(results).resolve() == paths.RESULTS.resolve() else None
+        for path in write_report(results, readme):
+            log(f"wrote {Path(path).as_posix()}")
+    except ReportError as err:
+        log(f"report: {err}")
+
     wall = time.perf_counter() - t_start
     for path in [*written, *animations]:
         log(f"wrote {Path(path).as_posix()}")

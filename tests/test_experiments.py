@@ -506,7 +506,7 @@ def test_committed_model_validation_is_reproduced_exactly(experiment):
 
 
 # -- the command line ------------------------------------------------------------------------
-@pytest.mark.parametrize("command", ["train", "validate", "compare", "figures", "reproduce"])
+@pytest.mark.parametrize("command", ["train", "validate", "compare", "figures", "reproduce", "report"])
 def test_every_command_explains_itself(command, capsys):
     with pytest.raises(SystemExit) as exc:
         main([command, "--help"])
