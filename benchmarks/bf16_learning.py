@@ -57,17 +57,11 @@ EPISODE_STEPS = 300
 PRECISIONS = ("fp32", "bf16")
 HELD_OUT_SEEDS = tuple(range(900, 908))  # never a training episode (training seeds start at 0..)
 #: The learning test's schedule (tests/test_learning_surveillance.py), in swarm steps.
-BUDGET: dict[str, Any] = dict(
-    total_swarm_steps=30_000,
-    learning_starts=1000,
-    train_every=8,
-    target_update_every=100,
-    batch_size=128,
-    buffer_size=50_000,
-    exploration_fraction=0.5,
-    exploration_final_eps=0.05,
-    learning_rate=1e-3,
-)
+BUDGET: dict[str, Any] = {  # = tests/_budgets.py LEARNING
+    **dict(zip(("total_swarm_steps", "learning_starts", "train_every"), (30_000, 1000, 8))),
+    **dict(zip(("target_update_every", "batch_size", "buffer_size"), (100, 128, 50_000))),
+    **dict(exploration_fraction=0.5, exploration_final_eps=0.05, learning_rate=1e-3),
+}
 
 
 class EpisodeMetrics(BaseCallback):

@@ -5,21 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from _budgets import CHECKPOINT as SCHEDULE
 
 from algorithms import MultiAgentDQN
 from algorithms.checkpoint import CheckpointError, StopTraining, load_checkpoint, remaining_timesteps, save_checkpoint
 from algorithms.drqn import DRQN
 from algorithms.qmix import QMIX
 from algorithms.testing.envs import CorridorSwarmVecEnv, CueMemorySwarmVecEnv, TwoStepGameVecEnv
-
-SCHEDULE = dict(
-    total_swarm_steps=300,
-    learning_starts=60,
-    train_every=10,
-    target_update_every=40,
-    batch_size=16,
-    buffer_size=400,  # smaller than the run: the buffer wraps around before the end
-)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

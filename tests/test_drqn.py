@@ -8,6 +8,7 @@ import zipfile
 import numpy as np
 import pytest
 import torch as th
+from _budgets import MEMORY_TASK
 from gymnasium import spaces
 
 from algorithms.buffers import EpisodeReplayBuffer
@@ -509,19 +510,6 @@ def _greedy_return(model: DRQN, n_episodes: int = 200, seed: int = 123) -> float
         obs, _, starts, infos = env.step(actions)
         returns += [info["episode"]["r"] for info in infos if "episode" in info]
     return float(np.mean(returns))
-
-
-MEMORY_TASK = dict(
-    total_swarm_steps=2000,
-    learning_starts=400,
-    train_every=8,
-    target_update_every=200,
-    batch_size=256,
-    buffer_size=20_000,
-    learning_rate=1e-3,
-    exploration_fraction=0.5,
-    exploration_final_eps=0.05,
-)
 
 
 def test_drqn_learns_a_task_that_no_memoryless_policy_can():

@@ -51,6 +51,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from _budgets import LEARNING
 
 from algorithms.callbacks import BestSnapshotCallback
 from algorithms.drqn import DRQN
@@ -71,19 +72,12 @@ SELECTION_SEEDS = tuple(range(800, 808))
 GAP_FRACTION = 0.45
 
 #: Schedule in swarm steps (SwarmDQNConfig), chosen by measurement for 2 CPU cores.
-BUDGET = dict(
-    total_swarm_steps=30_000,
-    learning_starts=1000,
-    train_every=8,  # 2 VecEnv steps of 4 swarms
-    # Frequent target copies matter most here: 300 of them in the run. With copies every
-    # 500 swarm steps the same budget learned only to circle (fraction ~0.1-0.3).
-    target_update_every=100,
-    batch_size=128,  # 256 every 16 swarm steps (the same cost) learned less
-    buffer_size=50_000,  # the last 25k of the 30k swarm steps
-    exploration_fraction=0.5,
-    exploration_final_eps=0.05,
-    learning_rate=1e-3,  # 2e-3 left 2 seeds of 3 circling; 5e-4 was slower on the seed tried
-)
+# Chosen by measurement for 2 CPU cores: frequent target copies matter most (300 in the run; with
+# copies every 500 swarm steps the same budget learned only to circle, fraction ~0.1-0.3); 256 every
+# 16 swarm steps (the same cost) learned less than 128 every 8 (2 VecEnv steps of 4 swarms); the
+# buffer holds the last 25k of the 30k swarm steps; a step size of 2e-3 left 2 seeds of 3 circling,
+# 5e-4 was slower on the seed tried.
+BUDGET = LEARNING
 N_ENVS = 4
 #: The DRQN's budget: 1.5 times the DQN's (with 30k swarm steps, training seed 0 closed 0.32 of the gap).
 DRQN_SWARM_STEPS = 45_000

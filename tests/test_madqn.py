@@ -10,6 +10,7 @@ import zipfile
 import numpy as np
 import pytest
 import torch as th
+from _budgets import CORRIDOR_TASK
 from stable_baselines3 import DQN
 from stable_baselines3.common import base_class as sb3_base_class
 from stable_baselines3.dqn import dqn as sb3_dqn
@@ -419,18 +420,6 @@ def test_trains_saves_and_reloads_on_the_swarm_vec_env(tmp_path):
 
 
 # ---------------------------------------------------------------- learning
-CORRIDOR_TASK = dict(
-    total_swarm_steps=6000,
-    learning_starts=500,
-    train_every=4,
-    target_update_every=200,
-    batch_size=64,
-    buffer_size=20_000,
-    exploration_fraction=0.3,
-    exploration_final_eps=0.02,
-    learning_rate=1e-3,
-    gamma=0.9,
-)
 
 
 def test_learns_the_corridor_task_through_dict_observations():

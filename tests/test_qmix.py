@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from _budgets import QMIX_SMALL as SMALL
+from _budgets import TWO_STEP
 
 from algorithms import ModelFileError, MultiAgentDQN
 from algorithms.qmix import QMIX, JointReplayBuffer, QMIXConfig, QMixer
@@ -12,16 +14,6 @@ from algorithms.testing.envs import CorridorSwarmVecEnv, TwoStepGameVecEnv, gree
 from surveillance_env import SurveillanceEnv, SwarmVecEnv
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-SMALL = dict(
-    net="compact",
-    total_swarm_steps=200,
-    learning_starts=40,
-    train_every=8,
-    target_update_every=40,
-    batch_size=32,
-    buffer_size=800,
-)
 
 
 # ---------------------------------------------------------------------------- the mixer
@@ -169,18 +161,6 @@ def test_the_joint_buffer_needs_the_state_infos():
 # differ only in how they value it. Measured over training seeds 0-4 at this budget: QMIX's greedy
 # drones scored 8 on all five; the parameter-shared DQN on the team reward scored 7 on all (its Q
 # of state 2B is the mean over the partner's random actions, at most 4.5 < 7).
-TWO_STEP = dict(
-    net="compact",
-    total_swarm_steps=2400,
-    learning_starts=100,
-    train_every=8,
-    target_update_every=200,
-    batch_size=64,
-    buffer_size=4000,
-    exploration_initial_eps=1.0,
-    exploration_final_eps=1.0,
-    learning_rate=2e-3,
-)
 
 
 def test_qmix_solves_the_two_step_game_where_independent_learners_settle_for_7():

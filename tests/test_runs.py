@@ -13,6 +13,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch as th
+from _budgets import RUN
 
 from experiments import paths
 from experiments.__main__ import main
@@ -27,18 +28,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(preset: str = "cpu", experiment: str = "wildfire_dqn_independent", **changes):
-    settings = dict(
-        n_envs=2,
-        episode_steps=60,
-        total_swarm_steps=400,
-        learning_starts=100,
-        train_every=10,
-        target_update_every=40,
-        batch_size=32,
-        buffer_size=1000,
-        eval_every=150,
-        eval_episodes=2,
-    )
+    settings = dict(RUN)
     settings.update(changes)
     return get_config(experiment, preset).replace(**settings)
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from _budgets import SWEEP_RUN as TINY
 
 from experiments import paths
 from experiments.runs import TrainedRun
@@ -21,18 +22,6 @@ from experiments.train import TrainingInterrupted, run_status, train
 
 REPO = Path(__file__).resolve().parents[1]
 
-TINY = dict(
-    n_envs=2,
-    episode_steps=40,
-    total_swarm_steps=200,
-    learning_starts=60,
-    train_every=10,
-    target_update_every=40,
-    batch_size=16,
-    buffer_size=500,
-    eval_every=100,
-    eval_episodes=2,
-)
 VALIDATION = (10_000, 10_001)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
