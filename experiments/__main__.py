@@ -36,9 +36,9 @@ commands:
   validate    fly a trained model, or the random / hand-written baseline, greedily on the 100
               validation seeds (10000..10099), all episodes in lockstep; writes episodes.csv
               (seed, metric, r1..r4) and config.json into results/validation/TASK/POLICY/
-  compare     the tables (Table 7.1 independent vs team reward, DRQN vs DQN, flood DQN vs
-              baselines) with Welch's t-test, from the validation CSVs only: CSV + Markdown into
-              results/tables/
+  compare     the tables (Table 7.1 independent vs team reward, DRQN vs DQN, the flood) over
+              training seeds, from the validation CSVs only: CSV + Markdown into
+              results/tables/PRESET/
   figures     Figs 5.1-5.3 (wildfire, flood, observation sampling) and 7.1-7.4 (training curves,
               example episodes) as PNG into thesis_figures/
   reproduce   fly a stated sample of the committed validations again and check them bit for bit
@@ -202,32 +202,18 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from experiments import tables
+    from experiments.evidence import IncomparableError
     from experiments.provenance import digests, run_record, write_config
 
-    seed_level = args.preset != "quick"
-    out = Path(args.out) if args.out else paths.tables_dir(args.results) / (args.preset if seed_level else "")
-    endings = (".csv", "_seeds.csv", "_tests.csv", ".md") if seed_level else (".csv", "_welch.csv", ".md")
-    before = digests(out / f"{name}{end}" for name in (args.tables or tables.TABLES) for end in endings)
-
-    if seed_level:  # presets trained on several seeds: tables over seeds
-        from experiments import seed_tables
-
-        paths.require(Path(paths.require(args.results, "results folder")) / "validation", "validation folder")
-        try:
-            made_seeds = seed_tables.make_seed_tables(args.results, args.preset, out, names=args.tables)
-        except tables.IncomparableError as err:
-            print(f"python -m experiments compare: error: {err}", file=sys.stderr)
-            return 2
-        names = [t.name for t in made_seeds]
-        texts = [seed_tables.to_markdown(t) for t in made_seeds]
-    else:
-        try:
-            made = tables.make_tables(args.results, args.preset, out, names=args.tables)
-        except tables.IncomparableError as err:
-            print(f"python -m experiments compare: error: {err}", file=sys.stderr)
-            return 2
-        names = [r.spec.name for r in made]
-        texts = [tables.to_markdown(r) for r in made]
+    out = Path(args.out) if args.out else tables.tables_out(args.results, args.preset)
+    before = digests(f for name in (args.tables or tables.TABLES) for f in tables.table_files(name, out))
+    try:
+        made = tables.make_tables(args.results, args.preset, out, names=args.tables)
+    except IncomparableError as err:
+        print(f"python -m experiments compare: error: {err}", file=sys.stderr)
+        return 2
+    names = [t.name for t in made]
+    texts = [tables.to_markdown(t) for t in made]
     record = run_record("compare", preset=args.preset, results=paths.for_record(args.results), tables=names)
     write_config(out, record, outputs_before=before)
     for text in texts:
@@ -264,8 +250,8 @@ def cmd_figures(args: argparse.Namespace) -> int:
 
 def cmd_beyond(args: argparse.Namespace) -> int:
     from experiments import beyond
+    from experiments.evidence import IncomparableError
     from experiments.provenance import digests, run_record, write_config
-    from experiments.tables import IncomparableError
 
     studies = list(dict.fromkeys(args.studies or beyond.STUDIES))
     paths.require(args.results, "results folder")

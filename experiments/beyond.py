@@ -43,31 +43,15 @@ finding per question). Figures into ``thesis_figures/``:
 ``beyond_observability.png``, ``beyond_swarm_size.png``, ``beyond_qmix.png``.
 Missing runs are reported (``no runs yet``), never an error; validations that
 flew other episodes (seeds, lengths) or, at one condition, another swarm or
-camera raise :class:`~experiments.tables.IncomparableError` naming both files.
+camera raise :class:`~experiments.evidence.IncomparableError` naming both files.
 The same inputs give byte-identical CSV and Markdown files.
 
 Wording rule of the findings
 ----------------------------
-A comparison of A with B (on the selected snapshots by default) is
-
-- ``not yet measured`` while a side has fewer than :data:`MIN_SEEDS` training
-  seeds;
-- *better* ("memory helps", "centralized training helps", "each drone scores
-  higher ...") when the 95 % interval of P(A > B) lies entirely above 0.5
-  **and** Welch's test on the per-seed means gives p < :data:`ALPHA`;
-- *worse* ("... hurts", "... lower") when the interval lies entirely below 0.5
-  and p < :data:`ALPHA`;
-- ``no difference shown`` otherwise.
-
-Both conditions are asked for because with 2 or 3 seeds a side the
-percentile bootstrap of P(A > B) collapses to [1, 1] as soon as every seed of
-A beats every seed of B, which chance alone gives 1 time in 6 with 2 seeds a
-side and 1 in 20 with 3.
-
-Examples
---------
->>> verdict(3, 3, 0.8, 1.0, 0.01), verdict(3, 3, 0.4, 1.0, 0.01), verdict(1, 3, 1.0, 1.0, 0.01)
-('better', 'no difference shown', 'not yet measured')
+The one rule of every table (:func:`experiments.evidence.verdict`): "better"
+is worded "memory helps", "centralized training helps", "each drone scores
+higher ...", "worse" as "... hurts", "... lower"; ``not yet measured`` and
+``no difference shown`` as they are.
 """
 
 from __future__ import annotations
@@ -81,18 +65,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from experiments import paths, stats
+from experiments import paths
 from experiments.config import BEYOND_CAMERA_RANGES_M, BEYOND_SWARM_SIZES, COVERAGE_RANGE_M, VALIDATION_SEEDS
+from experiments.evidence import MIN_SEEDS, RULE, IncomparableError, aggregate, check_comparable, compare
+from experiments.evidence import fmt as _f
+from experiments.evidence import fmt_ci as _ci
+from experiments.evidence import fmt_p as _p
 from experiments.runs import THESIS_CAMERA_RANGE_M, THESIS_N_DRONES, BaselineRun, find_validations
-from experiments.tables import IncomparableError, check_comparable, welch_test
 from experiments.validate import read_episodes
 
 TASK = "wildfire"
 STUDIES = ("observability", "swarm_size", "qmix")
-#: Training seeds a side below which a comparison is "not yet measured".
-MIN_SEEDS = 2
-#: Level of the per-seed Welch test in the wording rule.
-ALPHA = 0.05
 
 FIGURE_NAMES = {study: f"beyond_{study}.png" for study in STUDIES}
 TABLE_ENDINGS = (".csv", "_seeds.csv", "_tests.csv", ".md")
@@ -332,18 +315,6 @@ def validate_baselines(
 
 
 # -- the numbers -------------------------------------------------------------------------
-def verdict(seeds_a: int, seeds_b: int, p_low: float, p_high: float, seed_p: float) -> str:
-    """``"better"``, ``"worse"``, ``"no difference shown"`` or ``"not yet measured"`` (the module's wording rule)."""
-    if seeds_a < MIN_SEEDS or seeds_b < MIN_SEEDS:
-        return "not yet measured"
-    significant = bool(np.isfinite(seed_p) and seed_p < ALPHA)
-    if significant and p_low > 0.5:
-        return "better"
-    if significant and p_high < 0.5:
-        return "worse"
-    return "no difference shown"
-
-
 def _seed_value(df: pd.DataFrame, quantity: str, n_drones: int) -> float:
     if quantity == "coverage":
         return float(df["coverage"].mean()) if "coverage" in df else math.nan
@@ -358,22 +329,6 @@ def _episode_values(df: pd.DataFrame, quantity: str, n_drones: int) -> np.ndarra
         return df["coverage"].to_numpy(dtype=float) if "coverage" in df else np.array([])
     values = df["metric"].to_numpy(dtype=float)
     return values / n_drones if quantity == "metric_per_drone" else values
-
-
-def _summary(values: Sequence[float], prefix: str = "") -> dict[str, float]:
-    """IQM with its bootstrap interval, mean, worst and best over the finite values (NaNs for none)."""
-    x = np.asarray([v for v in values if np.isfinite(v)], dtype=float)
-    if x.size == 0:
-        return {f"{prefix}{k}": math.nan for k in ("iqm", "iqm_low", "iqm_high", "mean", "worst_seed", "best_seed")}
-    low, high = stats.bootstrap_ci(x)
-    return {
-        f"{prefix}iqm": stats.iqm(x),
-        f"{prefix}iqm_low": low,
-        f"{prefix}iqm_high": high,
-        f"{prefix}mean": float(x.mean()),
-        f"{prefix}worst_seed": float(x.min()),
-        f"{prefix}best_seed": float(x.max()),
-    }
 
 
 def seed_columns(study: str) -> list[str]:
@@ -575,21 +530,21 @@ def build_study(
     for (arm, snap), seeds in runs.items():
         means = [_seed_value(df, "metric", arm.n_drones) for df in seeds.values()]
         row = {cond: arm.condition} if cond else {}
-        row.update(method=arm.method, experiment=arm.experiment, snapshot=snap, seeds=len(means), **_summary(means))
+        row.update(method=arm.method, experiment=arm.experiment, snapshot=snap, seeds=len(means), **aggregate(means))
         row.update(
             heuristic=baseline_value(arm.condition, "heuristic", "metric"),
             random=baseline_value(arm.condition, "random", "metric"),
         )
         if study == "swarm_size":
-            per_drone = _summary([m / arm.n_drones for m in means], "per_drone_")
+            per_drone = aggregate([m / arm.n_drones for m in means], "per_drone_")
             covered = [_seed_value(df, "coverage", arm.n_drones) for df in seeds.values()]
-            coverage = _summary(covered, "coverage_")
+            coverage = aggregate(covered, "coverage_")
             row.update({k: per_drone[k] for k in ("per_drone_iqm", "per_drone_iqm_low", "per_drone_iqm_high")})
             row["heuristic_per_drone"] = baseline_value(arm.condition, "heuristic", "metric_per_drone")
             row["coverage_seeds"] = int(np.isfinite(covered).sum())
             row.update({k: coverage[k] for k in ("coverage_iqm", "coverage_iqm_low", "coverage_iqm_high")})
             row["heuristic_coverage"] = baseline_value(arm.condition, "heuristic", "coverage")
-            r4 = _summary([_seed_value(df, "r4_per_drone", arm.n_drones) for df in seeds.values()], "r4_per_drone_")
+            r4 = aggregate([_seed_value(df, "r4_per_drone", arm.n_drones) for df in seeds.values()], "r4_per_drone_")
             row.update({k: r4[k] for k in ("r4_per_drone_iqm", "r4_per_drone_iqm_low", "r4_per_drone_iqm_high")})
             row["heuristic_r4_per_drone"] = baseline_value(arm.condition, "heuristic", "r4_per_drone")
         aggregates.append(row)
@@ -659,25 +614,11 @@ def _test(study: str, c: Comparison, snapshot: str, runs: Runs) -> dict[str, Any
         snapshot=snapshot,
         seeds_a=len(va),
         seeds_b=len(vb),
-        iqm_a=stats.iqm(va) if va.size else math.nan,
-        iqm_b=stats.iqm(vb) if vb.size else math.nan,
+        iqm_a=aggregate(va)["iqm"],
+        iqm_b=aggregate(vb)["iqm"],
     )
-    pooled_t = pooled_p = math.nan
-    if pa.size >= 2 and pb.size >= 2:
-        pooled_t, pooled_p, _ = welch_test(pa, pb)
-    seed_t, seed_p = stats.seed_welch(va, vb)
-    poi = stats.probability_of_improvement(va, vb) if va.size and vb.size else math.nan
-    low, high = stats.probability_of_improvement_ci(va, vb)
-    row.update(
-        pooled_T=pooled_t,
-        pooled_p=pooled_p,
-        seed_T=seed_t,
-        seed_p=seed_p,
-        p_improvement=poi,
-        p_improvement_low=low,
-        p_improvement_high=high,
-        verdict=verdict(len(va), len(vb), low, high, seed_p),
-    )
+    tested = compare(va, vb, pa, pb)
+    row.update({k: v for k, v in tested.items() if k not in ("seeds_a", "seeds_b")})
     return row
 
 
@@ -726,28 +667,6 @@ def finding(study: str, c: Comparison, row: dict[str, Any]) -> str:
 
 
 # -- Markdown and CSV ----------------------------------------------------------------------
-def _f(x: Any, digits: int = 0) -> str:
-    if x is None or (isinstance(x, (float, np.floating)) and not np.isfinite(x)):
-        return "-"
-    return f"{x:.{digits}f}"
-
-
-def _p(p: float) -> str:
-    return "-" if not np.isfinite(p) else f"{p:.2g}"
-
-
-def _ci(row: Any, prefix: str = "", digits: int = 0) -> str:
-    return f"{_f(row[prefix + 'iqm'], digits)} [{_f(row[prefix + 'iqm_low'], digits)}, {_f(row[prefix + 'iqm_high'], digits)}]"
-
-
-RULE = (
-    f"Wording rule: a comparison A vs B is *not yet measured* while a side has fewer than {MIN_SEEDS} training "
-    'seeds; A is better ("helps", "higher", "more") when the 95 % interval of P(A > B) lies entirely above '
-    f'0.5 and Welch\'s test on the per-seed means gives p < {ALPHA:g}, worse ("hurts", "lower", "less") when '
-    f"the interval lies entirely below 0.5 and p < {ALPHA:g}, and otherwise *no difference shown*."
-)
-
-
 def _row(cells: Sequence[str]) -> str:
     return "| " + " | ".join(cells) + " |"
 
@@ -1119,12 +1038,10 @@ def make_beyond(
 
 
 __all__ = [
-    "ALPHA",
     "Arm",
     "BeyondTable",
     "Comparison",
     "FIGURE_NAMES",
-    "MIN_SEEDS",
     "QUANTITIES",
     "STUDIES",
     "aggregate_columns",
@@ -1145,6 +1062,5 @@ __all__ = [
     "table_files",
     "to_markdown",
     "validate_baselines",
-    "verdict",
     "write_study",
 ]

@@ -8,8 +8,8 @@ the Markdown tables that ``compare`` and ``beyond`` write and composes:
     training seeds (``results/tables/cpu/``: each method's IQM over seeds
     with its interval, the thesis's number beside it, the seed-level tests and
     the verdicts), the studies beyond the thesis (``results/tables/beyond/``),
-    then the quick preset's single runs (``results/tables/``), labelled as
-    such.
+    then the quick preset's single runs (``results/tables/quick/``), labelled
+    as such.
 the README block between :data:`BEGIN` and :data:`END`
     The headline: one row per method and snapshot of the tables over seeds
     (seeds, IQM [95 % CI], worst and best seed, the thesis's number) and
@@ -43,6 +43,8 @@ REPORT_NAME = "REPORT.md"
 
 #: The preset whose tables over training seeds are the headline results.
 HEADLINE_PRESET = "cpu"
+#: The preset of the single runs, quoted after everything else.
+SINGLE_RUN_PRESET = "quick"
 #: The thesis's tables (over seeds, and the quick preset's single runs), in reading order.
 THESIS_TABLES: tuple[str, ...] = ("table_7_1", "table_drqn_vs_dqn", "table_flood")
 #: The studies beyond the thesis (``results/tables/beyond/``), in reading order.
@@ -62,7 +64,7 @@ def _tables(results: Path) -> list[tuple[str, Path]]:
     for name in STUDIES:
         found.append(("beyond the thesis", root / "beyond" / f"{name}.md"))
     for name in THESIS_TABLES:
-        found.append(("single runs (quick preset)", root / f"{name}.md"))
+        found.append(("single runs (quick preset)", root / SINGLE_RUN_PRESET / f"{name}.md"))
     return [(section, path) for section, path in found if path.is_file()]
 
 

@@ -71,6 +71,7 @@ from typing import Any
 
 from experiments import paths
 from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, ExperimentConfig, get_config
+from experiments.evidence import IncomparableError
 from experiments.provenance import digests, figures_record, run_record, write_config
 from experiments.runs import TrainedRun, parse_run
 
@@ -82,7 +83,7 @@ SAMPLED_TIME = "about 7 min on 2 idle CPU cores (13 min of CPU time; 20 min meas
 #: Wall time of ``reproduce --all`` with 2 jobs: the 26 committed validations recorded 146 min of
 #: one core each (a wildfire model 5-10 min, the flood model 14 min); it grows with the runs.
 FULL_TIME = "about 75 min with 2 jobs (the 26 committed validations took 146 min of one core)"
-#: The preset of the single-run tables in ``results/tables/`` (one training seed, its last network).
+#: The preset of the single runs (one training seed per method, its last network), tabulated after the headline.
 SINGLE_RUN_PRESET = "quick"
 #: Seconds between a long job's progress lines.
 REPORT_EVERY_S = 60.0
@@ -944,7 +945,9 @@ def reproduce(
 
     fig_files = [figures_out / figures.FIGURES[k] for k in fig_names]
     other_presets: dict[str, str] = {}  # the figures drawn from a multi-seed preset's runs
-    for seed_preset in seed_presets:
+    # the headline first: the presets trained on several seeds; the quick preset's single runs last
+    headline = [p for p in seed_presets if p != SINGLE_RUN_PRESET]
+    for seed_preset in headline:
         other_presets.update({name: seed_preset for name in SEED_FIGURES.values()})
     if "cpu" in seed_presets:
         other_presets.update({name: "cpu" for name in BEYOND_FIGURES.values()})
@@ -960,23 +963,17 @@ def reproduce(
     )
     animations = [Path(w) for o in outcomes if o.kind == "gif" for w in o.written]
 
-    # the tables, from the (committed or new) CSVs
+    # the tables, from the (committed or new) CSVs: the presets of the runs validated now
     made, tables_dirs = [], []
     table_names = [n for n, spec in tables.TABLES.items() if spec.task in tasks]
-    try:
-        if preset == SINGLE_RUN_PRESET:
-            made += _main_tables(results, preset, table_names, len(seeds), log)
-            tables_dirs.append(f"{paths.tables_dir(results).as_posix()}/ ({preset} preset, single runs)")
-        else:  # a preset trained on several seeds has its tables over seeds, below
-            log(f"the single-run tables ({paths.tables_dir(results).as_posix()}/) are the {SINGLE_RUN_PRESET} preset's")
-    except tables.IncomparableError as err:
-        failed.append(f"tables ({preset}): {err}")
-        log(f"tables ({preset}): error: {err}")
-    for seed_preset in seed_presets:
+    seed_presets = sorted(
+        {r.preset for f in validation_folders(results, tasks) if isinstance(r := parse_run(f.name), TrainedRun)}
+    )
+    for seed_preset in [p for p in seed_presets if p != SINGLE_RUN_PRESET]:
         try:
-            made += _seed_tables(results, seed_preset, table_names, log)
-            tables_dirs.append(f"{(paths.tables_dir(results) / seed_preset).as_posix()}/ (over training seeds)")
-        except tables.IncomparableError as err:
+            made += _tables(results, seed_preset, table_names, log)
+            tables_dirs.append(f"{tables.tables_out(results, seed_preset).as_posix()}/ (over training seeds)")
+        except IncomparableError as err:
             failed.append(f"tables over seeds ({seed_preset}): {err}")
             log(f"tables over seeds ({seed_preset}): error: {err}")
         written += _seed_figures(results, figures_out, seed_preset)
@@ -986,9 +983,16 @@ def reproduce(
             made += [p for p in beyond_written if p.suffix == ".md"]
             written += [p for p in beyond_written if p.suffix == ".png"]
             tables_dirs.append(f"{(paths.tables_dir(results) / 'beyond').as_posix()}/ (beyond the thesis)")
-        except tables.IncomparableError as err:
+        except IncomparableError as err:
             failed.append(f"beyond: {err}")
             log(f"beyond: error: {err}")
+    if SINGLE_RUN_PRESET in seed_presets:
+        try:
+            made += _tables(results, SINGLE_RUN_PRESET, table_names, log)
+            tables_dirs.append(f"{tables.tables_out(results, SINGLE_RUN_PRESET).as_posix()}/ (single runs)")
+        except IncomparableError as err:
+            failed.append(f"tables ({SINGLE_RUN_PRESET}): {err}")
+            log(f"tables ({SINGLE_RUN_PRESET}): error: {err}")
     write_config(
         figures_out,
         figures_record(figures_out, preset, [f.name for f in written if f.name in order], other_presets),
@@ -1043,35 +1047,23 @@ def reproduce(
     }
 
 
-def _main_tables(results: Path, preset: str, names: list[str], n_seeds: int, log: Callable[[str], None]) -> list:
+def _tables(results: Path, preset: str, names: list[str], log: Callable[[str], None]) -> list:
+    """``python -m experiments compare --preset PRESET``: its tables, and its verdicts logged.
+
+    The single runs of the quick preset are logged as such, in one line: their comparisons over
+    seeds are not yet measured, and their pooled tests are in their tables, not beside the
+    headline verdicts.
+    """
     from experiments import tables
 
-    files = [paths.tables_dir(results) / f"{n}{ext}" for n in names for ext in (".csv", "_welch.csv", ".md")]
-    before = digests(files)
-    made = tables.make_tables(results, preset, names=names)
-    write_config(
-        paths.tables_dir(results),
-        run_record("compare", preset=preset, tables=names, seeds=n_seeds),
-        outputs_before=before,
-    )
-    for result in made:
-        summary = tables.welch_summary(result)
-        if summary:
-            log(summary)
-        for n in result.notes:
-            log(f"{result.spec.name}: {n}")
-    return made
-
-
-def _seed_tables(results: Path, preset: str, names: list[str], log: Callable[[str], None]) -> list:
-    """``python -m experiments compare --preset PRESET``: the tables over training seeds."""
-    from experiments import seed_tables
-
-    out = paths.tables_dir(results) / preset
-    before = digests(out / f"{n}{end}" for n in names for end in (".csv", "_seeds.csv", "_tests.csv", ".md"))
-    made = seed_tables.make_seed_tables(results, preset, out, names=names)
+    out = tables.tables_out(results, preset)
+    before = digests(f for n in names for f in tables.table_files(n, out))
+    made = tables.make_tables(results, preset, out, names=names)
     record = run_record("compare", preset=preset, results=paths.for_record(results), tables=[t.name for t in made])
     write_config(out, record, outputs_before=before)
+    if preset == SINGLE_RUN_PRESET:
+        log(f"tables of the {preset} preset's single runs (one training seed per method): {out.as_posix()}/")
+        return made
     for table in made:
         for line in table.verdicts:
             log(f"{table.name} ({preset}, over seeds): {line}")

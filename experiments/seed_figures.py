@@ -29,9 +29,14 @@ import pandas as pd
 from experiments import paths
 from experiments.figures import RUNNING_WINDOW, _missing, _plt, _save, running_average
 from experiments.runs import TrainedRun, find_validations, training_seeds
-from experiments.seed_tables import THESIS_MEANS
 from experiments.stats import mean_interval
+from experiments.tables import TABLES
 from experiments.validate import read_episodes
+
+#: The thesis's validation means, by experiment (from the table specifications).
+THESIS_MEANS = {
+    row.experiment: row.thesis_mean for spec in TABLES.values() for row in spec.rows if row.thesis_mean is not None
+}
 
 WILDFIRE = (
     ("wildfire_dqn_independent", "DQN, independent reward", "#1f77b4"),

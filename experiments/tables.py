@@ -1,29 +1,38 @@
-"""The thesis's comparison tables, computed from the per-episode validation CSVs only.
+"""The thesis's tables, over training seeds, from the per-episode validation CSVs only.
+
+A table is data (:class:`TableSpec`: its methods, the baselines, the pairs
+it compares, the thesis's numbers and the preset's bars) and one path computes
+every table of every preset (:func:`build_table`, through
+:mod:`experiments.evidence`). Each method of a table is a set of training
+runs, and each run gives one number: its network's mean episode metric over
+the 100 validation seeds (``results/validation/TASK/EXP__PRESET__seedS_SNAPSHOT/``).
+A preset trained once per method (``quick``) is the n = 1 case of the same
+path: one seed, its value as the IQM with an interval of width 0, the
+thesis's pooled Welch test on its episodes, and "not yet measured" for the
+comparisons over seeds. Per method and snapshot (``best``: selected on
+held-out evaluation seeds; ``last``: the network at the end of training, what
+the thesis validated), a table holds:
+
+- one row per seed (``<table>_seeds.csv``);
+- the interquartile mean over seeds with its 95 % bootstrap interval, the
+  mean, the worst and best seed, and the thesis's number where it gives one
+  (``<table>.csv``);
+- for each pair the thesis compares: its Welch test on the pooled episodes,
+  Welch's test on the per-seed means, the probability of improvement with its
+  interval and the verdict (``<table>_tests.csv``);
+- whether the thesis's conclusion is reproduced and whether the preset's bars
+  are met (``<table>.md``, with all of the above).
 
 Nothing here trains or flies anything: a table is a pure function of the
-``episodes.csv`` files written by :mod:`experiments.validate`, so it can be
-regenerated at any time (and checked by hand). Each table lists, per policy,
-the mean and standard deviation (``ddof=1``) of the episode metric over the
-validation episodes (higher, i.e. less negative, is better), the mean reward
-terms r1..r4 per episode, and Welch's unequal-variance t-test
-(:func:`scipy.stats.ttest_ind` with ``equal_var=False``) for the pairs the
-thesis compares. The random policy and the hand-written controller are rows
-of every table, so that "learned" has a scale.
+``episodes.csv`` files, written into ``results/tables/PRESET/``.
 
 =====================  ===========  ==============================================
 table                  task         compares
 =====================  ===========  ==============================================
 ``table_7_1``          wildfire     DQN with independent vs team reward (Table 7.1)
 ``table_drqn_vs_dqn``  wildfire     DRQN vs DQN (independent reward)
-``table_flood``        flood        DQN vs the baselines
+``table_flood``        flood        DQN with independent vs team reward, and the baselines
 =====================  ===========  ==============================================
-
-Examples
---------
->>> a, b = np.array([1.0, 2.0, 3.0, 4.0]), np.array([2.0, 4.0, 6.0])
->>> t, p, dof = welch_test(a, b)
->>> round(t, 4), round(p, 4), round(dof, 3)
-(-1.1339, 0.3338, 3.235)
 """
 
 from __future__ import annotations
@@ -34,341 +43,401 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from experiments import paths
-from experiments.runs import TrainedRun
+from experiments.evidence import aggregate, check_comparable, compare, fmt, fmt_ci, fmt_test
+from experiments.runs import BaselineRun, find_validations
 from experiments.validate import read_episodes
 
-SUMMARY_COLUMNS = [
-    "method",
-    "policy",
-    "preset",
-    "episodes",
-    "mean_metric",
-    "std_metric",
-    "sem_metric",
-    "mean_r1",
-    "mean_r2",
-    "mean_r3",
-    "mean_r4",
-]
-TEST_COLUMNS = ["a", "b", "mean_a", "mean_b", "difference", "T", "p", "dof", "n_a", "n_b"]
+#: Training seeds per thesis experiment that the results aim for.
+PLANNED_SEEDS = 5
+TABLE_ENDINGS = (".csv", "_seeds.csv", "_tests.csv", ".md")
 
 
 @dataclass(frozen=True)
 class Row:
-    """A row of a table: a label and the validation folder name (see :mod:`experiments.paths`)."""
+    """A method of a table: a trained experiment, or a baseline (``random``, ``heuristic``)."""
 
     method: str
-    experiment: str | None  # None for a baseline
+    experiment: str | None = None
     baseline: str | None = None
+    thesis_mean: float | None = None  # the thesis's validation mean (Table 7.1)
+    bars: tuple[float | None, float | None] | None = None  # every seed >= the first, the IQM >= the second
 
-    def policy(self, preset: str) -> str:
-        if self.experiment is None:
-            assert self.baseline is not None
-            return self.baseline
-        return TrainedRun(self.experiment, preset, 0, "last").name
+
+@dataclass(frozen=True)
+class Claim:
+    """A comparison of two methods of a table, with the thesis's test and conclusion where it made one."""
+
+    a: str
+    b: str
+    thesis: tuple[float, float, str] | None = None  # (T, p, conclusion)
 
 
 @dataclass(frozen=True)
 class TableSpec:
-    """A table: its file name, title, task, rows and the Welch tests between rows (by method)."""
+    """A table: its file name, title, task, rows and the comparisons between its methods."""
 
     name: str
     title: str
     task: str
     rows: tuple[Row, ...]
-    tests: tuple[tuple[str, str], ...]
+    claims: tuple[Claim, ...]
+    beat_controller: bool = False  # say whether every seed beats the hand-written controller
+
+    def row(self, method: str) -> Row:
+        return next(r for r in self.rows if r.method == method)
 
 
-def _baselines() -> tuple[Row, ...]:
-    return (Row("random policy", None, "random"), Row("hand-written controller", None, "heuristic"))
-
-
+BASELINE_ROWS = (Row("random policy", baseline="random"), Row("hand-written controller", baseline="heuristic"))
 DQN_INDEPENDENT = "DQN, independent reward"
 DQN_TEAM = "DQN, team reward"
 DRQN = "DRQN (traces of 8), independent reward"
-FLOOD_DQN = "DQN, independent reward"
+_BAR = -2100.0  # every selected wildfire seed at least this (the thesis validated at about -1850)
 
 TABLES: dict[str, TableSpec] = {
     "table_7_1": TableSpec(
         "table_7_1",
         "Table 7.1: wildfire, 2 drones, DQN with independent vs team reward",
         "wildfire",
-        (Row(DQN_INDEPENDENT, "wildfire_dqn_independent"), Row(DQN_TEAM, "wildfire_dqn_team"), *_baselines()),
         (
-            (DQN_INDEPENDENT, DQN_TEAM),
-            (DQN_INDEPENDENT, "hand-written controller"),
-            (DQN_TEAM, "hand-written controller"),
+            Row(DQN_INDEPENDENT, "wildfire_dqn_independent", thesis_mean=-1837.0, bars=(_BAR, -2020.0)),
+            Row(DQN_TEAM, "wildfire_dqn_team", thesis_mean=-1868.0, bars=(_BAR, -2055.0)),
+            *BASELINE_ROWS,
         ),
+        (Claim(DQN_INDEPENDENT, DQN_TEAM, (1.07, 0.28, "no difference")),),
     ),
     "table_drqn_vs_dqn": TableSpec(
         "table_drqn_vs_dqn",
         "DRQN vs DQN: wildfire, 2 drones, independent reward",
         "wildfire",
-        (Row(DRQN, "wildfire_drqn"), Row(DQN_INDEPENDENT, "wildfire_dqn_independent"), *_baselines()),
-        ((DRQN, DQN_INDEPENDENT), (DRQN, "hand-written controller")),
+        (
+            Row(DRQN, "wildfire_drqn", bars=(_BAR, None)),
+            Row(DQN_INDEPENDENT, "wildfire_dqn_independent", thesis_mean=-1837.0, bars=(_BAR, -2020.0)),
+            *BASELINE_ROWS,
+        ),
+        (Claim(DRQN, DQN_INDEPENDENT, (1.17, 0.24, "no difference")),),
     ),
     "table_flood": TableSpec(
         "table_flood",
-        "Flood: 2 drones, DQN with independent reward vs the baselines",
+        "Flood: 2 drones, DQN with independent vs team reward and the baselines",
         "flood",
-        (Row(FLOOD_DQN, "flood_dqn"), *_baselines()),
-        ((FLOOD_DQN, "random policy"), (FLOOD_DQN, "hand-written controller")),
+        (Row(DQN_INDEPENDENT, "flood_dqn"), Row(DQN_TEAM, "flood_dqn_team"), *BASELINE_ROWS),
+        # thesis 7.2: on floods "the same conclusions that were reached in the wildfire problem apply"
+        (Claim(DQN_INDEPENDENT, DQN_TEAM, (float("nan"), float("nan"), "no difference")),),
+        beat_controller=True,
     ),
 }
 
-
-def welch_test(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
-    """Welch's t-test of mean(a) = mean(b): ``(T, two-sided p, Welch-Satterthwaite degrees of freedom)``."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    res = stats.ttest_ind(a, b, equal_var=False)
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
-    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1)) if va + vb > 0 else float("nan")
-    return float(res.statistic), float(res.pvalue), float(dof)
-
-
-def summarize(method: str, policy: str, preset: str, episodes: pd.DataFrame) -> dict[str, object]:
-    """One summary row of a policy's validation episodes."""
-    m = episodes["metric"].to_numpy(dtype=float)
-    n = len(m)
-    std = float(m.std(ddof=1)) if n > 1 else float("nan")
-    return {
-        "method": method,
-        "policy": policy,
-        "preset": preset,
-        "episodes": n,
-        "mean_metric": float(m.mean()),
-        "std_metric": std,
-        "sem_metric": std / np.sqrt(n) if n > 1 else float("nan"),
-        **{f"mean_r{k}": float(episodes[f"r{k}"].mean()) for k in range(1, 5)},
-    }
+SEED_COLUMNS = ["method", "experiment", "snapshot", "seed", "episodes", "mean_metric", "std_metric"]
+AGGREGATE_COLUMNS = ["method", "experiment", "snapshot", "seeds", *aggregate([]), "thesis"]
+TEST_COLUMNS = [
+    "a",
+    "b",
+    "experiment_a",
+    "experiment_b",
+    "snapshot",
+    "seeds_a",
+    "seeds_b",
+    "pooled_T",
+    "pooled_p",
+    "seed_T",
+    "seed_p",
+    "p_improvement",
+    "p_improvement_low",
+    "p_improvement_high",
+    "verdict",
+    "thesis_T",
+    "thesis_p",
+]
 
 
 @dataclass
-class TableResult:
-    """A computed table: the summary rows, the Welch tests, and what was missing."""
+class Table:
+    """A computed table (module docstring)."""
 
     spec: TableSpec
     preset: str
-    summary: pd.DataFrame
+    seeds: pd.DataFrame
+    aggregates: pd.DataFrame
     tests: pd.DataFrame
+    baselines: pd.DataFrame
+    verdicts: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
+    @property
+    def name(self) -> str:
+        return self.spec.name
 
-def build_table(spec: TableSpec, episodes: dict[str, pd.DataFrame], preset: str) -> TableResult:
-    """Compute ``spec`` from per-policy episode tables (keys: validation folder names).
 
-    Policies whose episodes are missing are left out with a note; so are the
-    tests that need them. Tests pair episodes by nothing: Welch's test treats
-    the two samples as independent (the seeds are the same, but the thesis
-    test is the unpaired one).
+def build_table(name: str, preset: str, results: str | Path = paths.RESULTS) -> Table:
+    """Table ``name`` (a key of :data:`TABLES`) of the runs of ``preset`` validated under ``results``.
+
+    Methods without a validated run are left out with a note. Raises
+    :class:`~experiments.evidence.IncomparableError` if the validations did
+    not fly the same episodes.
     """
-    rows, notes, by_method = [], [], {}
+    spec = TABLES[name]
+    seed_rows, notes = [], []
+    per_seed: dict[tuple[str, str], dict[int, np.ndarray]] = {}
+    csvs: dict[str, Path] = {}
+    frames: dict[str, pd.DataFrame] = {}
     for row in spec.rows:
-        policy = row.policy(preset)
-        df = episodes.get(policy)
-        if df is None:
-            notes.append(f"no validation episodes for {row.method} ({policy})")
+        if row.experiment is None:
             continue
-        by_method[row.method] = df
-        rows.append(summarize(row.method, policy, preset if row.experiment else "-", df))
-    tests = []
-    for a, b in spec.tests:
-        if a not in by_method or b not in by_method:
-            notes.append(f"Welch test {a} vs {b} left out: missing episodes")
+        runs = find_validations(spec.task, row.experiment, preset, results)
+        if not runs:
+            notes.append(f"no validated {preset} runs of {row.experiment}")
+        for (snapshot, seed), csv in sorted(runs.items()):
+            df = read_episodes(csv)
+            csvs[csv.parent.name], frames[csv.parent.name] = csv, df
+            per_seed.setdefault((row.method, snapshot), {})[seed] = df["metric"].to_numpy(dtype=float)
+            seed_rows.append(
+                {
+                    "method": row.method,
+                    "experiment": row.experiment,
+                    "snapshot": snapshot,
+                    "seed": seed,
+                    "episodes": len(df),
+                    "mean_metric": float(df.metric.mean()),
+                    "std_metric": float(df.metric.std(ddof=1)) if len(df) > 1 else float("nan"),
+                }
+            )
+    baselines = []
+    for row in spec.rows:
+        if row.baseline is None:
             continue
-        xa, xb = by_method[a]["metric"], by_method[b]["metric"]
-        if len(xa) < 2 or len(xb) < 2:
-            notes.append(f"Welch test {a} vs {b} left out: fewer than 2 episodes")
-            continue
-        t, p, dof = welch_test(xa, xb)
-        tests.append(
+        csv = BaselineRun(row.baseline).episodes_csv(spec.task, results)
+        if csv.is_file():
+            df = read_episodes(csv)
+            csvs[csv.parent.name], frames[csv.parent.name] = csv, df
+            baselines.append({"method": row.method, "episodes": len(df), "mean_metric": float(df.metric.mean())})
+        else:
+            notes.append(f"no validation of the {row.method} ({csv.parent.name})")
+    check_comparable(name, csvs, frames)
+
+    aggregates = []
+    # by experiment name and snapshot (the committed tables' order)
+    for (method, snapshot), seeds in sorted(per_seed.items(), key=lambda kv: (spec.row(kv[0][0]).experiment, kv[0][1])):
+        row = spec.row(method)
+        means = [float(seeds[s].mean()) for s in sorted(seeds)]
+        thesis = row.thesis_mean if row.thesis_mean is not None else float("nan")
+        aggregates.append(
             {
-                "a": a,
-                "b": b,
-                "mean_a": float(xa.mean()),
-                "mean_b": float(xb.mean()),
-                "difference": float(xa.mean() - xb.mean()),
-                "T": t,
-                "p": p,
-                "dof": dof,
-                "n_a": len(xa),
-                "n_b": len(xb),
+                "method": method,
+                "experiment": row.experiment,
+                "snapshot": snapshot,
+                "seeds": len(means),
+                **aggregate(means),
+                "thesis": thesis,
             }
         )
-    return TableResult(
-        spec, preset, pd.DataFrame(rows, columns=SUMMARY_COLUMNS), pd.DataFrame(tests, columns=TEST_COLUMNS), notes
+    tests = []
+    for claim in spec.claims:
+        for snapshot in paths.SNAPSHOTS:
+            sa, sb = per_seed.get((claim.a, snapshot)), per_seed.get((claim.b, snapshot))
+            if not sa or not sb:
+                continue
+            ma = [float(sa[s].mean()) for s in sorted(sa)]
+            mb = [float(sb[s].mean()) for s in sorted(sb)]
+            tested = compare(ma, mb, np.concatenate(list(sa.values())), np.concatenate(list(sb.values())))
+            thesis = claim.thesis or (float("nan"), float("nan"), "")
+            tests.append(
+                {
+                    "a": claim.a,
+                    "b": claim.b,
+                    "experiment_a": spec.row(claim.a).experiment,
+                    "experiment_b": spec.row(claim.b).experiment,
+                    "snapshot": snapshot,
+                    **tested,
+                    "thesis_T": thesis[0],
+                    "thesis_p": thesis[1],
+                }
+            )
+    table = Table(
+        spec,
+        preset,
+        pd.DataFrame(seed_rows, columns=SEED_COLUMNS),
+        pd.DataFrame(aggregates, columns=AGGREGATE_COLUMNS),
+        pd.DataFrame(tests, columns=TEST_COLUMNS),
+        pd.DataFrame(baselines, columns=["method", "episodes", "mean_metric"]),
+        notes=notes,
     )
+    table.verdicts = verdicts(table)
+    return table
 
 
-class IncomparableError(ValueError):
-    """Validation episodes that cannot be compared: other seeds, episode lengths, swarm sizes or environments."""
+def _thesis_test(claim: Claim) -> str:
+    assert claim.thesis is not None
+    t, p, conclusion = claim.thesis
+    said = f"(T = {t}, p = {p})" if np.isfinite(t) else "(thesis 7.2: the wildfire's conclusions apply)"
+    return f"Thesis: {conclusion} between {claim.a} and {claim.b} {said}."
 
 
-def check_comparable(spec_name: str, csvs: dict[str, Path], episodes: dict[str, pd.DataFrame]) -> None:
-    """Raise :class:`IncomparableError`, naming both files, unless every policy flew the same episodes.
-
-    Same means: the same seeds in the same order, the same episode length
-    (the ``steps`` column), and, from each folder's ``config.json``, the same
-    swarm size and environment parameters.
-    """
-    import json
-
-    def conditions(policy: str) -> dict[str, object]:
-        df, config = episodes[policy], csvs[policy].parent / "config.json"
-        record = json.loads(config.read_text()) if config.is_file() else {}
-        return {
-            "seeds": [int(x) for x in df["seed"]],
-            "episode lengths": sorted({int(x) for x in df["steps"]}),
-            "swarm sizes": record.get("n_drones"),
-            "environment parameters": record.get("env_params"),
-        }
-
-    policies = list(episodes)
-    if not policies:
-        return
-    first = conditions(policies[0])
-    for other in policies[1:]:
-        theirs = conditions(other)
-        for what, value in first.items():
-            if theirs[what] != value:
-                shown = (
-                    f"{len(value)} vs {len(theirs[what])} seeds"  # type: ignore[arg-type]
-                    if what == "seeds" and len(value) != len(theirs[what])  # type: ignore[arg-type]
-                    else f"{value} vs {theirs[what]}"
-                )
-                raise IncomparableError(
-                    f"{spec_name}: cannot compare {paths.for_record(csvs[policies[0]])} with "
-                    f"{paths.for_record(csvs[other])}: their {what} differ ({shown}); validate both under the "
-                    "same conditions"
-                )
-
-
-def load_episodes(spec: TableSpec, preset: str, results: str | Path = paths.RESULTS) -> dict[str, pd.DataFrame]:
-    """The episode CSVs that ``spec`` needs, from ``results/validation/<task>/`` (missing ones absent).
-
-    Raises :class:`IncomparableError` if they were not flown under the same conditions.
-    """
-    out, csvs = {}, {}
-    for row in spec.rows:
-        policy = row.policy(preset)
-        csv = paths.validation_csv(spec.task, policy, results)
-        if csv.is_file():
-            out[policy], csvs[policy] = read_episodes(csv), csv
-    check_comparable(spec.name, csvs, out)
-    return out
+def verdicts(table: Table) -> list[str]:
+    """Whether the thesis's conclusions hold (selected snapshots), and whether the preset's bars are met."""
+    lines = []
+    for claim in table.spec.claims:
+        if claim.thesis is None:
+            continue
+        rows = table.tests[(table.tests.a == claim.a) & (table.tests.b == claim.b) & (table.tests.snapshot == "best")]
+        if rows.empty:
+            continue
+        t = rows.iloc[0]
+        if t.verdict == "not yet measured":
+            lines.append(
+                f"{_thesis_test(claim)} Not decided here yet: {t.seeds_a} and {t.seeds_b} training seed(s); a test "
+                f"over seeds needs at least 2 a side ({PLANNED_SEEDS} planned)."
+            )
+            continue
+        outcome = (
+            "Reproduced: no significant difference."
+            if t.verdict == "no difference shown"
+            else f"Not reproduced: {claim.a} is {t.verdict}."
+        )
+        lines.append(
+            f"{_thesis_test(claim)} Here, over {t.seeds_a} and {t.seeds_b} training seeds: Welch on per-seed means "
+            f"T = {t.seed_T:.2f}, p = {t.seed_p:.2g}; P({claim.a} > {claim.b}) = {t.p_improvement:.2f} "
+            f"[{t.p_improvement_low:.2f}, {t.p_improvement_high:.2f}]. {outcome}"
+        )
+    heuristic = table.baselines.set_index("method").mean_metric.get("hand-written controller")
+    for _, a in table.aggregates[table.aggregates.snapshot == "best"].iterrows():
+        bars = table.spec.row(a.method).bars
+        if bars is not None:
+            seed_bar, iqm_bar = bars
+            parts = [
+                f"every seed >= {seed_bar:.0f}: {'met' if a.worst_seed >= seed_bar else 'not met'} (worst {a.worst_seed:.0f})"
+            ]
+            if iqm_bar is not None:
+                parts.append(f"IQM >= {iqm_bar:.0f}: {'met' if a.iqm >= iqm_bar else 'not met'} ({a.iqm:.0f})")
+            seeds = f"{a.seeds} of {PLANNED_SEEDS} planned seeds" if a.seeds < PLANNED_SEEDS else f"{a.seeds} seeds"
+            lines.append(f"Bars for {a.method} ({seeds}, selected snapshots): " + "; ".join(parts) + ".")
+        if table.spec.beat_controller and heuristic is not None:
+            worst = a.worst_seed
+            lines.append(
+                f"{a.method} vs the hand-written controller ({heuristic:.0f}): "
+                + ("every seed beats it." if worst > heuristic else f"not every seed beats it (worst {worst:.0f}).")
+            )
+    return lines
 
 
-def _fmt(x: object, digits: int = 1) -> str:
-    if isinstance(x, (float, np.floating)):
-        if np.isnan(x):
-            return "-"
-        return f"{x:.{digits}f}"
-    return str(x)
-
-
-def _fmt_p(p: float) -> str:
-    if np.isnan(p):
-        return "-"
-    return f"{p:.3g}" if p >= 1e-4 else f"{p:.2e}"
-
-
-def to_markdown(result: TableResult) -> str:
-    """The table as Markdown: title, preset, summary, Welch tests, notes."""
-    s, t = result.summary, result.tests
-    lines = [f"## {result.spec.title}", ""]
+def to_markdown(table: Table) -> str:
+    """Title, aggregates with intervals and the thesis column, per-seed means, tests, verdicts."""
+    lines = [f"## {table.spec.title} (over training seeds)", ""]
     lines.append(
-        f"Preset of the trained models: **{result.preset}** (see `experiments/config.py`). "
-        "Episode metric: sum over the episode's steps and drones of the individual rewards r1+r2+r3+r4 "
-        "(higher is better), on the validation seeds; std with ddof=1."
+        f"Preset **{table.preset}**. Each training seed's model is validated on the 100 validation seeds; its "
+        "number is its mean episode metric (higher is better). IQM: interquartile mean over seeds, with a 95 % "
+        "percentile-bootstrap interval (one seed: its value). `best`: the snapshot selected on held-out "
+        "evaluation seeds (a deviation from the thesis); `last`: the final network, as the thesis validated."
     )
     lines += [
         "",
-        "| method | preset | episodes | mean metric | std | mean r1 | mean r2 | mean r3 | mean r4 |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| method | snapshot | seeds | IQM [95 % CI] | mean | worst seed | best seed | thesis |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for _, r in s.iterrows():
+    for _, a in table.aggregates.iterrows():
         lines.append(
-            f"| {r.method} | {r.preset} | {r.episodes} | {_fmt(r.mean_metric)} | {_fmt(r.std_metric)} | "
-            + " | ".join(_fmt(r[f"mean_r{k}"]) for k in range(1, 5))
-            + " |"
+            f"| {a.method} | {a.snapshot} | {a.seeds} | {fmt_ci(a)} | "
+            f"{fmt(a['mean'])} | {fmt(a.worst_seed)} | {fmt(a.best_seed)} | {fmt(a.thesis)} |"
         )
-    if len(t):
+    for _, b in table.baselines.iterrows():
+        lines.append(f"| {b.method} | - | - | {fmt(b.mean_metric)} ({b.episodes} episodes) | | | | |")
+    if len(table.seeds):
+        seeds = sorted(table.seeds.seed.unique())
+        lines += ["", "Per-seed means:", "", "| method | snapshot | " + " | ".join(f"seed {s}" for s in seeds) + " |"]
+        lines.append("|---|---|" + "---:|" * len(seeds))
+        for (method, snapshot), group in table.seeds.groupby(["method", "snapshot"], sort=False):
+            by_seed = dict(zip(group.seed, group.mean_metric))
+            lines.append(
+                f"| {method} | {snapshot} | " + " | ".join(fmt(by_seed.get(s, float("nan"))) for s in seeds) + " |"
+            )
+    if len(table.tests):
         lines += [
             "",
-            "Welch's t-test (unequal variances, two-sided):",
-            "",
-            "| A | B | mean A - mean B | T | p | dof |",
-            "|---|---|---:|---:|---:|---:|",
+            "| A | B | snapshot | pooled Welch T (p) | per-seed Welch T (p) | P(A > B) [95 % CI] | verdict "
+            "| thesis T (p) |",
+            "|---|---|---|---:|---:|---:|---|---:|",
         ]
-        for _, r in t.iterrows():
+        for _, t in table.tests.iterrows():
+            poi = f"{fmt(t.p_improvement, 2)} [{fmt(t.p_improvement_low, 2)}, {fmt(t.p_improvement_high, 2)}]"
             lines.append(
-                f"| {r.a} | {r.b} | {_fmt(r.difference)} | {_fmt(r['T'], 3)} | {_fmt_p(r.p)} | {_fmt(r.dof)} |"
+                f"| {t.a} | {t.b} | {t.snapshot} | {fmt_test(t.pooled_T, t.pooled_p)} | "
+                f"{fmt_test(t.seed_T, t.seed_p)} | {poi} | {t.verdict} | "
+                + ("-" if not np.isfinite(t.thesis_T) else f"{t.thesis_T} ({t.thesis_p})")
+                + " |"
             )
-    if result.notes:
-        lines += ["", *[f"- {n}" for n in result.notes]]
+    if table.verdicts:
+        lines += ["", *[f"- {v}" for v in table.verdicts]]
+    if table.notes:
+        lines += ["", *[f"- {n}" for n in table.notes]]
     return "\n".join(lines) + "\n"
 
 
-def write_table(result: TableResult, out: str | Path) -> list[Path]:
-    """``<name>.csv`` (summary), ``<name>_welch.csv`` (tests) and ``<name>.md`` into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    name = result.spec.name
-    written = [out / f"{name}.csv", out / f"{name}_welch.csv", out / f"{name}.md"]
-    result.summary.to_csv(written[0], index=False, float_format="%.6g")
-    result.tests.to_csv(written[1], index=False, float_format="%.6g")
-    written[2].write_text(to_markdown(result))
+def table_files(name: str, out: str | Path) -> list[Path]:
+    """The four files of table ``name`` in ``out``: aggregates, seeds, tests, Markdown."""
+    return [Path(out) / f"{name}{ending}" for ending in TABLE_ENDINGS]
+
+
+def write_table(table: Table, out: str | Path) -> list[Path]:
+    """``<name>.csv`` (aggregates), ``<name>_seeds.csv``, ``<name>_tests.csv`` and ``<name>.md`` into ``out``."""
+    Path(out).mkdir(parents=True, exist_ok=True)
+    written = table_files(table.name, out)
+    table.aggregates.to_csv(written[0], index=False, float_format="%.6g")
+    table.seeds.to_csv(written[1], index=False, float_format="%.6g")
+    table.tests.to_csv(written[2], index=False, float_format="%.6g")
+    written[3].write_text(to_markdown(table))
     return written
 
 
-def welch_summary(result: TableResult) -> str:
-    """One line per Welch test, for the console."""
-    lines = []
-    for _, r in result.tests.iterrows():
-        lines.append(
-            f"{result.spec.name}: {r.a} ({r.mean_a:.1f}) vs {r.b} ({r.mean_b:.1f}): T = {r['T']:.3f}, p = {_fmt_p(r.p)}"
-        )
-    return "\n".join(lines)
+def tables_out(results: str | Path, preset: str) -> Path:
+    """Where the tables of ``preset`` go: ``results/tables/PRESET/``."""
+    return paths.tables_dir(results) / preset
 
 
 def make_tables(
     results: str | Path = paths.RESULTS,
-    preset: str = "quick",
+    preset: str = "cpu",
     out: str | Path | None = None,
     names: Sequence[str] | None = None,
-) -> list[TableResult]:
-    """Compute and write every table (or ``names``) from ``results``; returns them.
+) -> list[Table]:
+    """Every table (or ``names``) of ``preset``, written into ``out`` (default ``results/tables/PRESET/``).
 
     Raises :class:`~experiments.paths.MissingResultsError` when ``results`` has
     no ``validation/`` folder (a table of nothing would look like a result).
     """
     paths.require(Path(paths.require(results, "results folder")) / "validation", "validation folder")
-    out = paths.tables_dir(results) if out is None else Path(out)
+    out = Path(out) if out is not None else tables_out(results, preset)
     made = []
     for name in names or TABLES:
-        spec = TABLES[name]
-        result = build_table(spec, load_episodes(spec, preset, results), preset)
-        write_table(result, out)
-        made.append(result)
+        table = build_table(name, preset, results)
+        write_table(table, out)
+        made.append(table)
     return made
 
 
+def pooled_summary(table: Table) -> list[str]:
+    """One console line per comparison: the thesis's pooled Welch test and the verdict over seeds."""
+    lines = []
+    for _, t in table.tests.iterrows():
+        lines.append(
+            f"{table.name} ({t.snapshot}): {t.a} vs {t.b}: pooled Welch {fmt_test(t.pooled_T, t.pooled_p)}, "
+            f"over {t.seeds_a} and {t.seeds_b} seeds: {t.verdict}"
+        )
+    return lines
+
+
 __all__ = [
-    "IncomparableError",
-    "Row",
     "TABLES",
-    "TableResult",
+    "Claim",
+    "Row",
+    "Table",
     "TableSpec",
     "build_table",
-    "check_comparable",
-    "load_episodes",
     "make_tables",
-    "summarize",
+    "pooled_summary",
+    "table_files",
+    "tables_out",
     "to_markdown",
-    "welch_summary",
-    "welch_test",
+    "verdicts",
     "write_table",
 ]

@@ -11,8 +11,8 @@ import pytest
 
 from experiments import beyond, paths, stats
 from experiments.__main__ import main
+from experiments.evidence import IncomparableError, verdict, welch_test
 from experiments.runs import BaselineRun, TrainedRun, parse_run
-from experiments.tables import IncomparableError, welch_test
 
 SEEDS = list(range(10_000, 10_010))  # ten validation episodes per synthetic run
 #: Episode offsets around a run's mean: they sum to zero, so the run's mean is exactly the one asked for.
@@ -216,11 +216,11 @@ def test_qmix_findings_tell_no_difference_from_hurts(results):
 
 
 def test_the_wording_rule_needs_the_interval_and_the_test():
-    assert beyond.verdict(2, 2, 1.0, 1.0, 0.3) == "no difference shown"  # 2 vs 2 seeds: [1, 1] by chance 1 in 6
-    assert beyond.verdict(5, 5, 0.0, 0.2, 0.01) == "worse"
-    assert beyond.verdict(5, 5, 0.3, 0.9, 0.01) == "no difference shown"
-    assert beyond.verdict(5, 5, 0.6, 1.0, float("nan")) == "no difference shown"
-    assert beyond.verdict(5, 1, 0.6, 1.0, 0.01) == "not yet measured"
+    assert verdict(2, 2, 1.0, 1.0, 0.3) == "no difference shown"  # 2 vs 2 seeds: [1, 1] by chance 1 in 6
+    assert verdict(5, 5, 0.0, 0.2, 0.01) == "worse"
+    assert verdict(5, 5, 0.3, 0.9, 0.01) == "no difference shown"
+    assert verdict(5, 5, 0.6, 1.0, float("nan")) == "no difference shown"
+    assert verdict(5, 1, 0.6, 1.0, 0.01) == "not yet measured"
 
 
 def test_validations_of_another_camera_are_refused(results):

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -27,9 +28,10 @@ from experiments.config import (
     config_from_args,
     get_config,
 )
+from experiments.evidence import IncomparableError, welch_test
 from experiments.lockstep import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
 from experiments.runs import TrainedRun
-from experiments.tables import TABLES, IncomparableError, build_table, make_tables, to_markdown, welch_test, write_table
+from experiments.tables import build_table, make_tables, to_markdown, write_table
 from experiments.validate import read_episodes, validate_policy, write_validation
 
 REPO = Path(__file__).resolve().parents[1]
@@ -165,56 +167,48 @@ def _write_episodes(results: Path, task: str, policy: str, metrics: list[float])
 
 
 def test_table_7_1_from_synthetic_csvs_matches_a_hand_computed_welch_test(tmp_path):
-    independent, team = [1.0, 2.0, 3.0, 4.0], [2.0, 4.0, 6.0]
+    """One training seed per method is the n = 1 case of the tables over seeds: the pooled Welch test is the thesis's."""
+    independent, team = [1.0, 2.0, 3.0, 4.0], [2.0, 4.0, 6.0, 4.0]
     _write_episodes(tmp_path, "wildfire", "wildfire_dqn_independent__quick__seed0_last", independent)
-    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_team__quick__seed0_last", team)
-    _write_episodes(tmp_path, "wildfire", "random", [-10.0, -12.0, -11.0])
-    _write_episodes(tmp_path, "wildfire", "heuristic", [-5.0, -6.0])
+    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_team__quick__seed0_last", team[:3])
+    _write_episodes(tmp_path, "wildfire", "random", [-10.0, -12.0, -11.0, -10.0])
+    _write_episodes(tmp_path, "wildfire", "heuristic", [-5.0, -6.0, -5.0, -6.0])
     with pytest.raises(IncomparableError, match="seeds differ"):  # compare refuses samples of other seeds
         make_tables(tmp_path, "quick", names=["table_7_1"])
-    spec = TABLES["table_7_1"]
-    episodes = {
-        policy: read_episodes(paths.validation_csv("wildfire", policy, tmp_path))
-        for policy in (
-            "wildfire_dqn_independent__quick__seed0_last",
-            "wildfire_dqn_team__quick__seed0_last",
-            "random",
-            "heuristic",
-        )
-    }
-    result = build_table(spec, episodes, "quick")
-    write_table(result, paths.tables_dir(tmp_path))
+    shutil.rmtree(paths.validation_dir("wildfire", "wildfire_dqn_team__quick__seed0_last", tmp_path))
+    _write_episodes(tmp_path, "wildfire", "wildfire_dqn_team__quick__seed0_last", team)
+    table = build_table("table_7_1", "quick", tmp_path)
 
-    # by hand: means 2.5 and 4, variances 5/3 and 4, standard error sqrt(5/12 + 4/3) = sqrt(1.75)
-    t_hand = (2.5 - 4.0) / math.sqrt(1.75)
-    dof_hand = 1.75**2 / ((5 / 12) ** 2 / 3 + (4 / 3) ** 2 / 2)
-    assert t_hand == pytest.approx(-1.1338934190276817, rel=1e-12)
-    assert dof_hand == pytest.approx(3.2347188, rel=1e-6)
-    row = result.tests.iloc[0]
-    assert (row.a, row.b) == ("DQN, independent reward", "DQN, team reward")
-    assert row["T"] == pytest.approx(t_hand, rel=1e-12)
-    assert row["dof"] == pytest.approx(dof_hand, rel=1e-12)
-    assert row["p"] == pytest.approx(0.3338237, abs=1e-6)  # two-sided, t distribution with 3.235 dof
+    # by hand: means 2.5 and 4, variances 5/3 and 8/3, standard error sqrt(5/12 + 8/12) = sqrt(13/12)
+    t_hand = (2.5 - 4.0) / math.sqrt(13 / 12)
+    dof_hand = (13 / 12) ** 2 / ((5 / 12) ** 2 / 3 + (8 / 12) ** 2 / 3)
+    assert welch_test(independent, team)[0] == pytest.approx(t_hand, rel=1e-12)
+    assert welch_test(independent, team)[2] == pytest.approx(dof_hand, rel=1e-12)
+    row = table.tests.iloc[0]
+    assert (row.a, row.b, row.snapshot) == ("DQN, independent reward", "DQN, team reward", "last")
+    assert row.pooled_T == pytest.approx(t_hand, rel=1e-12)
+    assert row.pooled_p == pytest.approx(welch_test(independent, team)[1], rel=1e-12)
+    assert (row.seeds_a, row.seeds_b, row.verdict) == (1, 1, "not yet measured")  # one seed a side
+    aggregates = table.aggregates.set_index("method")
+    assert aggregates.loc["DQN, team reward", "iqm"] == pytest.approx(4.0)
+    assert aggregates.loc["DQN, team reward", ["iqm_low", "iqm_high"]].tolist() == [4.0, 4.0]  # n = 1: its value
+    assert table.baselines.set_index("method").loc["random policy", "mean_metric"] == pytest.approx(-10.75)
 
-    summary = result.summary.set_index("method")
-    assert summary.loc["DQN, team reward", "std_metric"] == pytest.approx(2.0)  # ddof = 1
-    assert summary.loc["random policy", "mean_metric"] == pytest.approx(-11.0)
-    assert summary.loc["hand-written controller", "preset"] == "-"
-    assert summary.loc["DQN, independent reward", "preset"] == "quick"
-
-    out = paths.tables_dir(tmp_path)
-    md = (out / "table_7_1.md").read_text()
-    assert "**quick**" in md and "random policy" in md and "hand-written controller" in md and "-1.134" in md
-    again = pd.read_csv(out / "table_7_1_welch.csv")
-    assert again["T"].iloc[0] == pytest.approx(t_hand, rel=1e-5)
+    write_table(table, tmp_path / "out")
+    md = (tmp_path / "out" / "table_7_1.md").read_text()
+    assert "**quick**" in md and "random policy" in md and "hand-written controller" in md
+    assert f"{t_hand:.2f}" in md and "not yet measured" in md
+    again = pd.read_csv(tmp_path / "out" / "table_7_1_tests.csv")
+    assert again["pooled_T"].iloc[0] == pytest.approx(t_hand, rel=1e-5)
     # a pure function of the CSVs: the same files give the same table
-    assert to_markdown(build_table(spec, episodes, "quick")) == md
+    assert to_markdown(build_table("table_7_1", "quick", tmp_path)) == md
 
 
-def test_tables_note_missing_policies_instead_of_failing():
-    result = build_table(TABLES["table_drqn_vs_dqn"], {}, "quick")
-    assert result.summary.empty and result.tests.empty
-    assert any("DRQN" in n for n in result.notes)
+def test_tables_note_missing_policies_instead_of_failing(tmp_path):
+    (tmp_path / "validation").mkdir()
+    table = build_table("table_drqn_vs_dqn", "quick", tmp_path)
+    assert table.aggregates.empty and table.tests.empty
+    assert any("wildfire_drqn" in n for n in table.notes) and any("controller" in n for n in table.notes)
 
 
 def test_welch_matches_scipy_on_random_samples():
@@ -572,7 +566,7 @@ def test_smoke_train_validate_compare_figures(tmp_path):
         )
 
     assert main(["compare", *common]) == 0
-    md = (paths.tables_dir(results) / "table_7_1.md").read_text()
+    md = (paths.tables_dir(results) / "quick" / "table_7_1.md").read_text()
     assert "random policy" in md and "team reward" not in md.split("|---")[1]  # team not trained: noted, not a row
     figs = tmp_path / "figs"
     assert (

@@ -231,8 +231,9 @@ def test_smoke_reproduce_with_retrain(tmp_path, capsys):
     common = ["--results", str(results), "--figures", str(figs), "--no-progress"]
     assert main(["reproduce", "--retrain", *TINY, "--n-seeds", "2", "--jobs", "1", *common]) == 0
     out = capsys.readouterr().out
-    assert "table_7_1: DQN, independent reward" in out and "T = " in out and "p = " in out
-    tables = {p.name for p in paths.tables_dir(results).iterdir()}
+    assert "tables of the quick preset's single runs (one training seed per method)" in out
+    assert "T = " not in out  # no single-run test beside the verdicts over seeds
+    tables = {p.name for p in (paths.tables_dir(results) / "quick").iterdir()}
     assert {"table_7_1.csv", "table_7_1.md", "table_drqn_vs_dqn.md", "config.json"} <= tables
     pngs = {p.name for p in figs.glob("*.png")}
     assert {"fig_5_1_wildfire.png", "fig_7_1_training.png", "fig_7_2_wildfire_episode.png"} <= pngs
@@ -296,7 +297,7 @@ def test_reproduce_checks_a_sample_or_everything_and_finds_a_row_changed_in_its_
     assert out.count("2 sampled episode(s) equal the committed rows") == 4
     assert "[1/" in out and "figure 7.2: " in out  # the figures are jobs too
     assert "all equal the committed rows bit for bit" in out
-    for where in ("", "/cpu", "/beyond"):  # the main tables, those over seeds, those beyond the thesis
+    for where in ("/quick", "/cpu", "/beyond"):  # the single runs, the tables over seeds, beyond the thesis
         assert f"{paths.tables_dir(results).as_posix()}{where}/ (" in out
     assert "not yet measured" in (paths.tables_dir(results) / "beyond" / "qmix.md").read_text()
     assert (figs / "fig_validation_seeds.png").is_file() and (figs / "beyond_qmix.png").is_file()
@@ -319,18 +320,21 @@ def test_reproduce_checks_a_sample_or_everything_and_finds_a_row_changed_in_its_
     folder = paths.validation_dir("wildfire", "wildfire_dqn_independent__quick__seed0_last", results)
     [seed] = rep.sample_seeds(folder.name, [10_000, 10_001], 1)
     _tamper(folder / paths.EPISODES_CSV, seed)
-    (paths.tables_dir(results) / "table_7_1.md").unlink()
+    (paths.tables_dir(results) / "quick" / "table_7_1.md").unlink()
     assert main(["reproduce", "--jobs", "1", "--sample", "1", "--no-gifs", *common]) == 1
     captured = capsys.readouterr()
-    assert (paths.tables_dir(results) / "table_7_1.md").is_file()
-    assert f"DIFFERENT: wildfire/wildfire_dqn_independent__quick: seeds {seed}" in captured.out
+    assert (paths.tables_dir(results) / "quick" / "table_7_1.md").is_file()
+    assert f"DIFFERENT: wildfire/wildfire_dqn_independent__quick__seed0_last: seeds {seed}" in captured.out
     assert "Traceback" not in captured.err and "not reproduced bit for bit" in captured.err
-    assert f"wildfire/wildfire_dqn_independent__quick: episodes of seeds {seed} differ" in captured.err
+    assert f"wildfire/wildfire_dqn_independent__quick__seed0_last: episodes of seeds {seed} differ" in captured.err
 
 
 @pytest.mark.slow
 def test_reproduce_of_a_multi_seed_preset_writes_its_tables_over_seeds_not_the_single_run_tables(tmp_path, capsys):
-    """``reproduce --preset cpu`` once wrote ``results/tables/`` with rows for single-run folders that do not exist."""
+    """``reproduce --preset cpu`` once wrote ``results/tables/`` with rows for single-run folders that do not exist.
+
+    Each preset's tables now come from the validation folders of its runs, into ``results/tables/PRESET/``.
+    """
     results, figs = tmp_path / "results", tmp_path / "figs"
     _tiny_results(results)
     quick = TrainedRun("wildfire_dqn_independent", "quick", 0).training_dir(results)
@@ -339,7 +343,8 @@ def test_reproduce_of_a_multi_seed_preset_writes_its_tables_over_seeds_not_the_s
     capsys.readouterr()
     assert main(["reproduce", "--preset", "cpu", "--jobs", "1", "--no-gifs", *common]) == 0
     out = capsys.readouterr().out
-    assert not (paths.tables_dir(results) / "table_7_1.md").exists()
-    assert "the single-run tables" in out and "are the quick preset's" in out
+    assert not (paths.tables_dir(results) / "table_7_1.md").exists()  # every table belongs to its preset
+    quick = (paths.tables_dir(results) / "quick" / "table_7_1.md").read_text()
+    assert "| DQN, independent reward | last | 1 |" in quick  # the one quick run, as it is
     over_seeds = (paths.tables_dir(results) / "cpu" / "table_7_1.md").read_text()
     assert "DQN, independent reward" in over_seeds

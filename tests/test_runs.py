@@ -225,12 +225,12 @@ def test_a_command_that_changes_no_output_keeps_its_record(tmp_path):
     )
     record = (folder / "config.json").read_bytes()
     assert main(["compare", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
-    tables_record = (paths.tables_dir(results) / "config.json").read_bytes()
+    tables_record = (paths.tables_dir(results) / "quick" / "config.json").read_bytes()
     time.sleep(1.1)  # the records hold a time stamp to the second
     run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 20}, progress=False)
     assert main(["compare", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
     assert (folder / "config.json").read_bytes() == record
-    assert (paths.tables_dir(results) / "config.json").read_bytes() == tables_record
+    assert (paths.tables_dir(results) / "quick" / "config.json").read_bytes() == tables_record
     # other episodes: a new record
     run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 21}, progress=False)
     assert (folder / "config.json").read_bytes() != record

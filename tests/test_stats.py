@@ -1,4 +1,4 @@
-"""Statistics over training seeds (experiments.stats) and the seed-level tables (experiments.seed_tables)."""
+"""Statistics over training seeds (experiments.stats) and the tables over seeds (experiments.tables)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from scipy import stats as scipy_stats
 
 from experiments import paths
 from experiments.runs import TrainedRun
-from experiments.seed_tables import build_seed_table, make_seed_tables
 from experiments.stats import bootstrap_ci, iqm, probability_of_improvement, probability_of_improvement_ci, seed_welch
+from experiments.tables import build_table, make_tables
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
@@ -76,7 +76,7 @@ def test_seed_table_has_a_row_per_seed_aggregates_tests_and_verdicts(tmp_path):
                 )
     _episodes(tmp_path, "wildfire", "random", np.full(20, -3800.0))
     _episodes(tmp_path, "wildfire", "heuristic", np.full(20, -2570.0))
-    table = build_seed_table("table_7_1", "cpu", tmp_path)
+    table = build_table("table_7_1", "cpu", tmp_path)
     assert len(table.seeds) == 20 and set(table.seeds.snapshot) == {"best", "last"}
     agg = table.aggregates.set_index(["experiment", "snapshot"])
     ind = agg.loc[("wildfire_dqn_independent", "best")]
@@ -88,11 +88,11 @@ def test_seed_table_has_a_row_per_seed_aggregates_tests_and_verdicts(tmp_path):
     seed_means_a, seed_means_b = list(independent.values()), list(team.values())
     assert test.p_improvement == pytest.approx(probability_of_improvement(seed_means_a, seed_means_b))
     assert (test.seed_T, test.seed_p) == pytest.approx(seed_welch(seed_means_a, seed_means_b), rel=1e-6)
-    assert test.thesis_T == 1.07
+    assert test.thesis_T == 1.07 and test.verdict == "no difference shown"
     text = " ".join(table.verdicts)
     assert "Reproduced: no significant difference" in text
     assert "every seed >= -2100: not met (worst -2600)" in text and "IQM >= -2020: met (-1948)" in text
-    written = make_seed_tables(tmp_path, "cpu", names=["table_7_1"])
+    written = make_tables(tmp_path, "cpu", names=["table_7_1"])
     md = (paths.tables_dir(tmp_path) / "cpu" / "table_7_1.md").read_text()
     assert "| DQN, independent reward | best | 5 | -1948 [" in md and "-1837" in md and written
 
