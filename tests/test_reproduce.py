@@ -343,7 +343,8 @@ def test_reproduce_of_a_multi_seed_preset_writes_its_tables_over_seeds_not_the_s
     capsys.readouterr()
     assert main(["reproduce", "--preset", "cpu", "--jobs", "1", "--no-gifs", *common]) == 0
     out = capsys.readouterr().out
-    assert "tables over seeds" not in out.split("table_7_1 (cpu, over seeds)")[0] or "over seeds" in out
+    # the headline (over seeds) first, the single runs after it
+    assert out.index("tables/cpu/ (over training seeds)") < out.index("tables/quick/ (single runs)")
     assert not (paths.tables_dir(results) / "table_7_1.md").exists()  # every table belongs to its preset
     quick = (paths.tables_dir(results) / "quick" / "table_7_1.md").read_text()
     assert "| DQN, independent reward | last | 1 |" in quick  # the one quick run, as it is
