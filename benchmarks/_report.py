@@ -41,3 +41,11 @@ def write_section(name: str, body: str) -> Path:
     REPORT.parent.mkdir(parents=True, exist_ok=True)
     REPORT.write_text(text)
     return REPORT
+
+
+def publish(name: str, lines: list[str], write: bool) -> None:
+    """Print a benchmark's Markdown and, unless told not to, write it as section ``name``."""
+    body = "\n".join(lines)
+    print(body)
+    if write:
+        print(f"wrote {write_section(name, body)}")

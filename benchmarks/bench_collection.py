@@ -44,7 +44,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
-from benchmarks._report import machine, write_section  # noqa: E402
+from benchmarks._report import machine, publish  # noqa: E402
 from surveillance_env import SwarmVecEnv  # noqa: E402
 
 SECTION = "collection"  # markers <!-- collection:start --> / <!-- collection:end -->
@@ -161,10 +161,7 @@ def main(argv: list[str] | None = None) -> None:
         "episodes are made longer than the measurement, so environment resets are not timed. "
         "Updates: see the algorithms section.",
     ]
-    body = "\n".join(lines)
-    print(body)
-    if not args.no_write:
-        print(f"wrote {write_section(SECTION, body)}")
+    publish(SECTION, lines, not args.no_write)
 
 
 if __name__ == "__main__":

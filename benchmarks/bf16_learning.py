@@ -44,7 +44,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
-from benchmarks._report import machine, write_section  # noqa: E402
+from benchmarks._report import machine, publish  # noqa: E402
 from experiments.lockstep import RandomPolicy  # noqa: E402
 from surveillance_env import HeuristicPolicy, SurveillanceEnv, SwarmVecEnv  # noqa: E402
 from surveillance_env.rollout import rollout  # noqa: E402
@@ -221,10 +221,7 @@ def main(argv: list[str] | None = None) -> None:
         "Each run is deterministic given its seed and precision on one machine; fp32 and bf16 runs of one seed "
         "share the environments and the first random steps and part ways at the first update.",
     ]
-    body = "\n".join(lines)
-    print(body)
-    if not args.no_write:
-        print(f"wrote {write_section(SECTION, body)}")
+    publish(SECTION, lines, not args.no_write)
 
 
 if __name__ == "__main__":

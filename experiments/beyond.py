@@ -66,252 +66,42 @@ import numpy as np
 import pandas as pd
 
 from experiments import paths
-from experiments.config import BEYOND_CAMERA_RANGES_M, BEYOND_SWARM_SIZES, COVERAGE_RANGE_M, VALIDATION_SEEDS
-from experiments.evidence import MIN_SEEDS, RULE, IncomparableError, aggregate, check_comparable, compare
+from experiments.config import COVERAGE_RANGE_M
+from experiments.evidence import RULE, IncomparableError, aggregate, check_comparable, compare
 from experiments.evidence import fmt as _f
 from experiments.evidence import fmt_ci as _ci
 from experiments.evidence import fmt_p as _p
-from experiments.runs import THESIS_CAMERA_RANGE_M, THESIS_N_DRONES, BaselineRun, find_validations
+from experiments.runs import BaselineRun, find_validations
+from experiments.studies import (  # noqa: F401 (the study specifications, re-exported)
+    _COLOURS,
+    CONDITION_COLUMN,
+    DQN,
+    DQN_INDEPENDENT,
+    DQN_TEAM,
+    FIGURE_NAMES,
+    QMIX,
+    QUANTITIES,
+    STUDIES,
+    TABLE_ENDINGS,
+    TASK,
+    TITLES,
+    Arm,
+    Comparison,
+    _and,
+    _check_study,
+    _condition_text,
+    aggregate_columns,
+    arms,
+    baseline_columns,
+    comparison_columns,
+    comparisons,
+    condition_settings,
+    conditions,
+    finding,
+    seed_columns,
+    validate_baselines,
+)
 from experiments.validate import read_episodes
-
-TASK = "wildfire"
-STUDIES = ("observability", "swarm_size", "qmix")
-
-FIGURE_NAMES = {study: f"beyond_{study}.png" for study in STUDIES}
-TABLE_ENDINGS = (".csv", "_seeds.csv", "_tests.csv", ".md")
-
-
-def _and(items: list[str]) -> str:
-    return ", ".join(items[:-1]) + " and " + items[-1] if len(items) > 1 else "".join(items)
-
-
-TITLES = {
-    "observability": "Memory when the drones see less (thesis 8.2.1): DQN vs DRQN at camera ranges of "
-    + _and([f"{r}" for r in BEYOND_CAMERA_RANGES_M])
-    + " m",
-    "swarm_size": "Swarm size: independent-reward DQN with " + _and([f"{n}" for n in BEYOND_SWARM_SIZES]) + " drones",
-    "qmix": "Centralized training: QMIX vs DQN with team and with independent reward (2 drones, 500 m)",
-}
-
-DQN = "DQN"
-DRQN_8 = "DRQN (L = 8)"
-DRQN_32 = "DRQN (L = 32)"
-QMIX = "QMIX"
-DQN_TEAM = "DQN (team reward)"
-DQN_INDEPENDENT = "DQN (independent reward)"
-
-#: The condition column of each study's tables (qmix has one condition, the thesis's).
-CONDITION_COLUMN = {"observability": "camera_range_m", "swarm_size": "n_drones", "qmix": None}
-
-QUANTITIES = {
-    "metric": "mean episode metric",
-    "metric_per_drone": "mean episode metric per drone",
-    "coverage": f"mean coverage within {COVERAGE_RANGE_M:g} m",
-}
-
-_COLOURS = {
-    DQN: "#1f77b4",
-    DRQN_8: "#2ca02c",
-    DRQN_32: "#9467bd",
-    QMIX: "#ff7f0e",
-    DQN_TEAM: "#d62728",
-    DQN_INDEPENDENT: "#1f77b4",
-}
-
-
-def _check_study(study: str) -> str:
-    if study not in STUDIES:
-        raise ValueError(f"unknown study {study!r}; choose one of {', '.join(STUDIES)}")
-    return study
-
-
-# -- the studies: conditions, methods, comparisons ----------------------------------------
-@dataclass(frozen=True)
-class Arm:
-    """One method of a study at one of its conditions, and the experiment whose runs it reads."""
-
-    study: str
-    condition: int | None  # camera range (m), swarm size, or None (qmix: the thesis's conditions)
-    method: str
-    experiment: str
-
-    @property
-    def n_drones(self) -> int:
-        return self.condition if self.study == "swarm_size" else THESIS_N_DRONES  # type: ignore[return-value]
-
-    @property
-    def camera_range_m(self) -> int:
-        return self.condition if self.study == "observability" else THESIS_CAMERA_RANGE_M  # type: ignore[return-value]
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """A question of a study: is ``a`` better than ``b`` on ``quantity`` (a key of :data:`QUANTITIES`)?"""
-
-    quantity: str
-    a: Arm
-    b: Arm
-
-
-def conditions(study: str) -> tuple[int | None, ...]:
-    """The camera ranges (m), the swarm sizes, or ``(None,)`` for qmix."""
-    _check_study(study)
-    if study == "observability":
-        return BEYOND_CAMERA_RANGES_M
-    if study == "swarm_size":
-        return BEYOND_SWARM_SIZES
-    return (None,)
-
-
-def condition_settings(study: str, condition: int | None) -> tuple[int, int]:
-    """``(n_drones, camera_range_m)`` of a study's condition."""
-    arm = Arm(_check_study(study), condition, "", "")
-    return arm.n_drones, arm.camera_range_m
-
-
-def arms(study: str) -> tuple[Arm, ...]:
-    """Every method of ``study`` at every condition, in the order the tables list them."""
-    _check_study(study)
-    out: list[Arm] = []
-    if study == "observability":
-        for r in BEYOND_CAMERA_RANGES_M:
-            thesis = r == THESIS_CAMERA_RANGE_M
-            out.append(Arm(study, r, DQN, "wildfire_dqn_independent" if thesis else f"wildfire_dqn_cam{r}"))
-            out.append(Arm(study, r, DRQN_8, "wildfire_drqn" if thesis else f"wildfire_drqn_cam{r}"))
-            if not thesis:  # the thesis trained no DRQN with traces of 32
-                out.append(Arm(study, r, DRQN_32, f"wildfire_drqn32_cam{r}"))
-    elif study == "swarm_size":
-        for n in BEYOND_SWARM_SIZES:
-            experiment = "wildfire_dqn_independent" if n == THESIS_N_DRONES else f"wildfire_dqn_n{n}"
-            out.append(Arm(study, n, DQN_INDEPENDENT, experiment))
-    else:
-        out += [
-            Arm(study, None, QMIX, "wildfire_qmix"),
-            Arm(study, None, DQN_TEAM, "wildfire_dqn_team"),
-            Arm(study, None, DQN_INDEPENDENT, "wildfire_dqn_independent"),
-        ]
-    return tuple(out)
-
-
-def comparisons(study: str) -> tuple[Comparison, ...]:
-    """The questions of ``study`` (module docstring), in the order the findings list them."""
-    by = {(a.condition, a.method): a for a in arms(study)}
-    out: list[Comparison] = []
-    if study == "observability":
-        for r in BEYOND_CAMERA_RANGES_M:
-            for method in (DRQN_8, DRQN_32):
-                if (r, method) in by:
-                    out.append(Comparison("metric", by[r, method], by[r, DQN]))
-    elif study == "swarm_size":
-        reference = by[THESIS_N_DRONES, DQN_INDEPENDENT]
-        for n in BEYOND_SWARM_SIZES:
-            if n != THESIS_N_DRONES:
-                for quantity in ("metric_per_drone", "coverage"):
-                    out.append(Comparison(quantity, by[n, DQN_INDEPENDENT], reference))
-    else:
-        for other in (DQN_TEAM, DQN_INDEPENDENT):
-            out.append(Comparison("metric", by[None, QMIX], by[None, other]))
-    return tuple(out)
-
-
-def _condition_text(study: str, condition: int | None) -> str:
-    if study == "observability":
-        return f"{condition} m"
-    if study == "swarm_size":
-        return f"N = {condition}"
-    return ""
-
-
-# -- baselines ---------------------------------------------------------------------------
-def baseline_policy(baseline: str, camera_range_m: float = THESIS_CAMERA_RANGE_M) -> Any:
-    """The random policy (seed 0) or the hand-written controller built for a camera of ``camera_range_m``."""
-    from experiments.lockstep import HeuristicLockstep, RandomPolicy
-
-    if baseline == "random":
-        return RandomPolicy(0)
-    if baseline != "heuristic":
-        raise ValueError(f"unknown baseline {baseline!r}; choose one of {', '.join(paths.BASELINES)}")
-    if camera_range_m == THESIS_CAMERA_RANGE_M:
-        return HeuristicLockstep()
-    from surveillance_env.aircraft import AircraftParams
-
-    return HeuristicLockstep(aircraft=AircraftParams(camera_max_range_m=float(camera_range_m)))
-
-
-def validate_baselines(
-    study: str,
-    results: str | Path = paths.RESULTS,
-    seeds: Sequence[int] = VALIDATION_SEEDS,
-    progress: bool = True,
-    env_params: dict[str, Any] | None = None,
-) -> list[Path]:
-    """Validate the random policy and the hand-written controller at every condition of ``study`` not done yet.
-
-    A folder that already holds an ``episodes.csv`` of exactly ``seeds`` is
-    left as it is. Camera conditions fly ``{"camera_max_range_m": r}`` with a
-    controller built for that camera; swarm-size conditions fly N drones and
-    record the coverage within :data:`~experiments.config.COVERAGE_RANGE_M`.
-
-    Parameters
-    ----------
-    study : {"observability", "swarm_size", "qmix"}
-    results : path
-        Results folder; the validations go to ``validation/wildfire/<baseline_folder>/``.
-    seeds : sequence of int
-        Episode seeds. Others than :data:`~experiments.config.VALIDATION_SEEDS`
-        go under ``scratch/`` (:func:`experiments.paths.validation_dir`), as
-        ``python -m experiments validate`` puts them.
-    progress : bool
-        Progress bars.
-    env_params : dict, optional
-        More environment parameters (tests shorten ``episode_steps``); the
-        validations then go under ``scratch/`` too.
-
-    Returns
-    -------
-    list of Path
-        The ``episodes.csv`` files written (none when everything was there).
-    """
-    from experiments.validate import run_validation, seeds_text
-
-    _check_study(study)
-    seeds = [int(s) for s in seeds]
-    extra_params = dict(env_params or {})
-    changes: dict[str, Any] = {}
-    if tuple(seeds) != VALIDATION_SEEDS:
-        changes["seeds"] = seeds_text(seeds)
-    changes.update(extra_params)
-    coverage = study == "swarm_size"
-    written = []
-    for condition in conditions(study):
-        n_drones, camera = condition_settings(study, condition)
-        for baseline in paths.BASELINES:
-            folder = BaselineRun(baseline, n_drones, camera).validation_dir(TASK, Path(results), changes)
-            csv = folder / paths.EPISODES_CSV
-            if csv.is_file():
-                have = [int(s) for s in read_episodes(csv)["seed"]]
-                if have == seeds:
-                    continue
-                raise ValueError(
-                    f"{paths.for_record(csv)} holds the episodes of other seeds ({len(have)} seeds; {len(seeds)} "
-                    "asked for); move it away to validate again"
-                )
-            params = BaselineRun(baseline, n_drones, camera).env_params()
-            params.update(extra_params)
-            run_validation(
-                baseline_policy(baseline, camera),
-                TASK,
-                folder,
-                seeds,
-                n_drones,
-                params,
-                progress=progress,
-                extra={"beyond_study": study},
-                coverage=coverage,
-                coverage_range_m=COVERAGE_RANGE_M if coverage else None,
-            )
-            written.append(csv)
-    return written
 
 
 # -- the numbers -------------------------------------------------------------------------
@@ -329,60 +119,6 @@ def _episode_values(df: pd.DataFrame, quantity: str, n_drones: int) -> np.ndarra
         return df["coverage"].to_numpy(dtype=float) if "coverage" in df else np.array([])
     values = df["metric"].to_numpy(dtype=float)
     return values / n_drones if quantity == "metric_per_drone" else values
-
-
-def seed_columns(study: str) -> list[str]:
-    cond = CONDITION_COLUMN[_check_study(study)]
-    columns = [*([cond] if cond else []), "method", "experiment", "snapshot", "seed", "episodes"]
-    columns += ["mean_metric", "std_metric"]
-    if study == "swarm_size":
-        columns += ["metric_per_drone", "mean_coverage", "r4_per_drone"]
-    return columns
-
-
-def aggregate_columns(study: str) -> list[str]:
-    cond = CONDITION_COLUMN[_check_study(study)]
-    columns = [*([cond] if cond else []), "method", "experiment", "snapshot", "seeds"]
-    columns += ["iqm", "iqm_low", "iqm_high", "mean", "worst_seed", "best_seed", "heuristic", "random"]
-    if study == "swarm_size":
-        columns += ["per_drone_iqm", "per_drone_iqm_low", "per_drone_iqm_high", "heuristic_per_drone"]
-        columns += ["coverage_seeds", "coverage_iqm", "coverage_iqm_low", "coverage_iqm_high", "heuristic_coverage"]
-        columns += ["r4_per_drone_iqm", "r4_per_drone_iqm_low", "r4_per_drone_iqm_high", "heuristic_r4_per_drone"]
-    return columns
-
-
-def comparison_columns(study: str) -> list[str]:
-    _check_study(study)
-    cond = {"observability": ["camera_range_m"], "swarm_size": ["n_drones_a", "n_drones_b"], "qmix": []}[study]
-    return [
-        *cond,
-        "quantity",
-        "a",
-        "b",
-        "experiment_a",
-        "experiment_b",
-        "snapshot",
-        "seeds_a",
-        "seeds_b",
-        "iqm_a",
-        "iqm_b",
-        "pooled_T",
-        "pooled_p",
-        "seed_T",
-        "seed_p",
-        "p_improvement",
-        "p_improvement_low",
-        "p_improvement_high",
-        "verdict",
-    ]
-
-
-def baseline_columns(study: str) -> list[str]:
-    cond = CONDITION_COLUMN[_check_study(study)]
-    columns = [*([cond] if cond else []), "baseline", "folder", "episodes", "mean_metric"]
-    if study == "swarm_size":
-        columns += ["metric_per_drone", "mean_coverage", "r4_per_drone"]
-    return columns
 
 
 @dataclass
@@ -622,50 +358,6 @@ def _test(study: str, c: Comparison, snapshot: str, runs: Runs) -> dict[str, Any
     return row
 
 
-def _phrase(study: str, c: Comparison, word: str) -> str:
-    if word == "no difference shown":
-        return word
-    better = word == "better"
-    if study == "observability":
-        return "memory helps" if better else "memory hurts"
-    if study == "qmix":
-        return "centralized training helps" if better else "centralized training hurts"
-    a, b = (f"{n} drone{'' if n == 1 else 's'}" for n in (c.a.condition, c.b.condition))
-    if c.quantity == "coverage":
-        keep = "keeps" if c.a.condition == 1 else "keep"
-        return f"{a} {keep} {'more' if better else 'less'} of the fire in view than {b}"
-    return f"each drone scores {'higher' if better else 'lower'} with {a} than with {b}"
-
-
-def _number(x: float, quantity: str) -> str:
-    if not np.isfinite(x):
-        return "-"
-    return f"{x:.3f}" if quantity == "coverage" else f"{x:.0f}"
-
-
-def finding(study: str, c: Comparison, row: dict[str, Any]) -> str:
-    """The sentence of one comparison from its test row (wording rule: module docstring)."""
-    if study == "swarm_size":
-        label_a, label_b = f"N = {c.a.condition}", f"N = {c.b.condition}"
-        prefix = f"{c.a.method}, {QUANTITIES[c.quantity]}, {label_a} vs {label_b}"
-    else:
-        label_a, label_b = c.a.method, c.b.method
-        where = _condition_text(study, c.a.condition)
-        prefix = (f"At {where}, " if where else "") + f"{label_a} vs {label_b}"
-    if row["verdict"] == "not yet measured":
-        return (
-            f"{prefix}: not yet measured ({row['seeds_a']} seed(s) of {label_a}, {row['seeds_b']} of {label_b}; "
-            f"at least {MIN_SEEDS} a side needed)."
-        )
-    q = c.quantity
-    return (
-        f"{prefix}: IQM {_number(row['iqm_a'], q)} vs {_number(row['iqm_b'], q)}, "
-        f"P({label_a} > {label_b}) = {row['p_improvement']:.2f} "
-        f"[{row['p_improvement_low']:.2f}, {row['p_improvement_high']:.2f}], per-seed Welch p = {_p(row['seed_p'])}, "
-        f"over {row['seeds_a']} and {row['seeds_b']} seeds: {_phrase(study, c, row['verdict'])}."
-    )
-
-
 # -- Markdown and CSV ----------------------------------------------------------------------
 def _row(cells: Sequence[str]) -> str:
     return "| " + " | ".join(cells) + " |"
@@ -805,200 +497,7 @@ def write_study(table: BeyondTable, out: str | Path) -> list[Path]:
     return written
 
 
-# -- figures -------------------------------------------------------------------------------
-def _yerr(rows: pd.DataFrame, prefix: str = "") -> np.ndarray:
-    """Error bar lengths below and above the IQM from its interval (none where the interval is NaN)."""
-    iqm = rows[prefix + "iqm"].to_numpy(dtype=float)
-    low, high = rows[prefix + "iqm_low"].to_numpy(dtype=float), rows[prefix + "iqm_high"].to_numpy(dtype=float)
-    return np.nan_to_num(np.vstack([iqm - low, high - iqm]), nan=0.0)
-
-
-def _selected(table: BeyondTable) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The aggregates and per-seed rows of the table's snapshot."""
-    return (
-        table.aggregates[table.aggregates.snapshot == table.snapshot],
-        table.seeds[table.seeds.snapshot == table.snapshot],
-    )
-
-
-def _methods(study: str) -> list[str]:
-    return list(dict.fromkeys(arm.method for arm in arms(study)))
-
-
-def _no_runs(ax: Any, table: BeyondTable) -> None:
-    from experiments.figures import _missing
-
-    experiments = sorted({arm.experiment for arm in arms(table.study)})
-    _missing(ax, f"no runs yet\n(no validated {table.preset} runs of\n" + "\n".join(experiments) + ")")
-
-
-def _seed_handle(ax: Any) -> None:
-    ax.plot([], [], ".", color="0.35", ms=5, label="one training seed")
-
-
-def _outside_legend(ax: Any) -> None:
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
-
-
-def _baseline_line(ax: Any, baselines: pd.DataFrame, column: str, value: str, baseline: str) -> None:
-    """The baseline at each condition (x: ``column``) where it was validated: dashed (heuristic) or dotted (random)."""
-    rows = baselines[baselines.baseline == baseline].sort_values(column)
-    rows = rows[np.isfinite(rows[value].to_numpy(dtype=float))]
-    if rows.empty:
-        return
-    style = ("--", "0.15", "hand-written controller") if baseline == "heuristic" else (":", "0.5", "random policy")
-    ax.plot(rows[column], rows[value], style[0], color=style[1], lw=1.4, marker="x", ms=5, label=style[2])
-
-
-def fig_observability(table: BeyondTable, out: str | Path) -> Path:
-    """Mean metric against camera range, per method: IQM with 95 % CI, the seeds as points, the baselines."""
-    from experiments.figures import _plt, _save
-
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(8.4, 4.6), constrained_layout=True)
-    agg, seeds = _selected(table)
-    # the ranges as evenly spaced categories, less seen to the right
-    position = {r: k for k, r in enumerate(BEYOND_CAMERA_RANGES_M)}
-    methods = _methods("observability")
-    for k, method in enumerate(methods):
-        offset = (k - (len(methods) - 1) / 2) * 0.16  # keeps the methods' bars apart
-        a = agg[agg.method == method].sort_values("camera_range_m", ascending=False)
-        if a.empty:
-            continue
-        s = seeds[seeds.method == method]
-        colour = _COLOURS[method]
-        x = a.camera_range_m.map(position) + offset
-        ax.errorbar(
-            x, a.iqm, yerr=_yerr(a), fmt="o-", color=colour, capsize=3, lw=1.6, label=f"{method} (IQM, 95 % CI)"
-        )
-        ax.plot(s.camera_range_m.map(position) + offset - 0.05, s.mean_metric, ".", color=colour, ms=4, alpha=0.6)
-    if agg.empty:
-        _no_runs(ax, table)
-    else:
-        _seed_handle(ax)
-    placed = table.baselines.assign(camera_range_m=table.baselines.camera_range_m.map(position))
-    for baseline in ("heuristic", "random"):
-        _baseline_line(ax, placed, "camera_range_m", "mean_metric", baseline)
-    ax.set_xticks(range(len(BEYOND_CAMERA_RANGES_M)), [f"{r}" for r in BEYOND_CAMERA_RANGES_M])
-    ax.set_xlim(-0.5, len(BEYOND_CAMERA_RANGES_M) - 0.5)
-    ax.set_xlabel("camera range (m)")
-    ax.set_ylabel("mean episode metric over the validation seeds")
-    ax.grid(alpha=0.3)
-    _outside_legend(ax)
-    ax.set_title(f"Memory when the drones see less ({table.preset} preset, {table.snapshot} snapshot)", fontsize=10)
-    return _save(fig, Path(out))
-
-
-def fig_swarm_size(table: BeyondTable, out: str | Path) -> Path:
-    """Metric per drone, coverage and proximity term r4 per drone against N.
-
-    Each panel: the IQM over seeds with its 95 % CI, the seeds as points, the heuristic at each N.
-    """
-    from experiments.figures import _missing, _plt, _save
-
-    plt = _plt()
-    fig, (left, right, close) = plt.subplots(1, 3, figsize=(15.5, 4.4), layout="constrained")
-    agg, seeds = _selected(table)
-    colour = _COLOURS[DQN_INDEPENDENT]
-    agg = agg.sort_values("n_drones")
-    panels = (
-        (left, "per_drone_", "metric_per_drone"),
-        (right, "coverage_", "mean_coverage"),
-        (close, "r4_per_drone_", "r4_per_drone"),
-    )
-    for ax, prefix, value in panels:
-        shown = agg[np.isfinite(agg[prefix + "iqm"].to_numpy(dtype=float))]
-        if not shown.empty:
-            ax.errorbar(
-                shown.n_drones,
-                shown[prefix + "iqm"],
-                yerr=_yerr(shown, prefix),
-                fmt="o-",
-                color=colour,
-                capsize=3,
-                lw=1.6,
-                label=f"{DQN_INDEPENDENT} (IQM, 95 % CI)",
-            )
-            ax.plot(seeds.n_drones - 0.1, seeds[value], ".", color=colour, ms=4, alpha=0.6)
-            _seed_handle(ax)
-        elif agg.empty:
-            _no_runs(ax, table)
-        else:
-            _missing(ax, "no runs with coverage yet")
-        _baseline_line(ax, table.baselines, "n_drones", value, "heuristic")
-        if prefix == "per_drone_":  # the random policy's coverage is not a scale anyone needs
-            _baseline_line(ax, table.baselines, "n_drones", value, "random")
-        ax.set_xticks(list(BEYOND_SWARM_SIZES))
-        ax.set_xlim(min(BEYOND_SWARM_SIZES) - 0.5, max(BEYOND_SWARM_SIZES) + 0.5)
-        ax.set_xlabel("drones in the swarm (N)")
-        ax.grid(alpha=0.3)
-    left.set_ylabel("mean episode metric per drone")
-    left.set_title("metric per drone", fontsize=10)
-    right.set_ylabel(f"mean share of burning cells within {COVERAGE_RANGE_M:g} m of a drone")
-    right.set_title(f"coverage within {COVERAGE_RANGE_M:g} m", fontsize=10)
-    close.set_ylabel("mean proximity term r4 per drone (episode sum)")
-    close.set_title("proximity penalty r4 per drone", fontsize=10)
-    legend: dict[str, Any] = {}
-    for ax in (left, right, close):
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            legend.setdefault(label, handle)
-    if legend:
-        fig.legend(legend.values(), legend.keys(), loc="outside right upper", fontsize=8, frameon=False)
-    fig.suptitle(f"Swarm size ({table.preset} preset, {table.snapshot} snapshot)")
-    return _save(fig, Path(out))
-
-
-def fig_qmix(table: BeyondTable, out: str | Path) -> Path:
-    """Per-seed validation means of QMIX, team and independent DQN with IQM and CI, the baselines as lines."""
-    from experiments.figures import _plt, _save
-
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(8.4, 4.6), constrained_layout=True)
-    agg, seeds = _selected(table)
-    methods = _methods("qmix")
-    for x, method in enumerate(methods):
-        s = seeds[seeds.method == method].sort_values("seed")
-        a = agg[agg.method == method]
-        colour = _COLOURS[method]
-        if len(s):
-            spread = np.linspace(-0.12, 0.12, len(s)) if len(s) > 1 else np.zeros(1)
-            ax.plot(x - 0.15 + spread, s.mean_metric, ".", color=colour, ms=6, alpha=0.7)
-        if len(a):
-            ax.errorbar(
-                [x + 0.12],
-                a.iqm,
-                yerr=_yerr(a),
-                fmt="D",
-                color=colour,
-                capsize=4,
-                ms=7,
-                label=f"{method} (IQM, 95 % CI)",
-            )
-    if agg.empty:
-        _no_runs(ax, table)
-    else:
-        _seed_handle(ax)
-    for baseline, style, colour, label in (
-        ("heuristic", "--", "0.15", "hand-written controller"),
-        ("random", ":", "0.5", "random policy"),
-    ):
-        rows = table.baselines[table.baselines.baseline == baseline]
-        if len(rows):
-            ax.axhline(float(rows.mean_metric.iloc[0]), ls=style, color=colour, lw=1.4, label=label)
-    measured = set(agg.method)
-    labels = [m.replace(" (", "\n(") + ("" if m in measured else "\n(no runs yet)") for m in methods]
-    ax.set_xticks(range(len(methods)), labels)
-    ax.set_xlim(-0.6, len(methods) - 0.4)
-    ax.set_xlabel("method (2 drones, 500 m camera)")
-    ax.set_ylabel("mean episode metric over the validation seeds")
-    ax.grid(alpha=0.3, axis="y")
-    _outside_legend(ax)
-    ax.set_title(f"Centralized training ({table.preset} preset, {table.snapshot} snapshot)", fontsize=10)
-    return _save(fig, Path(out))
-
-
-FIGURES = {"observability": fig_observability, "swarm_size": fig_swarm_size, "qmix": fig_qmix}
+from experiments.study_figures import FIGURES  # noqa: E402
 
 
 def make_beyond(
@@ -1047,15 +546,11 @@ __all__ = [
     "aggregate_columns",
     "arms",
     "baseline_columns",
-    "baseline_policy",
     "build_study",
     "comparison_columns",
     "comparisons",
     "condition_settings",
     "conditions",
-    "fig_observability",
-    "fig_qmix",
-    "fig_swarm_size",
     "finding",
     "make_beyond",
     "seed_columns",

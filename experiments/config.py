@@ -9,7 +9,7 @@ swarm, 0.1 s of flight; :mod:`algorithms.units` converts them to SB3's
 counters). Settings are named flat everywhere (``cfg.replace(batch_size=64)``,
 ``--batch-size 64``), whichever of the two objects holds them. The command
 line (``python -m experiments train EXP --preset P``) starts from a preset
-and offers one option per field of both dataclasses (:func:`add_config_options`).
+and offers one option per field of both dataclasses (:func:`experiments.options.add_config_options`).
 
 ============================  ========  ============  ===========  ==========================
 experiment                    task      algorithm     reward       thesis item
@@ -72,11 +72,8 @@ Examples
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import re
-import types
-import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -532,113 +529,6 @@ def check_training_seed(cfg: ExperimentConfig, seed: int) -> None:
         raise ValueError(f"the training seed must be an integer >= 0, got {seed!r}")
 
 
-# -- command-line options generated from the dataclasses ----------------------------------
-def _parse_bool(text: str) -> bool:
-    low = text.lower()
-    if low in ("1", "true", "yes", "on"):
-        return True
-    if low in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
-
-
-def _optional(parse):
-    def convert(text: str):
-        return None if text.lower() == "none" else parse(text)
-
-    convert.__name__ = parse.__name__
-    return convert
-
-
-def _parser_for(hint: Any):
-    args = typing.get_args(hint)
-    if typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in args:
-        (inner,) = [a for a in args if a is not type(None)]
-        return _optional(_parser_for(inner))
-    if hint is bool:
-        return _parse_bool
-    return hint
-
-
-#: Options whose values form a closed set: argparse offers them as ``choices``.
-_CHOICES: dict[str, tuple[str, ...]] = {
-    "task": TASKS,
-    "reward_scheme": REWARD_SCHEMES,
-    "net": NETS,
-    "precision": PRECISIONS,
-    "algorithm": ALGORITHMS,
-}
-
-
-def _device_argument(text: str) -> str:
-    try:
-        return check_device(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
-def _preset_defaults(name: str) -> str:
-    """``"presets: thesis 2000, cpu 256, quick 256"``: the option's value in each preset (every experiment)."""
-    parts = []
-    for preset in PRESETS:
-        values = {repr(EXPERIMENTS[exp][preset].flat().get(name)) for exp in EXPERIMENTS}
-        values.discard("None") if len(values) > 1 else None
-        parts.append(f"{preset} {values.pop()}" if len(values) == 1 else f"{preset}: per experiment")
-    return "presets: " + ", ".join(parts)
-
-
-def _options() -> list[tuple[str, Any, str]]:
-    """(name, parser, help) of every option: ExperimentConfig's own fields, ``algorithm``, every algorithm's fields."""
-    configs = _algorithm_configs()
-    out: list[tuple[str, Any, str]] = []
-    hints = typing.get_type_hints(ExperimentConfig)
-    for f in dataclasses.fields(ExperimentConfig):
-        if f.name not in _FIXED and f.name != "algo":
-            parse = _device_argument if f.name == "device" else _parser_for(hints[f.name])
-            out.append((f.name, parse, _preset_defaults(f.name)))
-    out.append(("algorithm", str, "the experiment's algorithm: " + _preset_defaults("algorithm")))
-    seen: set[str] = set()
-    for algorithm, config_class in configs.items():  # the DQN's fields, then each algorithm's own
-        hints = typing.get_type_hints(config_class)
-        for f in dataclasses.fields(config_class):
-            if f.name in seen:
-                continue
-            seen.add(f.name)
-            only = f"{algorithm.upper()} only; " if algorithm != "dqn" else ""
-            out.append((f.name, _parser_for(hints[f.name]), only + _preset_defaults(f.name)))
-    return out
-
-
-def option_names() -> tuple[str, ...]:
-    """The settings :func:`add_config_options` offers (flat names, see :meth:`ExperimentConfig.replace`)."""
-    return tuple(name for name, _, _ in _options())
-
-
-def add_config_options(parser: argparse.ArgumentParser, title: str | None = None) -> None:
-    """Add ``--setting-name VALUE`` for every setting, from the dataclasses' fields (default: the preset's)."""
-    group = parser.add_argument_group(
-        title or "experiment settings (default: the preset's value, listed per preset; --print-config shows them all)"
-    )
-    for name, parse, text in _options():
-        choices = _CHOICES.get(name)
-        group.add_argument(
-            "--" + name.replace("_", "-"),
-            dest=name,
-            type=parse,
-            choices=choices,
-            default=argparse.SUPPRESS,
-            metavar="{" + ",".join(choices) + "}" if choices else name.upper(),
-            help=text,
-        )
-
-
-def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
-    """The preset named by ``args`` with the options that were given on top."""
-    cfg = get_config(args.experiment, args.preset)
-    changes = {name: getattr(args, name) for name in option_names() if hasattr(args, name)}
-    return cfg.replace(**changes) if changes else cfg
-
-
 __all__ = [
     "ALGORITHMS",
     "EVALUATION_SEEDS",
@@ -648,10 +538,7 @@ __all__ = [
     "TASKS",
     "THESIS_EXPERIMENTS",
     "VALIDATION_SEEDS",
-    "add_config_options",
     "check_training_seed",
-    "config_from_args",
     "get_config",
-    "option_names",
     "validated_snapshots",
 ]

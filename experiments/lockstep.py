@@ -368,15 +368,6 @@ class HeuristicLockstep(PredictPolicy):
         }
 
 
-def baseline(name: str, seed: int = 0) -> ValidatedPolicy:
-    """``"random"`` (seeded) or ``"heuristic"``."""
-    if name == "random":
-        return RandomPolicy(seed)
-    if name == "heuristic":
-        return HeuristicLockstep()
-    raise ValueError(f"unknown baseline {name!r}; choose random or heuristic")
-
-
 __all__ = [
     "DEFAULT_CHUNK_ROWS",
     "HeuristicLockstep",
@@ -384,7 +375,6 @@ __all__ = [
     "ModelPolicy",
     "RandomPolicy",
     "ValidatedPolicy",
-    "baseline",
     "check_experiment_model",
     "load_model",
     "model_kind",

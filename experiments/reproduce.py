@@ -59,503 +59,45 @@ True
 
 from __future__ import annotations
 
-import hashlib
-import json
-import math
-import queue as queue_module
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from experiments import paths
+from experiments.committed import (
+    SAMPLE,
+    Check,
+    _check_cost,
+    check_committed,
+    label_of,
+    revalidate,
+    sample_folders,
+    sample_seeds,
+    validation_folders,
+)
 from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, ExperimentConfig, get_config
 from experiments.evidence import IncomparableError
+from experiments.jobs import Job, Outcome, Reporting, duration, run_jobs
 from experiments.provenance import digests, figures_record, run_record, write_config
-from experiments.runs import TrainedRun, parse_run
+from experiments.runs import TrainedRun, parse_run, trained_runs
+from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
-#: Sampled validation episodes per folder by default.
-SAMPLE = 2
 #: Wall time of the default (sampled) ``reproduce``: measured 19.8 min on 2 CPU cores shared with two
 #: training runs (load average 4), using about 13 min of CPU time in all.
 SAMPLED_TIME = "about 7 min on 2 idle CPU cores (13 min of CPU time; 20 min measured beside two training runs)"
 #: Wall time of ``reproduce --all`` with 2 jobs: the 26 committed validations recorded 146 min of
 #: one core each (a wildfire model 5-10 min, the flood model 14 min); it grows with the runs.
 FULL_TIME = "about 75 min with 2 jobs (the 26 committed validations took 146 min of one core)"
+#: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
+HEADLINE_PRESET = "cpu"
 #: The preset of the single runs (one training seed per method, its last network), tabulated after the headline.
 SINGLE_RUN_PRESET = "quick"
-#: Seconds between a long job's progress lines.
-REPORT_EVERY_S = 60.0
-
-#: Fields of a validation record that :func:`~experiments.validate.run_validation` writes itself.
-_RECORD_KEYS = {
-    "command",
-    "policy",
-    "policy_details",
-    "task",
-    "n_drones",
-    "env_params",
-    "seeds",
-    "episodes",
-    "metric_mean",
-    "wall_time_s",
-    "coverage",
-    "coverage_range_m",
-    "package_version",
-    "git_commit",
-    "git_dirty",
-    "versions",
-    "machine",
-    "written",
-}
 
 
 def _print(*args: Any) -> None:
     print(*args, flush=True)
-
-
-# -- the full validations of the preset's models and the baselines ------------------------------
-@dataclass(frozen=True)
-class ValidationJob:
-    """One validation: a trained model (``experiment``) or a baseline on ``task``."""
-
-    task: str
-    policy: str  # validation folder name
-    experiment: str | None = None
-    preset: str | None = None
-    model: str | None = None  # path of the model file
-    baseline: str | None = None
-    n_drones: int = 2
-
-    @property
-    def cost(self) -> float:
-        """Relative run time, for scheduling the longest first."""
-        return (2.0 if self.task == "flood" else 1.0) * (1.5 if self.experiment else 1.0)
-
-
-def task_available(task: str) -> bool:
-    """Whether the environment of ``task`` can be built here (the flood world needs Landlab)."""
-    from surveillance_env import SurveillanceEnv
-
-    try:
-        SurveillanceEnv(task, n_drones=1)
-    except ImportError:
-        return False
-    return True
-
-
-def validation_jobs(
-    preset: str,
-    results: str | Path = paths.RESULTS,
-    experiments: Sequence[str] | None = None,
-    tasks: Sequence[str] = TASKS,
-) -> tuple[list[ValidationJob], list[str]]:
-    """The validations to run: every trained model found, and both baselines of each task; and notes."""
-    jobs, notes = [], []
-    for name in experiments or EXPERIMENTS:
-        cfg = get_config(name, preset)
-        if cfg.task not in tasks:
-            continue
-        run = TrainedRun(name, preset, 0, "last")
-        model = run.model_file(results)
-        if not model.is_file():
-            notes.append(f"no trained model for {name} ({preset}) at {model.as_posix()}: its rows are left out")
-            continue
-        jobs.append(ValidationJob(cfg.task, run.name, name, preset, model.as_posix(), n_drones=cfg.n_drones))
-    for task in tasks:
-        for b in paths.BASELINES:
-            jobs.append(ValidationJob(task, b, baseline=b))
-    return sorted(jobs, key=lambda j: -j.cost), notes
-
-
-def run_job(
-    job: ValidationJob,
-    results: str,
-    seeds: Sequence[int],
-    env_params: dict[str, Any],
-    progress: bool,
-    device: str = "cpu",
-) -> str:
-    """Run one validation (in a worker process) and write its folder; returns a one-line summary."""
-    from experiments.lockstep import baseline, check_experiment_model, load_model
-    from experiments.validate import run_validation, validate_model
-
-    label = f"{job.task}/{job.policy}"
-    folder = paths.validation_dir(job.task, job.policy, results)
-    t0 = time.perf_counter()
-    if job.model is not None:  # as the validate command flies it: checked, its own environment, its metadata
-        assert job.experiment is not None and job.preset is not None
-        cfg = get_config(job.experiment, job.preset)
-        model = load_model(job.model, device)
-        check_experiment_model(model, job.model, cfg)
-        df = validate_model(
-            model,
-            job.model,
-            job.policy,
-            cfg,
-            folder,
-            seeds,
-            {**cfg.env_params(), **env_params},
-            progress=False,
-            wrap=(lambda policy: _Reporting(policy, label, len(seeds))) if progress else None,
-        )
-    else:
-        assert job.baseline is not None
-        policy: Any = baseline(job.baseline)
-        if progress:
-            policy = _Reporting(policy, label, len(seeds))
-        df = run_validation(policy, job.task, folder, seeds, job.n_drones, env_params, progress=False)
-    return f"{label}: validated, mean metric {df.metric.mean():.1f} over {len(df)} episodes ({_duration(time.perf_counter() - t0)})"
-
-
-# -- the committed validations ------------------------------------------------------------------
-def validation_folders(results: str | Path = paths.RESULTS, tasks: Sequence[str] = TASKS) -> list[Path]:
-    """Every validation folder of ``tasks`` under ``results/validation/`` (``episodes.csv`` and ``config.json``)."""
-    found = []
-    for task in tasks:
-        root = Path(results) / "validation" / task
-        if root.is_dir():
-            found += sorted(
-                f for f in root.iterdir() if (f / "config.json").is_file() and (f / paths.EPISODES_CSV).is_file()
-            )
-    return found
-
-
-def _digest(text: str) -> bytes:
-    return hashlib.sha256(text.encode()).digest()
-
-
-def sample_seeds(folder_name: str, seeds: Iterable[int], k: int = SAMPLE) -> list[int]:
-    """The ``k`` seeds of ``seeds`` whose ``FOLDER_NAME/SEED`` has the smallest SHA-256, in increasing order.
-
-    The same for the same folder name whatever the machine; other folders get other seeds.
-    """
-    if k < 1:
-        raise ValueError(f"sample at least one episode, got k={k}")
-    seeds = [int(s) for s in seeds]
-    return sorted(sorted(seeds, key=lambda s: _digest(f"{folder_name}/{s}"))[:k])
-
-
-def sample_folders(folders: Sequence[Path]) -> list[Path]:
-    """The folders of the default check (module docstring): all but the runs of multi-seed presets, and one of those.
-
-    Of the folders ``EXP__PRESET__seedS_SNAPSHOT`` of each task, experiment and
-    preset it keeps the one whose name has the smallest SHA-256.
-    """
-    kept, groups = [], {}
-    for folder in folders:
-        run = parse_run(folder.name)
-        if not isinstance(run, TrainedRun):
-            kept.append(folder)
-        else:
-            groups.setdefault((folder.parent.name, run.experiment, run.preset), []).append(folder)
-    kept += [min(group, key=lambda f: _digest(f.name)) for group in groups.values()]
-    return sorted(kept)
-
-
-def label_of(folder: str | Path) -> str:
-    """``TASK/POLICY`` of a validation folder."""
-    folder = Path(folder)
-    return f"{folder.parent.name}/{folder.name}"
-
-
-def _model_file(recorded: str, results: Path | None) -> Path:
-    """A model path as a record keeps it: absolute, or relative to the repository (or to ``results``' parent)."""
-    path = Path(recorded)
-    if path.is_absolute():
-        return paths.require(path, "model file")
-    candidates = ([results.parent / path] if results is not None else []) + [paths.REPOSITORY / path]
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    return paths.require(candidates[-1], "model file")
-
-
-def policy_from_record(record: dict[str, Any], results: str | Path | None = None) -> Any:
-    """The policy a validation's ``config.json`` describes: the model file it names, or the baseline."""
-    from experiments.lockstep import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
-
-    details = record.get("policy_details") or {}
-    kind = details.get("kind")
-    if kind == "model":
-        model = _model_file(details["model"], Path(results) if results is not None else None)
-        return ModelPolicy(
-            load_model(model),
-            record["policy"],
-            chunk_rows=int(details.get("chunk_rows", 50)),
-            source=paths.for_record(model),
-        )
-    if kind == "random":
-        return RandomPolicy(int(details.get("seed", 0)))
-    if kind == "heuristic":
-        kwargs = {k: details[k] for k in ("orbit_radius_m", "gain", "search_bank_fraction") if k in details}
-        camera = (record.get("env_params") or {}).get("camera_max_range_m")
-        if camera is not None:  # a controller built for a reduced camera (experiments.beyond.baseline_policy)
-            from surveillance_env.aircraft import AircraftParams
-
-            kwargs["aircraft"] = AircraftParams(camera_max_range_m=float(camera))
-        return HeuristicLockstep(**kwargs)
-    raise ValueError(f"{record.get('policy')!r}: no policy of kind {kind!r} can be flown again")
-
-
-def read_committed(folder: str | Path) -> tuple[dict[str, Any], Any]:
-    """A validation folder's record and episodes."""
-    from experiments.validate import read_episodes
-
-    folder = Path(folder)
-    record = json.loads((folder / "config.json").read_text())
-    return record, read_episodes(folder / paths.EPISODES_CSV)
-
-
-def fly_again(
-    record: dict[str, Any],
-    seeds: Sequence[int],
-    results: str | Path | None = None,
-    report: bool = False,
-    label: str = "",
-    policy: Any = None,
-    steps: int | None = None,
-) -> Any:
-    """The rows of ``seeds`` as the policy, task and environment of ``record`` fly them now (one torch thread).
-
-    ``policy`` (default :func:`policy_from_record`) is the policy to fly; ``report``: progress lines
-    (``steps``: the episodes' length, for them).
-    """
-    import torch as th
-
-    from experiments.validate import validate_policy
-
-    th.set_num_threads(1)  # as validation runs (part of its fixed conditions)
-    if policy is None:
-        policy = policy_from_record(record, results)
-    if report:
-        policy = _Reporting(policy, label or record.get("policy", "?"), len(seeds), steps=steps)
-    return validate_policy(
-        policy,
-        record["task"],
-        seeds,
-        record.get("n_drones", 2),
-        record.get("env_params") or {},
-        progress=False,
-        coverage=record.get("coverage", False),
-        coverage_range_m=record.get("coverage_range_m"),
-    )
-
-
-def _same(a: Any, b: Any) -> bool:
-    try:
-        fa, fb = float(a), float(b)
-    except (TypeError, ValueError):
-        return a == b
-    return fa == fb or (math.isnan(fa) and math.isnan(fb))
-
-
-def compare_rows(again: Any, stored: Any) -> tuple[list[int], list[str]]:
-    """The seeds of ``again`` whose rows differ from ``stored``'s in any bit, and what differs first in each."""
-    a, s = again.set_index("seed"), stored.set_index("seed")
-    if list(a.columns) != list(s.columns):
-        why = f"columns {list(a.columns)} now, {list(s.columns)} committed"
-        return [int(x) for x in a.index], [why]
-    differing, details = [], []
-    for seed in a.index:
-        if seed not in s.index:
-            differing.append(int(seed))
-            details.append(f"seed {seed}: not in the committed CSV")
-            continue
-        cols = [c for c in a.columns if not _same(a.at[seed, c], s.at[seed, c])]
-        if cols:
-            differing.append(int(seed))
-            c = cols[0]
-            details.append(
-                f"seed {seed}: {c} {a.at[seed, c]!r} now, {s.at[seed, c]!r} committed ({len(cols)} column(s))"
-            )
-    return differing, details
-
-
-@dataclass(frozen=True)
-class Check:
-    """The outcome of flying some episodes of a committed validation again (:func:`check_committed`)."""
-
-    folder: str
-    seeds: tuple[int, ...]
-    differing: tuple[int, ...]
-    details: tuple[str, ...] = ()
-    wall_s: float = 0.0
-
-    @property
-    def ok(self) -> bool:
-        return not self.differing
-
-    @property
-    def label(self) -> str:
-        return label_of(self.folder)
-
-    def line(self) -> str:
-        n = len(self.seeds)
-        if self.ok:
-            return f"{self.label}: {n} sampled episode(s) equal the committed rows ({_duration(self.wall_s)})"
-        return (
-            f"{self.label}: {len(self.differing)} of {n} sampled episode(s) DIFFER from the committed rows "
-            f"({'; '.join(self.details)}) ({_duration(self.wall_s)})"
-        )
-
-
-def check_committed(
-    folder: str | Path,
-    seeds: Sequence[int] | None = None,
-    sample: int = SAMPLE,
-    results: str | Path | None = None,
-    report: bool = False,
-) -> Check:
-    """Fly episodes of a committed validation folder again and compare their rows bit for bit with its CSV.
-
-    Parameters
-    ----------
-    folder : path
-        ``results/validation/TASK/POLICY`` (``episodes.csv`` and ``config.json``).
-    seeds : sequence of int, optional
-        Which episodes (default: :func:`sample_seeds` of the folder's name, ``sample`` of them).
-    sample : int
-    results : path, optional
-        The results folder, where a model path of the record is looked up first.
-    report : bool
-        Progress lines for long flights (:data:`REPORT_EVERY_S`).
-    """
-    folder = Path(folder)
-    t0 = time.perf_counter()
-    record, stored = read_committed(folder)
-    if seeds is None:
-        seeds = sample_seeds(folder.name, stored["seed"], sample)
-    seeds = [int(s) for s in seeds]
-    again = fly_again(record, seeds, results, report, label_of(folder), steps=_steps_of(stored))
-    differing, details = compare_rows(again, stored)
-    return Check(folder.as_posix(), tuple(seeds), tuple(differing), tuple(details), time.perf_counter() - t0)
-
-
-def revalidate(folder: str | Path, results: str | Path | None = None, report: bool = True) -> Check:
-    """Validate a committed folder again on all its seeds, write it (:func:`~experiments.validate.write_validation`).
-
-    Its ``config.json`` is kept where the rows come out the same; returns which rows changed.
-    """
-    from experiments.validate import write_validation
-
-    folder = Path(folder)
-    t0 = time.perf_counter()
-    record, stored = read_committed(folder)
-    seeds = [int(s) for s in stored["seed"]]
-    policy = policy_from_record(record, results)
-    again = fly_again(record, seeds, results, report, label_of(folder), policy, _steps_of(stored))
-    differing, details = compare_rows(again, stored)
-    extra = {k: v for k, v in record.items() if k not in _RECORD_KEYS}
-    if record.get("coverage"):
-        extra.update(coverage=True, coverage_range_m=record.get("coverage_range_m"))
-    write_validation(
-        again,
-        folder,
-        policy,
-        record["task"],
-        record.get("n_drones", 2),
-        record.get("env_params") or {},
-        time.perf_counter() - t0,
-        extra,
-    )
-    return Check(folder.as_posix(), tuple(seeds), tuple(differing), tuple(details), time.perf_counter() - t0)
-
-
-def _steps_of(stored: Any) -> int | None:
-    return int(stored["steps"].iloc[0]) if "steps" in stored and len(stored) else None
-
-
-def _check_cost(folder: Path, k: int | None) -> float:
-    """Seconds one job on ``folder`` takes, from its recorded wall time (a model's batches cost as 50 rows)."""
-    try:
-        record = json.loads((folder / "config.json").read_text())
-        wall, episodes, n = float(record["wall_time_s"]), int(record["episodes"]), int(record.get("n_drones", 2))
-    except (OSError, KeyError, ValueError, TypeError):
-        return 60.0
-    if k is None or k >= episodes:
-        return wall
-    if (record.get("policy_details") or {}).get("kind") == "model":
-        chunk = int(record["policy_details"].get("chunk_rows", 50))
-        return wall * math.ceil(k * n / chunk) / math.ceil(episodes * n / chunk)
-    return wall * k / episodes
-
-
-# -- progress lines from the workers ------------------------------------------------------------
-_SINK: Callable[[str], None] | None = None
-
-
-def _init_worker(q: Any) -> None:
-    global _SINK
-    _SINK = q.put
-
-
-def _say(line: str) -> None:
-    (_SINK or _print)(line)
-
-
-def _duration(seconds: float) -> str:
-    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
-
-
-class _Reporting:
-    """A lockstep policy that says every :data:`REPORT_EVERY_S` how far its episodes are."""
-
-    def __init__(
-        self,
-        policy: Any,
-        label: str,
-        episodes: int,
-        every_s: float = REPORT_EVERY_S,
-        first_s: float | None = None,
-        steps: int | None = None,
-    ) -> None:
-        self.policy, self.label, self.episodes, self.every_s, self.total = policy, label, episodes, every_s, steps
-        self.steps = 0
-        self.t0 = time.perf_counter()
-        # the first line sooner (half the interval), so that every job in flight shows up within the first minute
-        self.last = self.t0 - every_s + (every_s / 2 if first_s is None else first_s)
-
-    @property
-    def name(self) -> str:
-        return self.policy.name
-
-    def start(self, episode_seeds: Sequence[int | None], n_drones: int) -> None:
-        self.policy.start(episode_seeds, n_drones)
-
-    def act(self, observation: Any) -> Any:
-        self.steps += 1
-        now = time.perf_counter()
-        if now - self.last >= self.every_s:
-            self.last = now
-            of = f"/{self.total} ({100 * self.steps / self.total:.0f} %)" if self.total else ""
-            _say(
-                f"  {self.label}: step {self.steps}{of} of the {self.episodes} episode(s) flying in lockstep, "
-                f"{_duration(now - self.t0)}"
-            )
-        return self.policy.act(observation)
-
-    def describe(self) -> dict[str, Any]:
-        return self.policy.describe()
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "policy":
-            raise AttributeError(name)
-        return getattr(self.policy, name)
-
-
-# -- the jobs of the worker processes -----------------------------------------------------------
-@dataclass(frozen=True)
-class Outcome:
-    """What a job reports: its line, the checks' differing episodes, the files it wrote, or its error."""
-
-    kind: str  # "check", "validation", "figure" or "gif"
-    label: str
-    line: str
-    check: Check | None = None
-    written: tuple[str, ...] = ()
-    error: str | None = None
 
 
 def _check_job(folder: str, sample: int, results: str, report: bool) -> Outcome:
@@ -567,11 +109,11 @@ def _revalidate_job(folder: str, results: str, report: bool) -> Outcome:
     check = revalidate(folder, results, report)
     n = len(check.seeds)
     if check.ok:
-        line = f"{check.label}: {n} episodes validated again, equal to the committed rows ({_duration(check.wall_s)})"
+        line = f"{check.label}: {n} episodes validated again, equal to the committed rows ({duration(check.wall_s)})"
     else:
         line = (
             f"{check.label}: {n} episodes validated again, {len(check.differing)} DIFFER from the committed rows "
-            f"({'; '.join(check.details[:3])}); episodes.csv rewritten ({_duration(check.wall_s)})"
+            f"({'; '.join(check.details[:3])}); episodes.csv rewritten ({duration(check.wall_s)})"
         )
     return Outcome("check", check.label, line, check)
 
@@ -583,111 +125,37 @@ def _validate_job(
     return Outcome("validation", f"{job.task}/{job.policy}", line)
 
 
+def _has_runs(preset: str, results: str | Path, tasks: Sequence[str]) -> bool:
+    """Whether ``results`` holds a validated run of ``preset`` for one of ``tasks``."""
+    return any(r.preset == preset for task in tasks for r in trained_runs(task, results))
+
+
 def _figure_job(results: str, out: str, preset: str, name: str, env_params: dict[str, Any], report: bool) -> Outcome:
     from experiments import figures
 
     t0 = time.perf_counter()
-    choose = figures._policy_for
-    if report:  # the episode figures fly a model for minutes: say how far (this worker's module only)
-
-        def reporting(*args: Any, **kwargs: Any) -> tuple[Any, str]:
-            policy, who = choose(*args, **kwargs)
-            return _Reporting(policy, f"figure {name}", 1), who
-
-        figures._policy_for = reporting
-    try:
-        [path] = figures.make_figures(results, out, preset, names=[name], env_params=env_params, progress=False)
-    finally:
-        figures._policy_for = choose
+    # the episode figures fly a model for minutes: say how far
+    wrap = (lambda policy: Reporting(policy, f"figure {name}", 1)) if report else None
+    [path] = figures.make_figures(results, out, preset, names=[name], env_params=env_params, progress=False, wrap=wrap)
     return Outcome(
         "figure",
         f"figure {name}",
-        f"figure {name}: {path.as_posix()} ({_duration(time.perf_counter() - t0)})",
+        f"figure {name}: {path.as_posix()} ({duration(time.perf_counter() - t0)})",
         written=(str(path),),
     )
 
 
 def _gif_job(out: str, task: str, seed: int, env_params: dict[str, Any]) -> Outcome:
     t0 = time.perf_counter()
+    from experiments.figures import episode_gifs
+
     [path] = episode_gifs(Path(out), [task], seed, env_params, progress=False)
     return Outcome(
         "gif",
         f"{task} GIF",
-        f"{task} episode GIF: {path.as_posix()} ({_duration(time.perf_counter() - t0)})",
+        f"{task} episode GIF: {path.as_posix()} ({duration(time.perf_counter() - t0)})",
         written=(str(path),),
     )
-
-
-def _guarded(fn: Callable[..., Outcome], kind: str, label: str, *args: Any) -> Outcome:
-    try:
-        return fn(*args)
-    except Exception as err:  # reported as a failed job; the others go on
-        why = f"{type(err).__name__}: {err}"
-        return Outcome(kind, label, f"{label}: FAILED: {why}", error=why)
-
-
-@dataclass(frozen=True)
-class Job:
-    kind: str
-    label: str
-    cost: float  # seconds, for the longest first
-    fn: Callable[..., Outcome]
-    args: tuple = field(default_factory=tuple)
-
-
-def run_jobs(todo: Sequence[Job], jobs: int, log: Callable[[str], None] = _print) -> list[Outcome]:
-    """Run ``todo`` (the longest first) in ``jobs`` spawned worker processes (in this one for ``jobs <= 1``).
-
-    Logs ``[i/n] line`` as each job finishes and the workers' progress lines as they come.
-    """
-    global _SINK
-    todo = sorted(todo, key=lambda j: -j.cost)
-    n, outcomes = len(todo), []
-
-    def finished(outcome: Outcome) -> None:
-        outcomes.append(outcome)
-        log(f"[{len(outcomes)}/{n}] {outcome.line}")
-
-    if jobs <= 1 or n <= 1:
-        before, _SINK = _SINK, log
-        try:
-            for job in todo:
-                finished(_guarded(job.fn, job.kind, job.label, *job.args))
-        finally:
-            _SINK = before
-        return outcomes
-
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    ctx = mp.get_context("spawn")
-    lines = ctx.Queue()
-
-    def drain() -> None:
-        while True:
-            try:
-                log(lines.get_nowait())
-            except queue_module.Empty:
-                return
-
-    with ProcessPoolExecutor(
-        max_workers=min(jobs, n), mp_context=ctx, initializer=_init_worker, initargs=(lines,)
-    ) as pool:
-        submitted = {pool.submit(_guarded, job.fn, job.kind, job.label, *job.args): job for job in todo}
-        pending = set(submitted)
-        while pending:
-            done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
-            drain()
-            for future in done:
-                try:
-                    finished(future.result())
-                except Exception as err:  # the worker process died (killed, out of memory)
-                    job = submitted[future]
-                    why = f"{type(err).__name__}: {err}"
-                    finished(Outcome(job.kind, job.label, f"{job.label}: FAILED: {why}", error=why))
-    time.sleep(0.1)
-    drain()
-    return outcomes
 
 
 # -- what to run --------------------------------------------------------------------------------
@@ -899,6 +367,8 @@ def reproduce(
             )
         )
     fig_names = [k for k, f in figures.FIGURES.items() if "flood" in tasks or "flood" not in f]
+    # the curves, boxes and episodes of the headline preset where it has runs (else this preset's)
+    fig_preset = HEADLINE_PRESET if not retrain and _has_runs(HEADLINE_PRESET, res, tasks) else preset
     fig_cost = {"7.2": 70.0, "7.4": 180.0, "5.1": 5.0, "5.2": 5.0}
     for name in fig_names:
         todo.append(
@@ -907,7 +377,7 @@ def reproduce(
                 f"figure {name}",
                 fig_cost.get(name, 2.0),
                 _figure_job,
-                (res, figures_out.as_posix(), preset, name, env_params, progress),
+                (res, figures_out.as_posix(), fig_preset if name[0] in "7v" else preset, name, env_params, progress),
             )
         )
     if gifs:
@@ -941,17 +411,15 @@ def reproduce(
         {r.preset for f in validation_folders(results, tasks) if isinstance(r := parse_run(f.name), TrainedRun)}
     )
     from experiments.beyond import FIGURE_NAMES as BEYOND_FIGURES
-    from experiments.seed_figures import SEED_FIGURES
 
     fig_files = [figures_out / figures.FIGURES[k] for k in fig_names]
-    other_presets: dict[str, str] = {}  # the figures drawn from a multi-seed preset's runs
-    # the headline first: the presets trained on several seeds; the quick preset's single runs last
-    headline = [p for p in seed_presets if p != SINGLE_RUN_PRESET]
-    for seed_preset in headline:
-        other_presets.update({name: seed_preset for name in SEED_FIGURES.values()})
+    # the preset that made each figure, where it is not this one
+    other_presets: dict[str, str] = {
+        figures.FIGURES[k]: fig_preset for k in fig_names if k[0] in "7v" and fig_preset != preset
+    }
     if "cpu" in seed_presets:
         other_presets.update({name: "cpu" for name in BEYOND_FIGURES.values()})
-    fig_files += [figures_out / name for name in other_presets]
+    fig_files += [figures_out / name for name in other_presets if figures_out / name not in fig_files]
     figures_before = digests(fig_files)
     outcomes = run_jobs(todo, jobs, log)
     failed = [o.line for o in outcomes if o.error]
@@ -976,7 +444,6 @@ def reproduce(
         except IncomparableError as err:
             failed.append(f"tables over seeds ({seed_preset}): {err}")
             log(f"tables over seeds ({seed_preset}): error: {err}")
-        written += _seed_figures(results, figures_out, seed_preset)
     if "cpu" in seed_presets:
         try:
             beyond_written = _beyond(results, figures_out, "cpu", log)
@@ -1029,9 +496,7 @@ def reproduce(
         log(f"DIFFERENT: {c.label}: seeds {', '.join(map(str, c.differing))}: {'; '.join(c.details[:3])}")
     for line in failed:
         log(f"FAILED: {line}")
-    log(
-        f"reproduced {len(made)} tables, {len(written)} figures and {len(animations)} episode GIFs in {_duration(wall)}"
-    )
+    log(f"reproduced {len(made)} tables, {len(written)} figures and {len(animations)} episode GIFs in {duration(wall)}")
     return {
         "trained": trained,
         "validations": [o.line for o in outcomes if o.kind in ("check", "validation")],
@@ -1070,12 +535,6 @@ def _tables(results: Path, preset: str, names: list[str], log: Callable[[str], N
     return made
 
 
-def _seed_figures(results: Path, figures_out: Path, preset: str) -> list[Path]:
-    from experiments.seed_figures import make_seed_figures
-
-    return make_seed_figures(results, figures_out, preset)
-
-
 def _beyond(results: Path, figures_out: Path, preset: str, log: Callable[[str], None]) -> list[Path]:
     """``python -m experiments beyond``: the studies beyond the thesis (their findings logged)."""
     from experiments import beyond
@@ -1102,36 +561,6 @@ def _beyond(results: Path, figures_out: Path, preset: str, log: Callable[[str], 
     return written
 
 
-def episode_gifs(
-    out: Path,
-    tasks: Sequence[str],
-    seed: int,
-    env_params: dict[str, Any],
-    progress: bool,
-    n_drones: int = 3,
-    n_frames: int = 40,
-) -> list[Path]:
-    """One episode of the hand-written controller per task, as a GIF of ``n_frames`` frames."""
-    from surveillance_env import HeuristicPolicy, SurveillanceEnv
-    from surveillance_env.render import record_episode
-
-    written = []
-    for task in tasks:
-        env = SurveillanceEnv(task, n_drones=n_drones, render_mode="rgb_array", **env_params)
-        every = max(env.world.episode_steps // n_frames, 1)
-        written.append(
-            record_episode(
-                env,
-                HeuristicPolicy(),
-                out / f"{task}_heuristic_{n_drones}drones.gif",
-                seed=seed,
-                frame_every=every,
-                progress=progress,
-            )
-        )
-    return written
-
-
 __all__ = [
     "FULL_TIME",
     "SAMPLE",
@@ -1142,13 +571,8 @@ __all__ = [
     "Plan",
     "ValidationJob",
     "check_committed",
-    "compare_rows",
-    "episode_gifs",
-    "fly_again",
     "label_of",
     "plan",
-    "policy_from_record",
-    "read_committed",
     "reproduce",
     "revalidate",
     "run_jobs",

@@ -138,6 +138,22 @@ class BaselineRun:
         """Environment parameters of the condition beyond N (the camera range)."""
         return {} if self.camera_range_m is None else {"camera_max_range_m": self.camera_range_m}
 
+    def make_policy(self, random_seed: int = 0) -> Any:
+        """The lockstep policy: the random one (seeded), or the hand-written controller built for the camera.
+
+        At a reduced camera range the controller reads that camera's range
+        rings (:class:`surveillance_env.aircraft.AircraftParams`).
+        """
+        from experiments.lockstep import HeuristicLockstep, RandomPolicy
+
+        if self.policy == "random":
+            return RandomPolicy(random_seed)
+        if self.camera_range_m is None:
+            return HeuristicLockstep()
+        from surveillance_env.aircraft import AircraftParams
+
+        return HeuristicLockstep(aircraft=AircraftParams(camera_max_range_m=self.camera_range_m))
+
     def validation_dir(self, task: str, results: str | Path = paths.RESULTS, changes: dict | None = None) -> Path:
         return paths.validation_dir(task, self.name, results, changes)
 
@@ -200,6 +216,29 @@ def find_validations(
     }
 
 
+def median_seed(experiment: str, preset: str, results: str | Path = paths.RESULTS) -> tuple[int, str]:
+    """The training seed of the median validation of ``experiment`` under ``preset``, and why it was chosen.
+
+    The seeds are ranked by the mean episode metric of their validation (the
+    selected snapshot where the seed has one, else the last network); with
+    an even count the lower of the two middle seeds. Without any validation:
+    seed 0.
+    """
+    from experiments.config import get_config
+    from experiments.validate import read_episodes
+
+    found = find_validations(get_config(experiment, preset).task, experiment, preset, results)
+    means = {}
+    for (snapshot, seed), csv in found.items():
+        if snapshot == "best" or ("best", seed) not in found:
+            means[seed] = float(read_episodes(csv)["metric"].mean())
+    if not means:
+        return 0, "no validated seed"
+    ranked = sorted(means, key=lambda s: (means[s], s))
+    seed = ranked[(len(ranked) - 1) // 2]
+    return seed, f"the median of its {len(ranked)} validated seed{'s' if len(ranked) > 1 else ''}"
+
+
 def training_seeds(experiment: str, preset: str, results: str | Path = paths.RESULTS) -> list[int]:
     """Training seeds of ``experiment`` under ``preset`` with a finished training folder, in order."""
     root = Path(results) / "training" / experiment
@@ -217,6 +256,7 @@ __all__ = [
     "BaselineRun",
     "TrainedRun",
     "find_validations",
+    "median_seed",
     "parse_run",
     "trained_runs",
     "training_seeds",

@@ -177,8 +177,7 @@ def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str,
 
     Wildfire validations also record the episodes' coverage (the swarm-size study).
     """
-    from experiments.lockstep import check_experiment_model, load_model
-    from experiments.validate import read_episodes, validate_model, validation_changes
+    from experiments.validate import read_episodes, validate_trained, validation_changes
 
     cfg, folder = spec.config(), spec.folder()
     changes = validation_changes(spec.validation_seeds, cfg.changes_from_preset())
@@ -187,16 +186,20 @@ def validate_run(spec: RunSpec, log: Callable[[str], None] = print) -> dict[str,
         model_file = folder / (paths.BEST_MODEL_NAME if snapshot == "best" else paths.MODEL_NAME)
         if not model_file.is_file():
             continue
-        name = TrainedRun(cfg.name, cfg.preset, spec.seed, snapshot).name
-        out = paths.validation_dir(cfg.task, name, spec.results, changes)
+        run = TrainedRun(cfg.name, cfg.preset, spec.seed, snapshot)
+        out = run.validation_dir(spec.results, changes)
         if _validated_already(out, model_file, tuple(spec.validation_seeds)):
             means[snapshot] = float(read_episodes(out / paths.EPISODES_CSV).metric.mean())
             continue
-        model = load_model(model_file)
-        check_experiment_model(model, model_file, cfg, training_seed=spec.seed, snapshot=snapshot)
         log(f"{spec.label}: validating the {snapshot} snapshot on {len(spec.validation_seeds)} seeds")
-        df = validate_model(
-            model, model_file, name, cfg, out, spec.validation_seeds, progress=False, coverage=cfg.task == "wildfire"
+        df = validate_trained(
+            run,
+            spec.results,
+            spec.validation_seeds,
+            folder=out,
+            model_file=model_file,  # a run with changed settings has its folder under scratch/
+            progress=False,
+            coverage=cfg.task == "wildfire",
         )
         means[snapshot] = float(df.metric.mean())
     return means

@@ -54,15 +54,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from experiments import paths
-from experiments.config import VALIDATION_SEEDS
+from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, get_config
 from experiments.lockstep import ValidatedPolicy
 from experiments.provenance import run_record, write_config
+from experiments.runs import TrainedRun
 
 COLUMNS = ["seed", "metric", "r1", "r2", "r3", "r4", "steps"]
 #: The columns with ``coverage=True``: the episode's mean coverage after r4.
@@ -301,13 +303,204 @@ def validate_model(
     )
 
 
+def validate_trained(
+    run: Any,
+    results: str | Path = paths.RESULTS,
+    seeds: Sequence[int] = VALIDATION_SEEDS,
+    env_params: dict[str, Any] | None = None,
+    *,
+    folder: str | Path | None = None,
+    model_file: str | Path | None = None,
+    changes: dict[str, Any] | None = None,
+    progress: bool = True,
+    coverage: bool = False,
+    wrap: Callable[[Any], Any] | None = None,
+    device: str = "cpu",
+    chunk_rows: int | None = None,
+    check_identity: bool = True,
+) -> pd.DataFrame:
+    """Validate a trained run (:class:`~experiments.runs.TrainedRun`): the one path of every command.
+
+    Loads ``run``'s model file (or ``model_file``), checks that it is the
+    network of that experiment, preset, seed and snapshot (with
+    ``check_identity=False``, a model file given by hand: only its
+    experiment), and flies it in the experiment's environment
+    (with ``env_params`` on top) into ``run``'s validation folder (``changes``
+    from the standard validation send it under ``scratch/``; ``folder`` names
+    another). What ``validate``, the sweeps and ``reproduce`` run.
+    """
+    from experiments.lockstep import check_experiment_model, load_model
+
+    cfg = run.config
+    own = check_identity
+    model_file = Path(model_file) if model_file is not None else run.model_file(results)
+    paths.require(model_file, "model file")
+    model = load_model(model_file, device)
+    check_experiment_model(
+        model, model_file, cfg, training_seed=run.seed if own else None, snapshot=run.snapshot if own else None
+    )
+    out = Path(folder) if folder is not None else run.validation_dir(results, changes)
+    return validate_model(
+        model,
+        model_file,
+        run.name,
+        cfg,
+        out,
+        seeds,
+        {**cfg.env_params(), **(env_params or {})},
+        progress=progress,
+        chunk_rows=chunk_rows,
+        coverage=coverage,
+        wrap=wrap,
+    )
+
+
+def validate_baseline(
+    run: Any,
+    task: str,
+    results: str | Path = paths.RESULTS,
+    seeds: Sequence[int] = VALIDATION_SEEDS,
+    env_params: dict[str, Any] | None = None,
+    *,
+    folder: str | Path | None = None,
+    changes: dict[str, Any] | None = None,
+    random_seed: int = 0,
+    progress: bool = True,
+    coverage: bool = False,
+    wrap: Callable[[Any], Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> pd.DataFrame:
+    """Validate a baseline (:class:`~experiments.runs.BaselineRun`) at its condition: the one path of every command.
+
+    The policy is built for the condition (:meth:`~experiments.runs.BaselineRun.make_policy`)
+    and flies N drones in the task's environment with the condition's camera
+    (and ``env_params`` on top), into the run's validation folder (or ``folder``).
+    """
+    from experiments.config import COVERAGE_RANGE_M
+
+    policy = run.make_policy(random_seed)
+    if wrap is not None:
+        policy = wrap(policy)
+    out = Path(folder) if folder is not None else run.validation_dir(task, results, changes)
+    return run_validation(
+        policy,
+        task,
+        out,
+        seeds,
+        run.n_drones,
+        {**run.env_params(), **(env_params or {})},
+        progress=progress,
+        extra=extra,
+        coverage=coverage,
+        coverage_range_m=COVERAGE_RANGE_M if coverage else None,
+    )
+
+
+# -- validations as jobs of a pool: the models a preset has trained, and the baselines ------------------------------
+@dataclass(frozen=True)
+class ValidationJob:
+    """One validation: a trained model (``experiment``) or a baseline on ``task``."""
+
+    task: str
+    policy: str  # validation folder name
+    experiment: str | None = None
+    preset: str | None = None
+    model: str | None = None  # path of the model file
+    baseline: str | None = None
+    n_drones: int = 2
+
+    @property
+    def cost(self) -> float:
+        """Relative run time, for scheduling the longest first."""
+        return (2.0 if self.task == "flood" else 1.0) * (1.5 if self.experiment else 1.0)
+
+
+def task_available(task: str) -> bool:
+    """Whether the environment of ``task`` can be built here (the flood world needs Landlab)."""
+    from surveillance_env import SurveillanceEnv
+
+    try:
+        SurveillanceEnv(task, n_drones=1)
+    except ImportError:
+        return False
+    return True
+
+
+def validation_jobs(
+    preset: str,
+    results: str | Path = paths.RESULTS,
+    experiments: Sequence[str] | None = None,
+    tasks: Sequence[str] = TASKS,
+) -> tuple[list[ValidationJob], list[str]]:
+    """The validations to run: every trained model found, and both baselines of each task; and notes."""
+    jobs, notes = [], []
+    for name in experiments or EXPERIMENTS:
+        cfg = get_config(name, preset)
+        if cfg.task not in tasks:
+            continue
+        run = TrainedRun(name, preset, 0, "last")
+        model = run.model_file(results)
+        if not model.is_file():
+            notes.append(f"no trained model for {name} ({preset}) at {model.as_posix()}: its rows are left out")
+            continue
+        jobs.append(ValidationJob(cfg.task, run.name, name, preset, model.as_posix(), n_drones=cfg.n_drones))
+    for task in tasks:
+        for b in paths.BASELINES:
+            jobs.append(ValidationJob(task, b, baseline=b))
+    return sorted(jobs, key=lambda j: -j.cost), notes
+
+
+def run_job(
+    job: ValidationJob,
+    results: str,
+    seeds: Sequence[int],
+    env_params: dict[str, Any],
+    progress: bool,
+    device: str = "cpu",
+) -> str:
+    """Run one validation (in a worker process) and write its folder; returns a one-line summary."""
+    from experiments.jobs import Reporting, duration
+    from experiments.runs import BaselineRun, parse_run
+
+    label = f"{job.task}/{job.policy}"
+    folder = paths.validation_dir(job.task, job.policy, results)
+    t0 = time.perf_counter()
+    wrap = (lambda policy: Reporting(policy, label, len(seeds))) if progress else None
+    if job.model is not None:  # as the validate command flies it: checked, its own environment, its metadata
+        run = parse_run(job.policy)
+        assert isinstance(run, TrainedRun)
+        df = validate_trained(
+            run,
+            results,
+            seeds,
+            env_params,
+            folder=folder,
+            model_file=job.model,
+            progress=False,
+            wrap=wrap,
+            device=device,
+            check_identity=False,  # the model the job names; its record says which it is
+        )
+    else:
+        assert job.baseline is not None
+        base = BaselineRun(job.baseline, n_drones=job.n_drones)
+        df = validate_baseline(base, job.task, results, seeds, env_params, folder=folder, progress=False, wrap=wrap)
+    return f"{label}: validated, mean metric {df.metric.mean():.1f} over {len(df)} episodes ({duration(time.perf_counter() - t0)})"
+
+
 __all__ = [
     "COLUMNS",
+    "ValidationJob",
+    "run_job",
+    "task_available",
+    "validation_jobs",
     "COVERAGE_COLUMNS",
     "read_episodes",
     "run_validation",
     "seeds_text",
+    "validate_baseline",
     "validate_model",
+    "validate_trained",
     "validate_policy",
     "validation_changes",
     "write_validation",

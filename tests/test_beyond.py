@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _budgets import RUN
 
-from experiments import beyond, paths, stats
-from experiments.__main__ import main
+from experiments import beyond, paths, stats, studies
+from experiments.cli import main
 from experiments.evidence import IncomparableError, verdict, welch_test
 from experiments.runs import BaselineRun, TrainedRun, parse_run
 
@@ -91,9 +92,9 @@ def test_baseline_folders_name_the_one_condition_that_differs():
 
 
 def test_the_heuristic_baseline_reads_the_reduced_camera():
-    assert beyond.baseline_policy("heuristic", 100).policy.ranges_m.max() == pytest.approx(100.0)
-    assert beyond.baseline_policy("heuristic").policy.ranges_m.max() == pytest.approx(500.0)
-    assert beyond.baseline_policy("random").describe() == {"kind": "random", "seed": 0}
+    assert BaselineRun("heuristic", camera_range_m=100).make_policy().policy.ranges_m.max() == pytest.approx(100.0)
+    assert BaselineRun("heuristic").make_policy().policy.ranges_m.max() == pytest.approx(500.0)
+    assert BaselineRun("random").make_policy().describe() == {"kind": "random", "seed": 0}
 
 
 def test_validate_baselines_flies_every_condition_once(tmp_path):
@@ -168,17 +169,17 @@ def test_swarm_size_rows_per_seed_per_drone_and_coverage(results):
 
 def test_findings_count_one_drone_in_the_singular():
     one, two = (beyond.Arm("swarm_size", n, "DQN", f"wildfire_dqn_n{n}") for n in (1, 2))
-    assert beyond._phrase("swarm_size", beyond.Comparison("coverage", one, two), "worse") == (
+    assert studies._phrase("swarm_size", beyond.Comparison("coverage", one, two), "worse") == (
         "1 drone keeps less of the fire in view than 2 drones"
     )
-    assert beyond._phrase("swarm_size", beyond.Comparison("metric_per_drone", two, one), "better") == (
+    assert studies._phrase("swarm_size", beyond.Comparison("metric_per_drone", two, one), "better") == (
         "each drone scores higher with 2 drones than with 1 drone"
     )
 
 
 def test_observability_findings_say_memory_helps_or_not_yet_measured(results):
     table = beyond.build_study("observability", "cpu", results)
-    t = table.tests[(table.tests.a == beyond.DRQN_8) & (table.tests.camera_range_m == 100)].iloc[0]
+    t = table.tests[(table.tests.a == studies.DRQN_8) & (table.tests.camera_range_m == 100)].iloc[0]
     at100 = [f for f in table.findings if f.startswith("At 100 m")]
     assert at100[0] == (
         "At 100 m, DRQN (L = 8) vs DQN: IQM -2000 vs -2300, P(DRQN (L = 8) > DQN) = 1.00 [1.00, 1.00], "
@@ -291,7 +292,7 @@ def test_the_beyond_command_writes_tables_figures_and_a_record(results, tmp_path
 
 
 def build_choices() -> list[str]:
-    from experiments.__main__ import build_parser
+    from experiments.cli import build_parser
 
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
@@ -312,17 +313,7 @@ def test_validate_flies_a_trained_model_in_its_own_environment(tmp_path, monkeyp
     from experiments.train import train
 
     results = tmp_path / "results"
-    cfg = get_config("wildfire_dqn_cam100", "cpu").replace(
-        n_envs=2,
-        episode_steps=60,
-        total_swarm_steps=100,
-        learning_starts=100,
-        train_every=10,
-        target_update_every=40,
-        batch_size=32,
-        buffer_size=1000,
-        eval_every=None,
-    )
+    cfg = get_config("wildfire_dqn_cam100", "cpu").replace(**{**RUN, "total_swarm_steps": 100, "eval_every": None})
     train(cfg, 0, paths.run_dir("wildfire_dqn_cam100", "cpu", 0, results), progress=False, tensorboard=False)
     captured = {}
 

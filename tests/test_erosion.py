@@ -57,22 +57,17 @@ def make_grid(shape, spacing=10.0, edges="open"):
     return grid
 
 
-def landlab_loop(
-    z0,
-    shape,
-    n_steps,
-    dt,
-    uplift,
-    uplift_before=False,
-    director="D4",
-    spacing=10.0,
-    edges="open",
-    k_sp=0.3,
-    m_sp=0.5,
-    n_sp=1.0,
-    threshold_sp=0.0,
-):
+#: The loops' settings beyond the surface and the schedule (the package's defaults).
+LOOP_DEFAULTS = dict(
+    uplift_before=False, director="D4", spacing=10.0, edges="open", k_sp=0.3, m_sp=0.5, n_sp=1.0, threshold_sp=0.0
+)
+
+
+def landlab_loop(z0, shape, n_steps, dt, uplift, **options):
     """Landlab's loop; returns the grid (elevations and the last step's routing in its fields)."""
+    o = {**LOOP_DEFAULTS, **options}
+    uplift_before, director, spacing, edges = o["uplift_before"], o["director"], o["spacing"], o["edges"]
+    k_sp, m_sp, n_sp, threshold_sp = o["k_sp"], o["m_sp"], o["n_sp"], o["threshold_sp"]
     grid = make_grid(shape, spacing, edges)
     z = grid.add_field("topographic__elevation", z0.copy(), at="node")
     fa = FlowAccumulator(grid, flow_director=LANDLAB_DIRECTOR[director])
@@ -87,21 +82,10 @@ def landlab_loop(
     return grid
 
 
-def numba_loop(
-    z0,
-    shape,
-    n_steps,
-    dt,
-    uplift,
-    uplift_before=False,
-    director="D4",
-    spacing=10.0,
-    edges="open",
-    k_sp=0.3,
-    m_sp=0.5,
-    n_sp=1.0,
-    threshold_sp=0.0,
-):
+def numba_loop(z0, shape, n_steps, dt, uplift, **options):
+    o = {**LOOP_DEFAULTS, **options}
+    uplift_before, director, spacing, edges = o["uplift_before"], o["director"], o["spacing"], o["edges"]
+    k_sp, m_sp, n_sp, threshold_sp = o["k_sp"], o["m_sp"], o["n_sp"], o["threshold_sp"]
     grid = make_grid(shape, spacing, edges)
     eroder = NumbaStreamPowerErosion(grid, k_sp, m_sp, n_sp, threshold_sp, flow_director=director)
     z = z0.copy()

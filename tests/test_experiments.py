@@ -17,19 +17,18 @@ import pytest
 from _budgets import TINY
 
 from experiments import paths
-from experiments.__main__ import main
+from experiments.cli import main
 from experiments.config import (
     COVERAGE_RANGE_M,
     EXPERIMENTS,
     VALIDATION_SEEDS,
     ExperimentConfig,
-    add_config_options,
     check_training_seed,
-    config_from_args,
     get_config,
 )
 from experiments.evidence import IncomparableError, welch_test
 from experiments.lockstep import HeuristicLockstep, ModelPolicy, RandomPolicy, load_model
+from experiments.options import add_config_options, config_from_args
 from experiments.runs import TrainedRun
 from experiments.tables import build_table, make_tables, to_markdown, write_table
 from experiments.validate import read_episodes, validate_policy, write_validation
@@ -456,8 +455,8 @@ def _committed_seed_validations() -> list[str]:
     test's cost stays flat as runs and experiments accumulate; ``reproduce`` checks one folder of
     every experiment and ``reproduce --every-folder`` all of them.
     """
+    from experiments.committed import _digest, sample_folders
     from experiments.config import THESIS_EXPERIMENTS
-    from experiments.reproduce import _digest, sample_folders
     from experiments.runs import parse_run
 
     root = REPO / "results" / "validation"
@@ -477,7 +476,7 @@ def _committed_seed_validations() -> list[str]:
 @pytest.mark.parametrize("folder", _committed_seed_validations())
 def test_committed_seed_run_validation_is_reproduced_exactly(folder):
     """The episodes ``reproduce`` samples of a committed seed run, flown again, equal the committed rows."""
-    from experiments.reproduce import check_committed
+    from experiments.committed import check_committed
 
     check = check_committed(REPO / "results" / "validation" / folder, results=REPO / "results")
     assert len(check.seeds) == 2
@@ -711,7 +710,7 @@ def test_episode_figure_names_its_model(tmp_path, monkeypatch):
     from experiments import figures
 
     titles = []
-    monkeypatch.setattr(figures, "_save", lambda fig, path: titles.append(fig._suptitle.get_text()) or path)
+    monkeypatch.setattr(figures, "save", lambda fig, path: titles.append(fig._suptitle.get_text()) or path)
     model = _tiny_model()
     target = TrainedRun("wildfire_dqn_independent", "quick", 0, "last").model_file(tmp_path)
     target.parent.mkdir(parents=True)
@@ -719,13 +718,13 @@ def test_episode_figure_names_its_model(tmp_path, monkeypatch):
     figures.fig_episode(
         tmp_path / "f.png", tmp_path, "wildfire", "wildfire_dqn_independent", "quick", env_params={"episode_steps": 30}
     )
-    assert "wildfire_dqn_independent (quick preset, training seed 0, last snapshot)" in titles[0]
+    assert "wildfire_dqn_independent (quick preset, training seed 0, last snapshot; no validated seed)" in titles[0]
     assert "seed 10000" in titles[0]
     model.save(TrainedRun("wildfire_dqn_independent", "quick", 0, "best").model_file(tmp_path))
     figures.fig_episode(
         tmp_path / "f.png", tmp_path, "wildfire", "wildfire_dqn_independent", "quick", env_params={"episode_steps": 30}
     )
-    assert "(quick preset, training seed 0, best snapshot)" in titles.pop()
+    assert "(quick preset, training seed 0, best snapshot; " in titles.pop()
     figures.fig_episode(
         tmp_path / "f.png",
         tmp_path / "elsewhere",
@@ -738,11 +737,11 @@ def test_episode_figure_names_its_model(tmp_path, monkeypatch):
 
 
 def test_observation_figure_shows_the_whole_map_and_keeps_the_legend_off_it(tmp_path, monkeypatch):
-    from experiments import figures
+    from experiments import maps
 
     kept = []
-    monkeypatch.setattr(figures, "_save", lambda fig, path: kept.append(fig) or path)
-    figures.fig_observation(tmp_path / "f.png", warmup_s=2.0, env_params={"episode_steps": 100})
+    monkeypatch.setattr(maps, "save", lambda fig, path: kept.append(fig) or path)
+    maps.fig_observation(tmp_path / "f.png", warmup_s=2.0, env_params={"episode_steps": 100})
     fig = kept[0]
     ax = fig.axes[0]
     x0, x1 = ax.get_xlim()
@@ -754,10 +753,10 @@ def test_observation_figure_shows_the_whole_map_and_keeps_the_legend_off_it(tmp_
 
 
 def test_training_reward_legends_stay_off_the_data(tmp_path, monkeypatch):
-    from experiments import figures
+    from experiments import curves
 
     kept = []
-    monkeypatch.setattr(figures, "_save", lambda fig, path: kept.append(fig) or path)
+    monkeypatch.setattr(curves, "save", lambda fig, path: kept.append(fig) or path)
     for exp in ("wildfire_dqn_independent", "flood_dqn"):
         log = TrainedRun(exp, "quick", 0).training_dir(tmp_path) / paths.TRAINING_LOG
         log.parent.mkdir(parents=True)
@@ -771,7 +770,8 @@ def test_training_reward_legends_stay_off_the_data(tmp_path, monkeypatch):
                 "episode_metric": 2 * returns,
             }
         ).to_csv(log, index=False)
-    figures.fig_training_rewards(tmp_path / "f.png", tmp_path)
+        (log.parent / paths.MODEL_NAME).write_bytes(b"")  # a finished run
+    curves.fig_training_rewards(tmp_path / "f.png", tmp_path, "quick")
     fig = kept[0]
     fig.canvas.draw()
     for ax in fig.axes:

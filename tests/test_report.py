@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from experiments import report
-from experiments.__main__ import main
+from experiments.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 

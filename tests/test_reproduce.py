@@ -12,9 +12,9 @@ import pandas as pd
 import pytest
 from _budgets import TINY
 
-from experiments import paths
+from experiments import jobs, paths
 from experiments import reproduce as rep
-from experiments.__main__ import main
+from experiments.cli import main
 from experiments.runs import TrainedRun
 from experiments.validate import read_episodes
 
@@ -156,7 +156,7 @@ def test_check_passes_on_a_committed_folder_and_finds_a_row_changed_in_its_last_
 
 # -- progress from the workers -----------------------------------------------------------------
 def _emit(name: str) -> rep.Outcome:
-    rep._say(f"progress of {name}")
+    jobs.say(f"progress of {name}")
     return rep.Outcome("check", name, f"{name}: done")
 
 
@@ -176,18 +176,18 @@ def test_a_long_flight_reports_how_far_it_is():
     from experiments.validate import validate_policy
 
     lines: list[str] = []
-    rep._SINK, before = lines.append, rep._SINK
+    jobs._SINK, before = lines.append, jobs._SINK
     try:
-        policy = rep._Reporting(HeuristicLockstep(), "wildfire/heuristic", 2, every_s=0.0, steps=3)
+        policy = jobs.Reporting(HeuristicLockstep(), "wildfire/heuristic", 2, every_s=0.0, steps=3)
         df = validate_policy(policy, "wildfire", [10_000, 10_001], env_params={"episode_steps": 3}, progress=False)
     finally:
-        rep._SINK = before
+        jobs._SINK = before
     assert len(df) == 2 and policy.describe()["kind"] == "heuristic"
     assert lines[0].strip().startswith("wildfire/heuristic: step 1/3 (33 %) of the 2 episode(s)") and len(lines) == 3
 
 
 def test_a_failing_job_is_reported_not_raised():
-    outcome = rep._guarded(rep.check_committed, "check", "wildfire/gone", "/no/such/folder")
+    outcome = jobs.guarded(rep.check_committed, "check", "wildfire/gone", "/no/such/folder")
     assert outcome.error and "FAILED" in outcome.line
 
 
@@ -302,9 +302,15 @@ def test_reproduce_checks_a_sample_or_everything_and_finds_a_row_changed_in_its_
     assert "not yet measured" in (paths.tables_dir(results) / "beyond" / "qmix.md").read_text()
     assert (figs / "fig_validation_seeds.png").is_file() and (figs / "beyond_qmix.png").is_file()
     drawn = json.loads((figs / "config.json").read_text())["drawn"]  # which preset made each figure
-    assert drawn["fig_7_2_wildfire_episode.png"]["preset"] == "quick"
-    for name in ("fig_7_1_training_seeds.png", "fig_7_3_training_rewards_seeds.png", "beyond_qmix.png"):
-        assert drawn[name]["preset"] == "cpu", name
+    assert drawn["fig_5_1_wildfire.png"]["preset"] == "quick"
+    for name in (
+        "fig_7_1_training.png",
+        "fig_7_2_wildfire_episode.png",
+        "fig_7_3_training_rewards.png",
+        "fig_validation_seeds.png",
+        "beyond_qmix.png",
+    ):
+        assert drawn[name]["preset"] == "cpu", name  # the headline preset has runs: its curves and boxes
     assert _bytes(results / "validation") == before
     outputs = [results / "validation", paths.tables_dir(results), figs / "config.json"]
     before = _bytes(*outputs[:2]) | {"figures": (figs / "config.json").read_text()}

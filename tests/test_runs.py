@@ -16,7 +16,7 @@ import torch as th
 from _budgets import RUN
 
 from experiments import paths
-from experiments.__main__ import main
+from experiments.cli import main
 from experiments.config import get_config
 from experiments.lockstep import load_model
 from experiments.runs import TrainedRun
@@ -189,33 +189,39 @@ def test_validate_refuses_another_training_seed_or_a_model_without_metadata(tmp_
 
 
 def test_compare_refuses_episodes_of_other_lengths_or_seeds_naming_the_files(tmp_path, capsys):
-    from experiments.lockstep import baseline
+    from experiments.runs import BaselineRun
     from experiments.validate import run_validation
 
     results = tmp_path / "results"
     for name, steps, seeds in (("random", 30, [10_000, 10_001]), ("heuristic", 20, [10_000, 10_001])):
         folder = paths.validation_dir("wildfire", name, results)
-        run_validation(baseline(name), "wildfire", folder, seeds, 2, {"episode_steps": steps}, progress=False)
+        run_validation(
+            BaselineRun(name).make_policy(), "wildfire", folder, seeds, 2, {"episode_steps": steps}, progress=False
+        )
     assert main(["compare", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "validation/wildfire/random/episodes.csv" in err and "validation/wildfire/heuristic/episodes.csv" in err
     assert "episode lengths differ ([30] vs [20])" in err
     folder = paths.validation_dir("wildfire", "heuristic", results)
-    run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 30}, progress=False)
+    run_validation(
+        BaselineRun("heuristic").make_policy(), "wildfire", folder, [10_000], 2, {"episode_steps": 30}, progress=False
+    )
     assert main(["compare", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
     assert "seeds differ (2 vs 1 seeds)" in capsys.readouterr().err
     assert not paths.tables_dir(results).exists()
 
 
 def test_a_command_that_changes_no_output_keeps_its_record(tmp_path):
-    from experiments.lockstep import baseline
+    from experiments.runs import BaselineRun
     from experiments.validate import run_validation
 
     results = tmp_path / "results"
     folder = paths.validation_dir("wildfire", "heuristic", results)
-    run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 20}, progress=False)
     run_validation(
-        baseline("random"),
+        BaselineRun("heuristic").make_policy(), "wildfire", folder, [10_000], 2, {"episode_steps": 20}, progress=False
+    )
+    run_validation(
+        BaselineRun("random").make_policy(),
         "wildfire",
         paths.validation_dir("wildfire", "random", results),
         [10_000],
@@ -227,12 +233,16 @@ def test_a_command_that_changes_no_output_keeps_its_record(tmp_path):
     assert main(["compare", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
     tables_record = (paths.tables_dir(results) / "quick" / "config.json").read_bytes()
     time.sleep(1.1)  # the records hold a time stamp to the second
-    run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 20}, progress=False)
+    run_validation(
+        BaselineRun("heuristic").make_policy(), "wildfire", folder, [10_000], 2, {"episode_steps": 20}, progress=False
+    )
     assert main(["compare", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
     assert (folder / "config.json").read_bytes() == record
     assert (paths.tables_dir(results) / "quick" / "config.json").read_bytes() == tables_record
     # other episodes: a new record
-    run_validation(baseline("heuristic"), "wildfire", folder, [10_000], 2, {"episode_steps": 21}, progress=False)
+    run_validation(
+        BaselineRun("heuristic").make_policy(), "wildfire", folder, [10_000], 2, {"episode_steps": 21}, progress=False
+    )
     assert (folder / "config.json").read_bytes() != record
 
 

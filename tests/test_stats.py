@@ -98,7 +98,7 @@ def test_seed_table_has_a_row_per_seed_aggregates_tests_and_verdicts(tmp_path):
 
 
 def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
-    from experiments.seed_figures import fig_seed_validation, fig_training_rewards_seeds, fig_training_seeds
+    from experiments.curves import fig_training_curves, fig_training_rewards, fig_validation
 
     rng = np.random.default_rng(0)
     for experiment in ("wildfire_dqn_independent", "wildfire_dqn_team"):
@@ -125,13 +125,13 @@ def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
     for seed in (0, 2):  # the flood's panel: its seeds beside its own baselines
         _episodes(tmp_path, "flood", TrainedRun("flood_dqn", "cpu", seed, "best").name, rng.normal(-6000, 900, 20))
     _episodes(tmp_path, "flood", "heuristic", rng.normal(-6500, 900, 20))
-    a = fig_training_seeds(tmp_path / "a.png", tmp_path, "cpu")
-    b = fig_seed_validation(tmp_path / "b.png", tmp_path, "cpu")
-    c = fig_training_rewards_seeds(tmp_path / "r.png", tmp_path, "cpu")  # the flood has no run: its panel says so
+    a = fig_training_curves(tmp_path / "a.png", tmp_path, "cpu")
+    b = fig_validation(tmp_path / "b.png", tmp_path, "cpu")
+    c = fig_training_rewards(tmp_path / "r.png", tmp_path, "cpu")  # the flood has no run: its panel says so
     assert a.stat().st_size > 20_000 and b.stat().st_size > 20_000 and c.stat().st_size > 20_000
     import matplotlib.pyplot as plt
 
-    from experiments.seed_figures import FLOOD, WILDFIRE, _validation_panel
+    from experiments.curves import FLOOD, WILDFIRE, _validation_panel
 
     fig, (ax_w, ax_f) = plt.subplots(1, 2)
     wildfire = _validation_panel(ax_w, "wildfire", WILDFIRE, tmp_path, "cpu", "best")
@@ -139,7 +139,7 @@ def test_seed_figures_draw_bands_and_boxes_from_the_runs(tmp_path):
     assert _validation_panel(ax_f, "flood", FLOOD, tmp_path, "cpu", "best") == ["s0", "s2", "", "hand-written"]
     assert _validation_panel(ax_f, "flood", FLOOD, tmp_path, "cpu", "last") == []  # no last snapshot validated
     plt.close(fig)
-    empty = fig_seed_validation(tmp_path / "c.png", tmp_path / "nothing", "cpu")  # says what is missing
+    empty = fig_validation(tmp_path / "c.png", tmp_path / "nothing", "cpu")  # says what is missing
     assert empty.stat().st_size > 5_000
 
 
@@ -165,7 +165,7 @@ def test_mean_interval_is_the_student_t_interval_of_each_row():
 def test_seed_band_draws_the_mean_interval_on_the_common_steps():
     import matplotlib.pyplot as plt
 
-    from experiments.seed_figures import _band
+    from experiments.curves import _band
     from experiments.stats import mean_interval
 
     a = pd.Series([1.0, 2.0, 3.0, 4.0], index=[10, 20, 30, 40])

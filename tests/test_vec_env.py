@@ -122,7 +122,7 @@ def test_training_seeds_share_no_episode_with_each_other_or_with_validation():
     for seed in (*VALIDATION_SEEDS, *EVALUATION_SEEDS):
         env.reset_swarm(seed)
         add(_episode_signature(env), f"integer seed {seed}")
-    assert len(seen) == 5 * 8 * 2 + 110
+    assert len(seen) == 5 * 8 * 2 + len(VALIDATION_SEEDS) + len(EVALUATION_SEEDS)
 
 
 def test_seeding_again_with_the_same_seed_repeats_the_episodes():

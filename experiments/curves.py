@@ -1,17 +1,19 @@
-"""Figures over training seeds: training and evaluation curves with bands, validation per seed.
+"""Curves and boxes for any list of runs: Figs 7.1 and 7.3 over training seeds, validation per seed.
 
-``fig_training_seeds`` (Fig 7.1 over seeds)
+One seed draws its curve; several draw their mean with a band.
+
+``fig_training_curves`` (Fig 7.1)
     Left: each wildfire DQN experiment's training curve (episode metric,
     21-episode running average, against swarm steps), the mean over seeds
     with its 95 % Student-t band (:func:`~experiments.stats.mean_interval`).
     Right: the greedy evaluations on the held-out seeds that checkpoint
     selection used, mean and band the same way; a marker where each seed's
     best snapshot was.
-``fig_training_rewards_seeds`` (Fig 7.3 over seeds)
+``fig_training_rewards`` (Fig 7.3)
     The unfiltered training reward per drone (each round's finished
     episodes averaged, then mean and band over seeds), the wildfire's
     independent-reward DQN beside the flood's DQN.
-``fig_seed_validation``
+``fig_validation``
     Every seed's 100 validation episodes (selected snapshot) as a box, per
     experiment, beside the random policy and the hand-written controller,
     with the thesis's validation mean where it gives one; the wildfire
@@ -26,8 +28,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from experiments import paths
-from experiments.figures import RUNNING_WINDOW, _missing, _plt, _save, running_average
+from experiments import paths, plotting
+from experiments.plotting import RUNNING_WINDOW, missing, pyplot, save
 from experiments.runs import TrainedRun, find_validations, training_seeds
 from experiments.stats import mean_interval
 from experiments.tables import TABLES
@@ -38,11 +40,15 @@ THESIS_MEANS = {
     row.experiment: row.thesis_mean for spec in TABLES.values() for row in spec.rows if row.thesis_mean is not None
 }
 
-WILDFIRE = (
-    ("wildfire_dqn_independent", "DQN, independent reward", "#1f77b4"),
-    ("wildfire_dqn_team", "DQN, team reward", "#d62728"),
-    ("wildfire_drqn", "DRQN, independent reward", "#2ca02c"),
+WILDFIRE = tuple(
+    (e, plotting.label(e), plotting.colour(e))
+    for e in ("wildfire_dqn_independent", "wildfire_dqn_team", "wildfire_drqn")
 )
+
+
+def running_average(values: Any, window: int = RUNNING_WINDOW) -> np.ndarray:
+    """Trailing mean over the last ``window`` values (fewer at the start)."""
+    return pd.Series(np.asarray(values, dtype=float)).rolling(window, min_periods=1).mean().to_numpy()
 
 
 def _training_runs(experiment: str, preset: str, results: Path) -> dict[int, Path]:
@@ -70,12 +76,12 @@ def _band(ax: Any, curves: list[pd.Series], colour: str, label: str) -> pd.DataF
     return pd.DataFrame({"mean": mean, "low": low, "high": high}, index=table.index)
 
 
-def fig_training_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
+def fig_training_curves(out: Path, results: Path, preset: str = "cpu") -> Path:
     """Training curves and evaluation curves over seeds (module docstring)."""
-    plt = _plt()
+    plt = pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(12.0, 4.6), constrained_layout=True)
     shown = 0
-    for experiment, label, colour in WILDFIRE[:2]:
+    for experiment, label, colour in WILDFIRE[:2]:  # noqa: F402 (the style's names, per experiment)
         runs = _training_runs(experiment, preset, results)
         curves, evals = [], []
         for folder in runs.values():
@@ -96,7 +102,7 @@ def fig_training_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
         if evals:
             _band(right, evals, colour, label)
     if not shown:
-        _missing(left, f"no finished {preset} runs in {Path(results).as_posix()}/training/")
+        missing(left, f"no finished {preset} runs in {Path(results).as_posix()}/training/")
     for ax in (left, right):
         ax.set_xlabel("swarm steps (0.1 s each)")
         ax.grid(alpha=0.3)
@@ -107,21 +113,21 @@ def fig_training_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
     right.set_ylabel("greedy mean metric on the 10 evaluation seeds")
     right.set_title("evaluations for checkpoint selection (stars: each seed's best)", fontsize=10)
     fig.suptitle(
-        f"Fig 7.1 over training seeds: wildfire DQN, 2 drones ({preset} preset; lines: mean over seeds, "
+        f"Fig 7.1  Wildfire DQN training over training seeds, 2 drones ({preset} preset; lines: mean over seeds, "
         "bands: its 95 % Student-t interval)"
     )
-    return _save(fig, out)
+    return save(fig, out)
 
 
-FLOOD = (("flood_dqn", "DQN, independent reward", "#9467bd"),)
+FLOOD = tuple((e, plotting.label(e), plotting.colour(e)) for e in ("flood_dqn", "flood_dqn_team"))
 
 #: Fig 7.3's two experiments: (experiment, task, colour).
 REWARD_RUNS = (("wildfire_dqn_independent", "wildfire", "#e65100"), ("flood_dqn", "flood", "#1565c0"))
 
 
-def fig_training_rewards_seeds(out: Path, results: Path, preset: str = "cpu") -> Path:
+def fig_training_rewards(out: Path, results: Path, preset: str = "cpu") -> Path:
     """Fig 7.3 over seeds: the unfiltered training reward per drone, wildfire vs flood (module docstring)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12.0, 4.4), constrained_layout=True)
     for ax, (experiment, task, colour) in zip(axes, REWARD_RUNS):
         curves = []
@@ -130,19 +136,19 @@ def fig_training_rewards_seeds(out: Path, results: Path, preset: str = "cpu") ->
             per_round = log.groupby("swarm_steps").mean_drone_return.mean()
             curves.append(pd.Series(per_round.to_numpy(), per_round.index))
         if not curves or _band(ax, curves, colour, f"{task}: {experiment}").empty:
-            _missing(ax, f"no finished {preset} run of {experiment} in {Path(results).as_posix()}/training/")
-        else:
-            ax.legend(fontsize=8.5, loc="lower right")
+            missing(ax, f"no finished {preset} run of {experiment} in {Path(results).as_posix()}/training/")
+        else:  # under the axes: inside, any corner can hide a point of a noisy curve
+            ax.legend(fontsize=8.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
         ax.set_xlabel("swarm steps (0.1 s each)")
         ax.set_ylabel("episode return per drone (training, unfiltered)")
         ax.set_title(f"{task} ({'5000' if task == 'wildfire' else '10000'}-step episodes)", fontsize=10)
         ax.grid(alpha=0.3)
     fig.suptitle(
-        f"Fig 7.3 over training seeds: training rewards, wildfire vs flood (DQN, independent reward, {preset} preset;"
+        f"Fig 7.3  Training rewards, wildfire vs flood, over training seeds (DQN, independent reward, {preset} preset;"
         " mean over seeds of each round's episodes, band: its 95 % Student-t interval)",
         fontsize=10,
     )
-    return _save(fig, out)
+    return save(fig, out)
 
 
 def _validation_panel(
@@ -176,7 +182,7 @@ def _validation_panel(
         labels.append("")
         colours.append("white")
     if not ticks:
-        _missing(ax, f"no validated {preset} runs in {Path(results).as_posix()}/validation/{task}/")
+        missing(ax, f"no validated {preset} runs in {Path(results).as_posix()}/validation/{task}/")
         return []
     for name, label, colour in (("random", "random", "0.5"), ("heuristic", "hand-written", "0.2")):
         csv = paths.validation_csv(task, name, results)
@@ -203,9 +209,9 @@ def _validation_panel(
     return labels
 
 
-def fig_seed_validation(out: Path, results: Path, preset: str = "cpu", snapshot: str = "best") -> Path:
+def fig_validation(out: Path, results: Path, preset: str = "cpu", snapshot: str = "best") -> Path:
     """Validation episodes per training seed, per experiment, beside the baselines (module docstring)."""
-    plt = _plt()
+    plt = pyplot()
     fig, (ax_w, ax_f) = plt.subplots(
         1, 2, figsize=(14.0, 4.8), constrained_layout=True, gridspec_kw={"width_ratios": [3, 1.3]}
     )
@@ -217,30 +223,13 @@ def fig_seed_validation(out: Path, results: Path, preset: str = "cpu", snapshot:
         "dashed: the thesis's validation mean",
         fontsize=10,
     )
-    return _save(fig, out)
-
-
-SEED_FIGURES = {
-    "7.1-seeds": "fig_7_1_training_seeds.png",
-    "7.3-seeds": "fig_7_3_training_rewards_seeds.png",
-    "validation-seeds": "fig_validation_seeds.png",
-}
-
-
-def make_seed_figures(results: str | Path, out: str | Path, preset: str = "cpu") -> list[Path]:
-    results, out = Path(results), Path(out)
-    return [
-        fig_training_seeds(out / SEED_FIGURES["7.1-seeds"], results, preset),
-        fig_training_rewards_seeds(out / SEED_FIGURES["7.3-seeds"], results, preset),
-        fig_seed_validation(out / SEED_FIGURES["validation-seeds"], results, preset),
-    ]
+    return save(fig, out)
 
 
 __all__ = [
     "REWARD_RUNS",
-    "SEED_FIGURES",
-    "fig_seed_validation",
-    "fig_training_rewards_seeds",
-    "fig_training_seeds",
-    "make_seed_figures",
+    "fig_training_curves",
+    "fig_training_rewards",
+    "fig_validation",
+    "running_average",
 ]
