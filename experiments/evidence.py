@@ -59,6 +59,19 @@ from experiments import paths, stats
 MIN_SEEDS = 2
 #: Level of the per-seed Welch test in the verdict rule.
 ALPHA = 0.05
+#: What names one comparison in a table's tests: the two methods, their experiments, the snapshot, the seeds a side.
+PAIR_KEYS = ("a", "b", "experiment_a", "experiment_b", "snapshot", "seeds_a", "seeds_b")
+#: The columns of :func:`compare` after the seeds a side, in the order the tables show them.
+TEST_KEYS = (
+    "pooled_T",
+    "pooled_p",
+    "seed_T",
+    "seed_p",
+    "p_improvement",
+    "p_improvement_low",
+    "p_improvement_high",
+    "verdict",
+)
 #: The columns of :func:`aggregate`, in the order the tables show them.
 AGGREGATE_KEYS = ("iqm", "iqm_low", "iqm_high", "mean", "worst_seed", "best_seed")
 
@@ -217,7 +230,9 @@ def fmt_test(t: float, p: float) -> str:
 __all__ = [
     "ALPHA",
     "MIN_SEEDS",
+    "PAIR_KEYS",
     "RULE",
+    "TEST_KEYS",
     "IncomparableError",
     "aggregate",
     "check_comparable",

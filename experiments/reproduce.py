@@ -314,6 +314,16 @@ def reproduce(
             trained.append(name)
 
     p = plan(preset, results, tasks, all_, every_folder, retrain)
+    headline = sorted({r.preset for t in tasks for r in trained_runs(t, results)} - {SINGLE_RUN_PRESET})
+    log(
+        "reproducing the results from "
+        + paths.for_record(results)
+        + "/: "
+        + ("training every experiment first, then " if retrain else "")
+        + "checking the committed validations bit for bit, then the tables over training seeds"
+        + (f" ({', '.join(headline)} preset)" if headline else "")
+        + ", the studies beyond the thesis, the quick preset's single runs, the figures and the report"
+    )
     if not any(job.model for job in validation_jobs(preset, results, tasks=tasks)[0]):
         raise paths.MissingResultsError(
             f"no trained model of the {preset} preset under {paths.require(results / 'training', 'training folder').as_posix()} "
@@ -324,7 +334,7 @@ def reproduce(
         for n in EXPERIMENTS
         if get_config(n, preset).task in tasks and not TrainedRun(n, preset, 0, "last").model_file(results).is_file()
     ]
-    if untrained:
+    if untrained and retrain:
         log(f"no trained model of the {preset} preset for {', '.join(untrained)}: their rows are left out")
     for note in p.notes:
         if "has no validation" in note:
@@ -437,29 +447,36 @@ def reproduce(
     seed_presets = sorted(
         {r.preset for f in validation_folders(results, tasks) if isinstance(r := parse_run(f.name), TrainedRun)}
     )
+
+    def tabulate(what: str, make: Callable[[], list], where: str) -> None:
+        try:
+            made.extend(make())
+            tables_dirs.append(where)
+        except IncomparableError as err:
+            failed.append(f"{what}: {err}")
+            log(f"{what}: error: {err}")
+
     for seed_preset in [p for p in seed_presets if p != SINGLE_RUN_PRESET]:
-        try:
-            made += _tables(results, seed_preset, table_names, log)
-            tables_dirs.append(f"{tables.tables_out(results, seed_preset).as_posix()}/ (over training seeds)")
-        except IncomparableError as err:
-            failed.append(f"tables over seeds ({seed_preset}): {err}")
-            log(f"tables over seeds ({seed_preset}): error: {err}")
+        tabulate(
+            f"tables over seeds ({seed_preset})",
+            lambda p=seed_preset: _tables(results, p, table_names, log),
+            f"{tables.tables_out(results, seed_preset).as_posix()}/ (over training seeds)",
+        )
     if "cpu" in seed_presets:
-        try:
-            beyond_written = _beyond(results, figures_out, "cpu", log)
-            made += [p for p in beyond_written if p.suffix == ".md"]
-            written += [p for p in beyond_written if p.suffix == ".png"]
-            tables_dirs.append(f"{(paths.tables_dir(results) / 'beyond').as_posix()}/ (beyond the thesis)")
-        except IncomparableError as err:
-            failed.append(f"beyond: {err}")
-            log(f"beyond: error: {err}")
+        beyond_written: list[Path] = []
+
+        def beyond_tables() -> list[Path]:
+            beyond_written.extend(_beyond(results, figures_out, "cpu", log))
+            return [p for p in beyond_written if p.suffix == ".md"]
+
+        tabulate("beyond", beyond_tables, f"{(paths.tables_dir(results) / 'beyond').as_posix()}/ (beyond the thesis)")
+        written += [p for p in beyond_written if p.suffix == ".png"]
     if SINGLE_RUN_PRESET in seed_presets:
-        try:
-            made += _tables(results, SINGLE_RUN_PRESET, table_names, log)
-            tables_dirs.append(f"{tables.tables_out(results, SINGLE_RUN_PRESET).as_posix()}/ (single runs)")
-        except IncomparableError as err:
-            failed.append(f"tables ({SINGLE_RUN_PRESET}): {err}")
-            log(f"tables ({SINGLE_RUN_PRESET}): error: {err}")
+        tabulate(
+            f"tables ({SINGLE_RUN_PRESET})",
+            lambda: _tables(results, SINGLE_RUN_PRESET, table_names, log),
+            f"{tables.tables_out(results, SINGLE_RUN_PRESET).as_posix()}/ (single runs)",
+        )
     write_config(
         figures_out,
         figures_record(figures_out, preset, [f.name for f in written if f.name in order], other_presets),

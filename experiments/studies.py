@@ -31,7 +31,7 @@ import numpy as np
 
 from experiments import paths
 from experiments.config import BEYOND_CAMERA_RANGES_M, BEYOND_SWARM_SIZES, COVERAGE_RANGE_M, VALIDATION_SEEDS
-from experiments.evidence import MIN_SEEDS
+from experiments.evidence import MIN_SEEDS, PAIR_KEYS, TEST_KEYS
 from experiments.evidence import fmt_p as _p
 from experiments.runs import THESIS_CAMERA_RANGE_M, THESIS_N_DRONES, BaselineRun
 from experiments.validate import read_episodes
@@ -282,27 +282,7 @@ def aggregate_columns(study: str) -> list[str]:
 def comparison_columns(study: str) -> list[str]:
     _check_study(study)
     cond = {"observability": ["camera_range_m"], "swarm_size": ["n_drones_a", "n_drones_b"], "qmix": []}[study]
-    return [
-        *cond,
-        "quantity",
-        "a",
-        "b",
-        "experiment_a",
-        "experiment_b",
-        "snapshot",
-        "seeds_a",
-        "seeds_b",
-        "iqm_a",
-        "iqm_b",
-        "pooled_T",
-        "pooled_p",
-        "seed_T",
-        "seed_p",
-        "p_improvement",
-        "p_improvement_low",
-        "p_improvement_high",
-        "verdict",
-    ]
+    return [*cond, "quantity", *PAIR_KEYS, "iqm_a", "iqm_b", *TEST_KEYS]
 
 
 def baseline_columns(study: str) -> list[str]:

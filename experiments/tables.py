@@ -45,7 +45,7 @@ import numpy as np
 import pandas as pd
 
 from experiments import paths
-from experiments.evidence import aggregate, check_comparable, compare, fmt, fmt_ci, fmt_test
+from experiments.evidence import PAIR_KEYS, TEST_KEYS, aggregate, check_comparable, compare, fmt, fmt_ci, fmt_test
 from experiments.runs import BaselineRun, find_validations
 from experiments.validate import read_episodes
 
@@ -94,28 +94,22 @@ DQN_INDEPENDENT = "DQN, independent reward"
 DQN_TEAM = "DQN, team reward"
 DRQN = "DRQN (traces of 8), independent reward"
 _BAR = -2100.0  # every selected wildfire seed at least this (the thesis validated at about -1850)
+#: The independent-reward wildfire DQN: a method of Table 7.1 and of DRQN vs DQN.
+WILDFIRE_DQN = Row(DQN_INDEPENDENT, "wildfire_dqn_independent", thesis_mean=-1837.0, bars=(_BAR, -2020.0))
 
 TABLES: dict[str, TableSpec] = {
     "table_7_1": TableSpec(
         "table_7_1",
         "Table 7.1: wildfire, 2 drones, DQN with independent vs team reward",
         "wildfire",
-        (
-            Row(DQN_INDEPENDENT, "wildfire_dqn_independent", thesis_mean=-1837.0, bars=(_BAR, -2020.0)),
-            Row(DQN_TEAM, "wildfire_dqn_team", thesis_mean=-1868.0, bars=(_BAR, -2055.0)),
-            *BASELINE_ROWS,
-        ),
+        (WILDFIRE_DQN, Row(DQN_TEAM, "wildfire_dqn_team", thesis_mean=-1868.0, bars=(_BAR, -2055.0)), *BASELINE_ROWS),
         (Claim(DQN_INDEPENDENT, DQN_TEAM, (1.07, 0.28, "no difference")),),
     ),
     "table_drqn_vs_dqn": TableSpec(
         "table_drqn_vs_dqn",
         "DRQN vs DQN: wildfire, 2 drones, independent reward",
         "wildfire",
-        (
-            Row(DRQN, "wildfire_drqn", bars=(_BAR, None)),
-            Row(DQN_INDEPENDENT, "wildfire_dqn_independent", thesis_mean=-1837.0, bars=(_BAR, -2020.0)),
-            *BASELINE_ROWS,
-        ),
+        (Row(DRQN, "wildfire_drqn", bars=(_BAR, None)), WILDFIRE_DQN, *BASELINE_ROWS),
         (Claim(DRQN, DQN_INDEPENDENT, (1.17, 0.24, "no difference")),),
     ),
     "table_flood": TableSpec(
@@ -131,25 +125,7 @@ TABLES: dict[str, TableSpec] = {
 
 SEED_COLUMNS = ["method", "experiment", "snapshot", "seed", "episodes", "mean_metric", "std_metric"]
 AGGREGATE_COLUMNS = ["method", "experiment", "snapshot", "seeds", *aggregate([]), "thesis"]
-TEST_COLUMNS = [
-    "a",
-    "b",
-    "experiment_a",
-    "experiment_b",
-    "snapshot",
-    "seeds_a",
-    "seeds_b",
-    "pooled_T",
-    "pooled_p",
-    "seed_T",
-    "seed_p",
-    "p_improvement",
-    "p_improvement_low",
-    "p_improvement_high",
-    "verdict",
-    "thesis_T",
-    "thesis_p",
-]
+TEST_COLUMNS = [*PAIR_KEYS, *TEST_KEYS, "thesis_T", "thesis_p"]
 
 
 @dataclass
