@@ -47,22 +47,20 @@ warm-up (``learning_starts``) the network is not run and the states stay zero.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs
 from torch import nn
 from torch.nn import functional as F
 
 from algorithms.buffers import EpisodeReplayBuffer
 from algorithms.madqn import MultiAgentDQN, SwarmDQNConfig
 from algorithms.policies import SwarmDQNPolicy, autocast, check_net, check_precision, head_sizes, mlp
-
-SelfDRQN = TypeVar("SelfDRQN", bound="DRQN")
 
 #: LSTM size per net: the thesis's LSTM(100); the compact net keeps its width.
 LSTM_SIZES: dict[str, int] = {"thesis": 100, "compact": 64}
@@ -241,32 +239,21 @@ class DRQNPolicy(SwarmDQNPolicy):
 
     def __init__(
         self,
-        observation_space: spaces.Dict,
-        action_space: spaces.Discrete,
-        lr_schedule: Schedule,
-        net: str = "thesis",
-        precision: str = "fp32",
-        net_arch: list[int] | None = None,
+        *args: Any,
         lstm_hidden_size: int | None = None,
         n_lstm_layers: int = 1,
         **kwargs: Any,
     ) -> None:
-        check_net(net)
+        net = check_net(kwargs.setdefault("net", "thesis"))
         self.lstm_hidden_size = LSTM_SIZES[net] if lstm_hidden_size is None else int(lstm_hidden_size)
         self.n_lstm_layers = int(n_lstm_layers)
         if self.lstm_hidden_size < 1 or self.n_lstm_layers < 1:
             raise ValueError(
                 f"lstm_hidden_size and n_lstm_layers must be >= 1, got {lstm_hidden_size}, {n_lstm_layers}"
             )
-        super().__init__(
-            observation_space,
-            action_space,
-            lr_schedule,
-            net=net,
-            precision=precision,
-            net_arch=list(head_sizes(net)[:-1]) if net_arch is None else list(net_arch),
-            **kwargs,
-        )
+        if kwargs.get("net_arch") is None:
+            kwargs["net_arch"] = list(head_sizes(net)[:-1])
+        super().__init__(*args, **kwargs)
 
     def make_q_net(self) -> RecurrentQNetwork:  # type: ignore[override]
         net_args = self._update_features_extractor(self.net_args, features_extractor=None)
@@ -419,16 +406,16 @@ class DRQN(MultiAgentDQN):
         only while loading.
     config : DRQNConfig, optional
         Hyperparameters (default: the thesis's, traces of 8).
-    net : {"thesis", "compact"}
-    precision : {"fp32", "bf16"}
-        ``"bf16"``: autocast for the CNN and FC layers (LSTM and output stay fp32).
-    n_drones, policy_kwargs, stats_window_size, tensorboard_log, verbose, seed, device
-        As :class:`~algorithms.madqn.MultiAgentDQN`.
+    policy_kwargs : dict, optional
+        As :class:`~algorithms.madqn.MultiAgentDQN`; the LSTM's sizes come from ``config``.
     replay_buffer_kwargs : dict, optional
         More arguments of :class:`~algorithms.buffers.EpisodeReplayBuffer`
         (e.g. ``handle_timeout_termination``); trace settings come from ``config``.
-    **overrides
-        Fields of :class:`DRQNConfig`.
+    **kwargs
+        The keywords of :class:`~algorithms.madqn.MultiAgentDQN` (``net``,
+        ``precision``, ``n_drones``, ``seed``, ``device``, ...; with
+        ``precision="bf16"`` autocast covers the CNN and FC layers, the LSTM and
+        output stay fp32), and fields of :class:`DRQNConfig`.
 
     Examples
     --------
@@ -457,18 +444,9 @@ class DRQN(MultiAgentDQN):
         env: GymEnv | None,
         config: DRQNConfig | None = None,
         *,
-        net: str = "thesis",
-        precision: str = "fp32",
-        n_drones: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        _init_setup_model: bool = True,
-        **overrides: Any,
+        **kwargs: Any,
     ) -> None:
         config = DRQNConfig() if config is None else config
         if not isinstance(config, DRQNConfig):
@@ -479,23 +457,18 @@ class DRQN(MultiAgentDQN):
         for key in ("trace_length", "burn_in", "pad_short_episodes", "seed"):
             if key in (replay_buffer_kwargs or {}):
                 raise ValueError(f"replay_buffer_kwargs may not set {key}; it comes from the config (or seed=)")
+        if "replay_buffer_class" in kwargs:
+            raise ValueError(
+                "DRQN always stores whole episodes (EpisodeReplayBuffer); replay_buffer_class is not a keyword"
+            )
         self._rollout_state: tuple[np.ndarray, ...] | None = None
         super().__init__(
             env,
             config,
-            net=net,
-            precision=precision,
-            n_drones=n_drones,
             policy_kwargs=policy_kwargs,
             replay_buffer_class=EpisodeReplayBuffer,
             replay_buffer_kwargs=replay_buffer_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=_init_setup_model,
-            **overrides,
+            **kwargs,
         )
 
     # --------------------------------------------------------------- building
@@ -532,19 +505,15 @@ class DRQN(MultiAgentDQN):
                 self.replay_buffer.end_episodes()
         return result
 
-    def _sample_action(
-        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
-        if self.num_timesteps < learning_starts:
-            action = self._explore_rng.integers(int(self.action_space.n), size=n_envs)
-        else:
-            action, self._rollout_state = self.predict(
-                self._last_obs,  # type: ignore[arg-type]
-                self._rollout_state,
-                self._last_episode_starts,
-                deterministic=False,
-            )
-        return action, action
+    def _behaviour_action(self) -> np.ndarray:
+        # The LSTM state advances with every rollout step, explored or not.
+        action, self._rollout_state = self.predict(
+            self._last_obs,  # type: ignore[arg-type]
+            self._rollout_state,
+            self._last_episode_starts,
+            deterministic=False,
+        )
+        return action
 
     def _store_transition(
         self,
@@ -594,26 +563,6 @@ class DRQN(MultiAgentDQN):
             q_means.append(float((q_taken.detach() * batch.mask).sum() / batch.mask.sum().clamp(min=1.0)))
         self._record_updates(gradient_steps, losses, q_means)
 
-    def learn(
-        self: SelfDRQN,
-        total_timesteps: int | None = None,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "DRQN",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfDRQN:
-        """As :meth:`MultiAgentDQN.learn <algorithms.madqn.MultiAgentDQN.learn>` (default: ``config.total_swarm_steps``)."""
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    # ----------------------------------------------------------------- acting
     def predict(  # type: ignore[override]
         self,
         observation: np.ndarray | dict[str, np.ndarray],

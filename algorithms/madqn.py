@@ -456,8 +456,13 @@ class MultiAgentDQN(DQN):
         if self.num_timesteps < learning_starts:
             action = self._explore_rng.integers(int(self.action_space.n), size=n_envs)
         else:
-            action, _ = self.predict(self._last_obs, deterministic=False)  # type: ignore[arg-type]
+            action = self._behaviour_action()
         return action, action
+
+    def _behaviour_action(self) -> np.ndarray:
+        """Epsilon-greedy actions for ``self._last_obs`` once learning has started."""
+        action, _ = self.predict(self._last_obs, deterministic=False)  # type: ignore[arg-type]
+        return action
 
     def check_observation(self, observation: Any) -> None:
         """Raise a ``ValueError`` saying what is wrong if ``observation`` does not fit the network.
@@ -544,7 +549,7 @@ class MultiAgentDQN(DQN):
         total_timesteps: int | None = None,
         callback: MaybeCallback = None,
         log_interval: int = 4,
-        tb_log_name: str = "MultiAgentDQN",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfMultiAgentDQN:
@@ -556,8 +561,10 @@ class MultiAgentDQN(DQN):
             In SB3's unit, transitions (N per swarm step); the default is
             ``config.total_swarm_steps`` converted. The exploration schedule is
             relative to this length.
-        callback, log_interval, tb_log_name, reset_num_timesteps
+        callback, log_interval, reset_num_timesteps
             As in SB3 (``log_interval`` counts drone episodes: N per swarm episode).
+        tb_log_name : str, optional
+            TensorBoard run name; default: the class's name (``MultiAgentDQN``, ``DRQN``, ``QMIX``).
         progress_bar : bool
             Show a bar over the swarm steps of this call
             (:class:`~algorithms.callbacks.SwarmProgressBarCallback`).
@@ -568,7 +575,7 @@ class MultiAgentDQN(DQN):
             total_timesteps=total_timesteps,
             callback=callback,
             log_interval=log_interval,
-            tb_log_name=tb_log_name,
+            tb_log_name=type(self).__name__ if tb_log_name is None else tb_log_name,
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )

@@ -341,12 +341,14 @@ class QMIX(MultiAgentDQN):
         Hyperparameters (default: the DQN's thesis values and the paper's mixer).
     state_dim : int, optional
         Length of the global state; read from ``env.state_dim`` when left out.
-    net, precision, n_drones, policy_kwargs, stats_window_size, tensorboard_log, verbose, seed, device
-        As :class:`~algorithms.madqn.MultiAgentDQN`.
+    policy_kwargs : dict, optional
+        As :class:`~algorithms.madqn.MultiAgentDQN`; the mixer's sizes come from ``config``.
     replay_buffer_kwargs : dict, optional
         More arguments of :class:`JointReplayBuffer` (e.g. ``handle_timeout_termination``).
-    **overrides
-        Fields of :class:`QMIXConfig`.
+    **kwargs
+        The keywords of :class:`~algorithms.madqn.MultiAgentDQN` (``net``,
+        ``precision``, ``n_drones``, ``seed``, ``device``, ...) and fields of
+        :class:`QMIXConfig`.
 
     Examples
     --------
@@ -372,18 +374,9 @@ class QMIX(MultiAgentDQN):
         config: QMIXConfig | None = None,
         *,
         state_dim: int | None = None,
-        net: str = "thesis",
-        precision: str = "fp32",
-        n_drones: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        _init_setup_model: bool = True,
-        **overrides: Any,
+        **kwargs: Any,
     ) -> None:
         config = QMIXConfig() if config is None else config
         if not isinstance(config, QMIXConfig):
@@ -409,23 +402,18 @@ class QMIX(MultiAgentDQN):
             raise ValueError("QMIX without an env needs state_dim")
         if isinstance(state_dim, bool) or int(state_dim) != state_dim or state_dim < 1:
             raise ValueError(f"state_dim must be a positive integer, got {state_dim!r}")
+        if "replay_buffer_class" in kwargs:
+            raise ValueError(
+                "QMIX always stores joint transitions (JointReplayBuffer); replay_buffer_class is not a keyword"
+            )
         self.state_dim = int(state_dim)
         super().__init__(
             env,
             config,
-            net=net,
-            precision=precision,
-            n_drones=n_drones,
             policy_kwargs=policy_kwargs,
             replay_buffer_class=JointReplayBuffer,
             replay_buffer_kwargs=replay_buffer_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=_init_setup_model,
-            **overrides,
+            **kwargs,
         )
         if self.config.batch_size < self.shape.n_drones:
             raise ValueError(

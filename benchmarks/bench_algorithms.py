@@ -84,6 +84,80 @@ def _sync(device: th.device) -> None:
         th.cuda.synchronize()
 
 
+def median_update_seconds(model, batch: int, reps: int) -> float:
+    """Median wall time of ``reps`` single updates on ``batch`` transitions, after one warm-up update."""
+    model.train(gradient_steps=1, batch_size=batch)  # warm-up (allocations, kernels)
+    times = []
+    for _ in range(reps):
+        _sync(model.device)
+        start = time.perf_counter()
+        model.train(gradient_steps=1, batch_size=batch)
+        _sync(model.device)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def latency_table(
+    title: str,
+    args: argparse.Namespace,
+    make_model: Callable[[str], MultiAgentDQN],
+    torch_decider: Callable[[MultiAgentDQN, dict], Callable[[], object]],
+    note: str,
+) -> Table:
+    """Per-decision latency of one drone's observation, ONNX Runtime against PyTorch, one thread.
+
+    ``make_model(net)`` builds the model, ``torch_decider(model, obs)`` returns the PyTorch call to time;
+    each call is timed ``args.decisions`` times after 20 warm-up calls (median, ms).
+    """
+    table = Table(title, ["net", "ONNX Runtime (ms)", "PyTorch predict (ms)"])
+    rng = np.random.default_rng(1)
+    with tempfile.TemporaryDirectory() as tmp, torch_threads(1):
+        for net in args.nets:
+            model = make_model(net)
+            policy = OnboardPolicy(export_onnx(model, pathlib.Path(tmp) / f"{net}.onnx"), num_threads=1)
+            image = (rng.random((1, 30, 40)) < 0.2).astype(np.uint8)
+            features = rng.uniform(-1, 1, 5).astype(np.float32)
+            obs = {"image": image[None], "features": features[None]}
+            deciders = {
+                "onnx": lambda p=policy, i=image, f=features: p.act(i, f),
+                "torch": torch_decider(model, obs),
+            }
+            timings = {}
+            for name, decide in deciders.items():
+                for _ in range(20):
+                    decide()
+                samples = []
+                for _ in range(args.decisions):
+                    start = time.perf_counter()
+                    decide()
+                    samples.append(time.perf_counter() - start)
+                timings[name] = 1e3 * statistics.median(samples)
+            table.rows.append([net, f"{timings['onnx']:.3f}", f"{timings['torch']:.3f}"])
+            print(f"  latency {net:8s}: onnx {timings['onnx']:.3f} ms, torch {timings['torch']:.3f} ms", flush=True)
+    table.notes.append(
+        f"Median of {args.decisions} calls after 20 warm-up calls{note}; the drone decides at 10 Hz (100 ms budget)."
+    )
+    return table
+
+
+def finish(
+    section: str, heading: str, script: str, machine: str, tables: list[Table], write: bool, extra: str = ""
+) -> None:
+    """Print the section's Markdown and, when ``write``, store it in results/benchmarks.md."""
+    body = "\n\n".join(
+        [
+            f"## {heading}",
+            f"`python benchmarks/{script}`, {datetime.date.today().isoformat()}; {machine}.{extra}",
+            *(t.markdown() for t in tables),
+        ]
+    )
+    print()
+    print(body)
+    if write:
+        path = write_section(section, body)
+        print(f"\nwrote the {section!r} section of {path.relative_to(ROOT)}")
+
+
 def _filled_model(net: str, precision: str, batch: int, device: str, n_drones: int = 2) -> MultiAgentDQN:
     """A model on the real observation shapes with ``2 * batch`` random transitions in its buffer."""
     env = CorridorSwarmVecEnv(n_envs=4, n_drones=n_drones, seed=0)
@@ -114,18 +188,10 @@ def bench_dqn_updates(args: argparse.Namespace) -> Table:
     for net in args.nets:
         for precision in args.precisions:
             model = _filled_model(net, precision, args.batch, args.device)
-            model.train(gradient_steps=1, batch_size=args.batch)  # warm-up (allocations, kernels)
-            times = []
             reps = (
                 args.reps if not (net == "thesis" and precision == "fp32") else max(1, min(args.reps, args.slow_reps))
             )
-            for _ in range(reps):
-                _sync(model.device)
-                start = time.perf_counter()
-                model.train(gradient_steps=1, batch_size=args.batch)
-                _sync(model.device)
-                times.append(time.perf_counter() - start)
-            seconds = statistics.median(times)
+            seconds = median_update_seconds(model, args.batch, reps)
             table.rows.append(
                 [
                     net,
@@ -144,38 +210,13 @@ def bench_dqn_updates(args: argparse.Namespace) -> Table:
 
 
 def bench_decision_latency(args: argparse.Namespace) -> Table:
-    table = Table(
+    return latency_table(
         "Per-decision latency, one drone, one CPU thread",
-        ["net", "ONNX Runtime (ms)", "PyTorch predict (ms)"],
+        args,
+        lambda net: _filled_model(net, "fp32", 64, "cpu"),
+        lambda model, obs: lambda: model.predict(obs, deterministic=True),
+        "",
     )
-    rng = np.random.default_rng(1)
-    with tempfile.TemporaryDirectory() as tmp, torch_threads(1):
-        for net in args.nets:
-            model = _filled_model(net, "fp32", 64, "cpu")
-            policy = OnboardPolicy(export_onnx(model, pathlib.Path(tmp) / f"{net}.onnx"), num_threads=1)
-            image = (rng.random((1, 30, 40)) < 0.2).astype(np.uint8)
-            features = rng.uniform(-1, 1, 5).astype(np.float32)
-            obs = {"image": image[None], "features": features[None]}
-            timings = {}
-            deciders = {
-                "onnx": lambda p=policy, i=image, f=features: p.act(i, f),
-                "torch": lambda m=model, o=obs: m.predict(o, deterministic=True),
-            }
-            for name, decide in deciders.items():
-                for _ in range(20):
-                    decide()
-                samples = []
-                for _ in range(args.decisions):
-                    start = time.perf_counter()
-                    decide()
-                    samples.append(time.perf_counter() - start)
-                timings[name] = 1e3 * statistics.median(samples)
-            table.rows.append([net, f"{timings['onnx']:.3f}", f"{timings['torch']:.3f}"])
-            print(f"  latency {net:8s}: onnx {timings['onnx']:.3f} ms, torch {timings['torch']:.3f} ms", flush=True)
-    table.notes.append(
-        f"Median of {args.decisions} calls after 20 warm-up calls; the drone decides at 10 Hz (100 ms budget)."
-    )
-    return table
 
 
 #: Benchmarks run in order; each returns one table of the section.
@@ -198,20 +239,25 @@ def _machine() -> str:
     return text
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+def update_arguments(doc: str, batch_help: str) -> argparse.ArgumentParser:
+    """The options the update and latency benchmarks share (nets, precisions, batch, repetitions, threads)."""
     parser = argparse.ArgumentParser(
-        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+        description=doc.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
     parser.add_argument("--nets", nargs="+", default=list(NET_NAMES), choices=NET_NAMES)
     parser.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS)
-    parser.add_argument("--batch", type=int, default=2000, help="transitions per update (thesis: 2000)")
+    parser.add_argument("--batch", type=int, default=2000, help=batch_help)
     parser.add_argument("--reps", type=int, default=5, help="timed updates per case")
     parser.add_argument("--slow-reps", type=int, default=2, help="timed updates for thesis/fp32 (~10 s each on 2 CPUs)")
     parser.add_argument("--decisions", type=int, default=300, help="timed decisions per net")
     parser.add_argument("--threads", type=int, default=None, help="torch threads for the updates (default: torch's)")
     parser.add_argument("--device", default="cpu", help="torch device for the updates")
     parser.add_argument("--no-write", action="store_true", help="print only")
-    return parser.parse_args(argv)
+    return parser
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    return update_arguments(__doc__, "transitions per update (thesis: 2000)").parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -219,18 +265,7 @@ def main(argv: list[str] | None = None) -> None:
     with torch_threads(args.threads):
         machine = _machine()
         tables = [bench(args) for bench in BENCHMARKS]
-    body = "\n\n".join(
-        [
-            "## Algorithms",
-            f"`python benchmarks/bench_algorithms.py`, {datetime.date.today().isoformat()}; {machine}.",
-            *(t.markdown() for t in tables),
-        ]
-    )
-    print()
-    print(body)
-    if not args.no_write:
-        path = write_section(SECTION, body)
-        print(f"\nwrote the {SECTION!r} section of {path.relative_to(ROOT)}")
+    finish(SECTION, "Algorithms", "bench_algorithms.py", machine, tables, write=not args.no_write)
 
 
 if __name__ == "__main__":

@@ -23,13 +23,10 @@ Measured:
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
 import pathlib
-import statistics
 import sys
-import tempfile
-import time
+from collections.abc import Callable
 
 import numpy as np
 import torch as th
@@ -40,17 +37,18 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from algorithms.drqn import DRQN  # noqa: E402
-from algorithms.export import OnboardPolicy, export_onnx  # noqa: E402
-from algorithms.policies import NET_NAMES, PRECISIONS, count_parameters  # noqa: E402
+from algorithms.policies import count_parameters  # noqa: E402
 from algorithms.testing.envs import CueMemorySwarmVecEnv  # noqa: E402
-from benchmarks._report import write_section  # noqa: E402
 from benchmarks.bench_algorithms import (  # noqa: E402
     THESIS_UPDATES,
     Table,
     _filled_model,
     _machine,
-    _sync,
+    finish,
+    latency_table,
+    median_update_seconds,
     torch_threads,
+    update_arguments,
 )
 
 SECTION = "drqn"  # markers <!-- drqn:start --> / <!-- drqn:end -->
@@ -91,18 +89,6 @@ def filled_model(net: str, precision: str, trace_length: int, batch: int, device
     return model
 
 
-def _median_update_seconds(model, batch: int, reps: int) -> float:
-    model.train(gradient_steps=1, batch_size=batch)  # warm-up (allocations, kernels)
-    times = []
-    for _ in range(reps):
-        _sync(model.device)
-        start = time.perf_counter()
-        model.train(gradient_steps=1, batch_size=batch)
-        _sync(model.device)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def bench_updates(args: argparse.Namespace) -> Table:
     table = Table(
         f"DRQN update, {args.batch} transitions per batch (device {args.device}, {th.get_num_threads()} torch threads)",
@@ -127,7 +113,7 @@ def bench_updates(args: argparse.Namespace) -> Table:
             reps = max(1, min(args.reps, args.slow_reps)) if slow else args.reps
             for trace_length in args.trace_lengths:
                 model = filled_model(net, precision, trace_length, args.batch, args.device)
-                seconds = _median_update_seconds(model, args.batch, reps)
+                seconds = median_update_seconds(model, args.batch, reps)
                 add_row(
                     net,
                     count_parameters(model.q_net),
@@ -142,7 +128,7 @@ def bench_updates(args: argparse.Namespace) -> Table:
             if args.dqn_baseline:
                 # The DQN on the same batch, timed in the same run (and under the same CPU load).
                 dqn = _filled_model(net, precision, args.batch, args.device)
-                seconds = _median_update_seconds(dqn, args.batch, reps)
+                seconds = median_update_seconds(dqn, args.batch, reps)
                 add_row(
                     f"{net}, MultiAgentDQN",
                     count_parameters(dqn.q_net),
@@ -163,60 +149,32 @@ def bench_updates(args: argparse.Namespace) -> Table:
 
 
 def bench_decision_latency(args: argparse.Namespace) -> Table:
-    table = Table(
+    def make_model(net: str) -> DRQN:
+        env = CueMemorySwarmVecEnv(n_envs=1, n_drones=2, seed=0)
+        return DRQN(env, net=net, device="cpu", seed=0, buffer_size=1000, batch_size=64)
+
+    def torch_decider(model: DRQN, obs: dict) -> Callable[[], None]:
+        carried: list = [None]  # the LSTM state from the previous call, as onboard
+
+        def decide() -> None:
+            _, carried[0] = model.predict(obs, carried[0], deterministic=True)
+
+        return decide
+
+    return latency_table(
         "DRQN per-decision latency, one drone with its LSTM state, one CPU thread",
-        ["net", "ONNX Runtime (ms)", "PyTorch predict (ms)"],
+        args,
+        make_model,
+        torch_decider,
+        ", the state carried from call to call",
     )
-    rng = np.random.default_rng(1)
-    with tempfile.TemporaryDirectory() as tmp, torch_threads(1):
-        for net in args.nets:
-            env = CueMemorySwarmVecEnv(n_envs=1, n_drones=2, seed=0)
-            model = DRQN(env, net=net, device="cpu", seed=0, buffer_size=1000, batch_size=64)
-            policy = OnboardPolicy(export_onnx(model, pathlib.Path(tmp) / f"drqn_{net}.onnx"), num_threads=1)
-            image = (rng.random((1, 30, 40)) < 0.2).astype(np.uint8)
-            features = rng.uniform(-1, 1, 5).astype(np.float32)
-            obs = {"image": image[None], "features": features[None]}
-
-            def torch_decide(m: DRQN = model, o: dict = obs, carried: list = [None]) -> None:  # noqa: B006
-                # carried[0]: the LSTM state from the previous call, as onboard
-                _, carried[0] = m.predict(o, carried[0], deterministic=True)
-
-            deciders = {"onnx": lambda p=policy, i=image, f=features: p.act(i, f), "torch": torch_decide}
-            timings = {}
-            for name, decide in deciders.items():
-                for _ in range(20):
-                    decide()
-                samples = []
-                for _ in range(args.decisions):
-                    start = time.perf_counter()
-                    decide()
-                    samples.append(time.perf_counter() - start)
-                timings[name] = 1e3 * statistics.median(samples)
-            table.rows.append([net, f"{timings['onnx']:.3f}", f"{timings['torch']:.3f}"])
-            print(f"  latency {net:8s}: onnx {timings['onnx']:.3f} ms, torch {timings['torch']:.3f} ms", flush=True)
-    table.notes.append(
-        f"Median of {args.decisions} calls after 20 warm-up calls, the state carried from call to call; "
-        "the drone decides at 10 Hz (100 ms budget)."
-    )
-    return table
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
-    )
-    parser.add_argument("--nets", nargs="+", default=list(NET_NAMES), choices=NET_NAMES)
-    parser.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS)
+    parser = update_arguments(__doc__, "transitions per update: batch // L traces")
     parser.add_argument("--trace-lengths", nargs="+", type=int, default=[8, 20], help="L (thesis: 8 and 20)")
-    parser.add_argument("--batch", type=int, default=2000, help="transitions per update: batch // L traces")
-    parser.add_argument("--reps", type=int, default=5, help="timed updates per case")
-    parser.add_argument("--slow-reps", type=int, default=2, help="timed updates for thesis/fp32")
-    parser.add_argument("--decisions", type=int, default=300, help="timed decisions per net")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads for the updates (default: torch's)")
-    parser.add_argument("--device", default="cpu", help="torch device for the updates")
     parser.add_argument("--no-latency", action="store_true", help="skip the decision-latency table")
     parser.add_argument("--no-dqn-baseline", dest="dqn_baseline", action="store_false", help="skip the DQN rows")
-    parser.add_argument("--no-write", action="store_true", help="print only")
     return parser.parse_args(argv)
 
 
@@ -228,20 +186,11 @@ def main(argv: list[str] | None = None) -> None:
         if not args.no_latency:
             tables.append(bench_decision_latency(args))
     load_end = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
-    body = "\n\n".join(
-        [
-            "## DRQN",
-            f"`python benchmarks/bench_drqn.py`, {datetime.date.today().isoformat()}; {machine}; "
-            f"load average {load_end} at the end. A load above the core count means other processes "
-            "shared the CPU: the times are then upper bounds.",
-            *(t.markdown() for t in tables),
-        ]
+    extra = (
+        f" Load average {load_end} at the end. A load above the core count means other processes "
+        "shared the CPU: the times are then upper bounds."
     )
-    print()
-    print(body)
-    if not args.no_write:
-        path = write_section(SECTION, body)
-        print(f"\nwrote the {SECTION!r} section of {path.relative_to(ROOT)}")
+    finish(SECTION, "DRQN", "bench_drqn.py", machine, tables, write=not args.no_write, extra=extra)
 
 
 if __name__ == "__main__":

@@ -156,6 +156,21 @@ def fly_episode(
     )
 
 
+def _maps_at(
+    task: str, seed: int, times_s: Sequence[float], env_params: dict[str, Any] | None
+) -> tuple[Any, list[int], dict[int, dict[str, np.ndarray]]]:
+    """One drone holding its bank over ``task``'s world of ``seed``: (world, steps, maps at those steps)."""
+    from surveillance_env.rollout import rollout
+
+    env = _env(task, 1, env_params)
+    world = env.world
+    dt = world.aircraft.params.dt_s
+    steps = sorted({min(int(round(t / dt)), world.episode_steps) for t in times_s})
+    keep = MapSnapshots(steps)
+    rollout([env], _hold_bank, [seed], max_steps=max(steps), hooks=[keep])
+    return world, steps, keep.maps
+
+
 def fig_wildfire_evolution(
     out: Path,
     seed: int = VALIDATION_SEEDS[0],
@@ -163,16 +178,9 @@ def fig_wildfire_evolution(
     env_params: dict[str, Any] | None = None,
 ) -> Path:
     """Fig 5.1: burning cells (top) and remaining fuel (bottom) at a few times of one wildfire."""
-    from surveillance_env.rollout import rollout
-
     plt = pyplot()
-    env = _env("wildfire", 1, env_params)
-    world = env.world
+    world, steps, snaps = _maps_at("wildfire", seed, times_s, env_params)
     dt = world.aircraft.params.dt_s
-    steps = sorted({min(int(round(t / dt)), world.episode_steps) for t in times_s})
-    keep = MapSnapshots(steps)
-    rollout([env], _hold_bank, [seed], max_steps=max(steps), hooks=[keep])
-    snaps = keep.maps
     fig, axes = plt.subplots(
         2, len(steps), figsize=(3.1 * len(steps) + 1.0, 6.6), squeeze=False, constrained_layout=True
     )
@@ -216,16 +224,10 @@ def fig_flood_evolution(
     env_params: dict[str, Any] | None = None,
 ) -> Path:
     """Fig 5.2: the eroded terrain (relief, valleys) and the flood depth at a few times."""
-    from surveillance_env.rollout import rollout
-
     plt = pyplot()
-    env = _env("flood", 1, env_params)
-    world = env.world
+    world, steps, maps = _maps_at("flood", seed, times_s, env_params)
     dt = world.aircraft.params.dt_s
-    steps = sorted({min(int(round(t / dt)), world.episode_steps) for t in times_s})
-    keep = MapSnapshots(steps)
-    rollout([env], _hold_bank, [seed], max_steps=max(steps), hooks=[keep])
-    depths = {step: m["depth"] for step, m in keep.maps.items()}
+    depths = {step: m["depth"] for step, m in maps.items()}
     elevation = np.asarray(world.elevation)
     size = world.size_m
     extent = (0, size, 0, size)

@@ -227,16 +227,6 @@ def read_config(folder: str | Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def relative(path: str | Path, root: str | Path | None = None) -> str:
-    """``path`` relative to ``root`` (default: the working directory) when inside it, for records."""
-    path = Path(path).resolve()
-    root = Path(root or Path.cwd()).resolve()
-    try:
-        return path.relative_to(root).as_posix()
-    except ValueError:
-        return path.as_posix()
-
-
 __all__ = [
     "CONFIG_NAME",
     "figures_record",
@@ -247,7 +237,6 @@ __all__ = [
     "machine_info",
     "package_version",
     "read_config",
-    "relative",
     "run_record",
     "write_config",
 ]

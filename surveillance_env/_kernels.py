@@ -319,20 +319,15 @@ def observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, f
 
 
 @njit(cache=True)
-def step(state, actions, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out):
-    """:func:`advance` then :func:`observe` in one call (for steps without a cell update)."""
+def step(state, actions, threaded, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out):
+    """:func:`advance` then :func:`observe` (``threaded``: :func:`observe_parallel`) in one call,
+    for steps without a cell update."""
     bad = advance(state, actions, consts)
     if bad < 0:
-        observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out)
-    return bad
-
-
-@njit(cache=True)
-def step_parallel(state, actions, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out):
-    """:func:`advance` then :func:`observe_parallel`."""
-    bad = advance(state, actions, consts)
-    if bad < 0:
-        observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out)
+        if threaded:
+            observe_parallel(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out)
+        else:
+            observe(state, consts, active, ranges, azimuths, maps, image_out, feat_out, terms_out, sums_out)
     return bad
 
 

@@ -222,6 +222,17 @@ def _run(
     h_floor = h_init * 10.0**-3
     inv_area = 1.0 / (dx * dy)
     h73_init = h_init * h_init * np.cbrt(h_init)
+    # Runs of links along the rows: (first tail node, first link, links, node stride, q_pad stride);
+    # a row's n_cols - 1 horizontal links, then (below the top row) its n_cols vertical links.
+    n_runs = 2 * n_rows - 1
+    runs = np.empty((n_runs, 5), dtype=np.int64)
+    for i in range(n_runs):
+        r, vertical = i // 2, i % 2
+        runs[i, 0] = r * nc
+        runs[i, 1] = r * per_row + vertical * (nc - 1)
+        runs[i, 2] = nc - 1 + vertical
+        runs[i, 3] = nc if vertical else 1
+        runs[i, 4] = per_row if vertical else 1
     n_steps = 0
     elapsed = 0.0
     floor_added = 0.0
@@ -237,56 +248,39 @@ def _run(
         elapsed += dt
         n_steps += 1
 
-        for r in range(n_rows):
-            a = r * nc
-            f = r * per_row
-            m = nc - 1
+        for i in range(runs.shape[0]):
+            a, f, n, s_node, s_pad = runs[i, 0], runs[i, 1], runs[i, 2], runs[i, 3], runs[i, 4]
             _link_depth_and_slope(
-                z[a : a + m],
-                z[a + 1 : a + nc],
-                h[a : a + m],
-                h[a + 1 : a + nc],
-                length[f : f + m],
-                active_link[f : f + m],
-                h_link[f : f + m],
-                slope[f : f + m],
-                q[f : f + m],
+                z[a : a + n],
+                z[a + s_node : a + s_node + n],
+                h[a : a + n],
+                h[a + s_node : a + s_node + n],
+                length[f : f + n],
+                active_link[f : f + n],
+                h_link[f : f + n],
+                slope[f : f + n],
+                q[f : f + n],
                 h_init,
             )
-            if r < n_rows - 1:
-                f += m
-                _link_depth_and_slope(
-                    z[a : a + nc],
-                    z[a + nc : a + 2 * nc],
-                    h[a : a + nc],
-                    h[a + nc : a + 2 * nc],
-                    length[f : f + nc],
-                    active_link[f : f + nc],
-                    h_link[f : f + nc],
-                    slope[f : f + nc],
-                    q[f : f + nc],
-                    h_init,
-                )
         _link_powers(links, h_link, h_key, h73, h_init, h73_init)
 
         q_pad[per_row : per_row + n_links] = q
         g_dt = g * dt
         dx_over_dt = dx / dt
-        for r in range(n_rows):
-            f = r * per_row
-            m = nc - 1
+        for i in range(runs.shape[0]):
+            f, n, s_pad = runs[i, 1], runs[i, 2], runs[i, 4]
             p = per_row + f
             _link_discharge(
-                q[f : f + m],
-                q_pad[p : p + m],
-                q_pad[p - 1 : p - 1 + m],
-                q_pad[p + 1 : p + 1 + m],
-                parallel[f : f + m],
-                h_link[f : f + m],
-                slope[f : f + m],
-                h73[f : f + m],
-                mannings[f : f + m],
-                active_link[f : f + m],
+                q[f : f + n],
+                q_pad[p : p + n],
+                q_pad[p - s_pad : p - s_pad + n],
+                q_pad[p + s_pad : p + s_pad + n],
+                parallel[f : f + n],
+                h_link[f : f + n],
+                slope[f : f + n],
+                h73[f : f + n],
+                mannings[f : f + n],
+                active_link[f : f + n],
                 theta,
                 one_minus_theta,
                 g_dt,
@@ -294,27 +288,6 @@ def _run(
                 froude_factor,
                 steep_slopes,
             )
-            if r < n_rows - 1:
-                f += m
-                p += m
-                _link_discharge(
-                    q[f : f + nc],
-                    q_pad[p : p + nc],
-                    q_pad[p - per_row : p - per_row + nc],
-                    q_pad[p + per_row : p + per_row + nc],
-                    parallel[f : f + nc],
-                    h_link[f : f + nc],
-                    slope[f : f + nc],
-                    h73[f : f + nc],
-                    mannings[f : f + nc],
-                    active_link[f : f + nc],
-                    theta,
-                    one_minus_theta,
-                    g_dt,
-                    dx_over_dt,
-                    froude_factor,
-                    steep_slopes,
-                )
 
         for r in range(1, n_rows - 1):
             # node (r, c): links right f + c, left f + c - 1, up f + nc - 1 + c, down f - nc + c

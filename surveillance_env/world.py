@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import statistics
 import time
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -30,6 +30,19 @@ class SwarmObservation(NamedTuple):
     features: np.ndarray  # (N, 1 + 4(N-1)) float32
     reward_terms: np.ndarray  # (N, 4) float64, r1..r4 of each drone
     reward_sums: np.ndarray  # (N,) float64, each drone's r1 + r2 + r3 + r4 (numpy's terms.sum(axis=1))
+
+
+class _StateColumns:
+    """Columns of a swarm's ``state`` array as an attribute that reads a view and assigns in place."""
+
+    def __init__(self, columns: int | slice, doc: str) -> None:
+        self.columns, self.__doc__ = columns, doc
+
+    def __get__(self, swarm: Any, owner: type | None = None) -> Any:
+        return self if swarm is None else swarm.state[:, self.columns]
+
+    def __set__(self, swarm: Any, value: np.ndarray) -> None:
+        swarm.state[:, self.columns] = value
 
 
 class ThreadChooser:
@@ -105,29 +118,9 @@ class World:
         c[_kernels.C_CLAMP] = float(p.camera_clamp_to_edge)
         c[_kernels.C_FEATURE_RANGE] = p.feature_range_m
 
-    @property
-    def positions(self) -> np.ndarray:
-        return self.state[:, :2]
-
-    @positions.setter
-    def positions(self, value: np.ndarray) -> None:
-        self.state[:, :2] = value
-
-    @property
-    def headings(self) -> np.ndarray:
-        return self.state[:, 2]
-
-    @headings.setter
-    def headings(self, value: np.ndarray) -> None:
-        self.state[:, 2] = value
-
-    @property
-    def banks(self) -> np.ndarray:
-        return self.state[:, 3]
-
-    @banks.setter
-    def banks(self, value: np.ndarray) -> None:
-        self.state[:, 3] = value
+    positions = _StateColumns(slice(0, 2), "(N, 2) positions x, y, m (a view of ``state``; assignable)")
+    headings = _StateColumns(2, "(N,) headings, rad (a view of ``state``; assignable)")
+    banks = _StateColumns(3, "(N,) bank angles, rad (a view of ``state``; assignable)")
 
     def reset_drones(self, rng: np.random.Generator) -> None:
         """Uniform start positions in the start square, uniform headings, wings level."""
@@ -269,33 +262,17 @@ class ActiveCellWorld(World):
         # the common case: one compiled call moves and observes the swarm
         if type(actions) is not np.ndarray or actions.dtype.kind not in "iub" or actions.shape != (self.n_drones,):
             actions = self._actions(actions)
-        s_img, s_feat, s_terms, s_sums = self._obs_shapes
-        images = np.empty(s_img, dtype=np.uint8)
-        features = np.empty(s_feat, dtype=np.float32)
-        terms = np.empty(s_terms)
-        sums = np.empty(s_sums)
+        obs = self._empty_observation()
         threaded, timed = (self.parallel, False) if self.parallel is not None else self._chooser.next()
         if timed:
             t0 = time.perf_counter()
-        bad = (_kernels.step_parallel if threaded else _kernels.step)(
-            self.state,
-            actions,
-            self.consts,
-            self._active_u8,
-            self.aircraft.ranges_m,
-            self._azimuths,
-            self.maps.stacked,
-            images,
-            features,
-            terms,
-            sums,
-        )
+        bad = _kernels.step(self.state, actions, bool(threaded), *self._kernel_args(obs))
         if timed:
             self._chooser.record(threaded, time.perf_counter() - t0)
         if bad >= 0:
             raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
         self.steps += 1
-        return SwarmObservation(images, features, terms, sums)
+        return obs
 
     @property
     def truncated(self) -> bool:
@@ -304,22 +281,27 @@ class ActiveCellWorld(World):
 
     def observe(self) -> SwarmObservation:
         """Images, features and reward terms of every drone in the current state."""
-        s_img, s_feat, s_terms, s_sums = self._obs_shapes
-        images = np.empty(s_img, dtype=np.uint8)
-        features = np.empty(s_feat, dtype=np.float32)
-        terms = np.empty(s_terms)
-        sums = np.empty(s_sums)
+        obs = self._empty_observation()
         threaded = self.parallel if self.parallel is not None else self._chooser.threaded
-        (_kernels.observe_parallel if threaded else _kernels.observe)(
-            self.state,
+        (_kernels.observe_parallel if threaded else _kernels.observe)(self.state, *self._kernel_args(obs))
+        return obs
+
+    def _empty_observation(self) -> SwarmObservation:
+        s_img, s_feat, s_terms, s_sums = self._obs_shapes
+        return SwarmObservation(
+            np.empty(s_img, dtype=np.uint8), np.empty(s_feat, dtype=np.float32), np.empty(s_terms), np.empty(s_sums)
+        )
+
+    def _kernel_args(self, obs: SwarmObservation) -> tuple:
+        # the arguments the observe and step kernels share after the state (and the actions)
+        return (
             self.consts,
             self._active_u8,
             self.aircraft.ranges_m,
             self._azimuths,
             self.maps.stacked,
-            images,
-            features,
-            terms,
-            sums,
+            obs.images,
+            obs.features,
+            obs.reward_terms,
+            obs.reward_sums,
         )
-        return SwarmObservation(images, features, terms, sums)
