@@ -488,13 +488,9 @@ def table_files(study: str, out: str | Path) -> list[Path]:
 
 def write_study(table: BeyondTable, out: str | Path) -> list[Path]:
     """``<study>.csv``, ``<study>_seeds.csv``, ``<study>_tests.csv`` and ``<study>.md`` into ``out``."""
-    written = table_files(table.study, out)
-    written[0].parent.mkdir(parents=True, exist_ok=True)
-    table.aggregates.to_csv(written[0], index=False, float_format="%.6g")
-    table.seeds.to_csv(written[1], index=False, float_format="%.6g")
-    table.tests.to_csv(written[2], index=False, float_format="%.6g")
-    written[3].write_text(to_markdown(table))
-    return written
+    from experiments.tables import write_files
+
+    return write_files(table_files(table.study, out), table, to_markdown(table))
 
 
 from experiments.study_figures import FIGURES  # noqa: E402
@@ -524,7 +520,7 @@ def make_beyond(
     snapshot : {"best", "last"}
         Snapshot of the findings and figures.
     """
-    paths.require(results, "results folder")
+    paths.existing_results(results)
     studies = [_check_study(s) for s in dict.fromkeys(studies)]
     tables_out = Path(tables_out) if tables_out is not None else paths.tables_dir(results) / "beyond"
     figures_out = Path(figures_out) if figures_out is not None else paths.FIGURES

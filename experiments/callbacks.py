@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from algorithms.callbacks import BestSnapshotCallback
+from experiments import storage
 from experiments.config import ExperimentConfig
 
 LOG_COLUMNS = ["episode", "swarm_steps", "mean_drone_return", "episode_metric", "env", "wall_time_s"]
@@ -185,9 +185,7 @@ class ProgressBarCallback(BaseCallback):
             "eta_s": round((self.total - now) / rate, 1) if rate > 0 else None,
         }
         assert self.file is not None
-        partial = self.file.with_name(self.file.name + ".writing")
-        partial.write_text(json.dumps(record))
-        os.replace(partial, self.file)
+        storage.write_text(self.file, json.dumps(record))
         self._last_write = time.perf_counter()
 
     def _on_step(self) -> bool:
@@ -284,8 +282,7 @@ class EvaluationCallback(BestSnapshotCallback):
         if self.cfg.keep_snapshots:
             folder = self.csv_path.parent / SNAPSHOTS_DIR
             folder.mkdir(exist_ok=True)
-            written = model.save(folder / (snapshot_name(steps) + ".tmp"))
-            Path(written).replace(folder / snapshot_name(steps))
+            storage.save_with(model.save, folder / snapshot_name(steps))
         if self.tensorboard_dir is not None:
             if self._writer is None:  # one events file for all the evaluations of this process
                 from torch.utils.tensorboard import SummaryWriter

@@ -15,19 +15,20 @@ import sys
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # Landlab's and torch's threads slow small machines down
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-from experiments import paths  # noqa: E402
+from experiments import paths, storage  # noqa: E402
 from experiments.commands import (  # noqa: E402
     cmd_beyond,
     cmd_compare,
     cmd_figures,
     cmd_report,
     cmd_reproduce,
+    cmd_restamp,
     cmd_sweep,
     cmd_train,
     cmd_validate,
 )
 from experiments.config import COVERAGE_RANGE_M, EXPERIMENTS, PRESETS  # noqa: E402
-from experiments.options import add_config_options  # noqa: E402
+from experiments.options import add_config_options, seeds_argument  # noqa: E402
 
 DESCRIPTION = """\
 Reproduce the thesis's experiments: swarms of fixed-wing drones that learn (multi-agent DQN and
@@ -79,8 +80,12 @@ def _positive_count(text: str) -> int:
 
 
 def _add_validation_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seeds", help="validation seeds as START:STOP or a comma list (default 10000:10100)")
-    p.add_argument("--n-seeds", type=int, help="use only the first N seeds (smoke tests)")
+    p.add_argument(
+        "--seeds",
+        type=seeds_argument,
+        help="validation seeds, e.g. 10000-10099 or 10000,10005 (default: the 100 validation seeds)",
+    )
+    p.add_argument("--n-seeds", type=_positive_count, help="use only the first N seeds (smoke tests)")
     p.add_argument("--episode-steps", type=int, help="shorten the episodes (smoke tests only; default: the task's)")
 
 
@@ -108,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train EXPERIMENT with a preset; every setting can be changed with its option below.",
     )
     p.add_argument("experiment", choices=list(EXPERIMENTS), metavar="EXPERIMENT", help=", ".join(EXPERIMENTS))
-    p.add_argument("--seed", type=int, default=0, help="training seed (model and environments; default 0)")
+    p.add_argument("--seed", type=_count_argument, default=0, help="training seed (model and environments; default 0)")
     p.add_argument(
         "--out",
         help="run folder (default: results/training/EXPERIMENT/PRESET_seedSEED, or under results/scratch/ "
@@ -146,16 +151,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--task", choices=["wildfire", "flood"], help="task of a baseline (default wildfire)")
     p.add_argument("--model", help="model file (default: the experiment's run folder, see --train-seed)")
-    p.add_argument("--train-seed", type=int, default=0, help="training seed of the default model (default 0)")
+    p.add_argument("--train-seed", type=_count_argument, default=0, help="training seed of the default model (default 0)")
     p.add_argument(
         "--snapshot",
         choices=paths.SNAPSHOTS,
         help="which model of the run: best (selected on the held-out evaluation seeds; the default where the "
         "run kept one) or last (the network at the end of training, what the thesis validated)",
     )
-    p.add_argument("--n-drones", type=int, default=2, help="swarm size for a baseline (default 2)")
-    p.add_argument("--random-seed", type=int, default=0, help="seed of the random policy (default 0)")
-    p.add_argument("--chunk-rows", type=int, default=50, help="drone rows per network call (default 50)")
+    p.add_argument("--n-drones", type=_positive_count, default=2, help="swarm size for a baseline (default 2)")
+    p.add_argument("--random-seed", type=_count_argument, default=0, help="seed of the random policy (default 0)")
+    p.add_argument("--chunk-rows", type=_positive_count, default=50, help="drone rows per network call (default 50)")
     p.add_argument(
         "--coverage",
         action="store_true",
@@ -245,8 +250,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "experiments", nargs="+", choices=list(EXPERIMENTS), metavar="EXPERIMENT", help=", ".join(EXPERIMENTS)
     )
-    p.add_argument("--seeds", default="0-4", help="training seeds, e.g. 0-4 or 0,2,5 (default 0-4)")
-    p.add_argument("--jobs", type=int, default=1, help="runs at the same time, one CPU core each (default 1)")
+    p.add_argument(
+        "--seeds", type=seeds_argument, default="0-4", help="training seeds, e.g. 0-4 or 0,2,5 (default 0-4)"
+    )
+    p.add_argument("--jobs", type=_positive_count, default=1, help="runs at the same time, one CPU core each (default 1)")
     p.add_argument("--backend", choices=["local", "ray"], default="local", help="child processes or Ray tasks")
     p.add_argument("--address", help="Ray cluster to join (e.g. auto or ray://HEAD:10001; default: a local Ray)")
     p.add_argument("--gpus-per-run", type=float, default=0.0, help="GPUs each Ray task declares (default 0)")
@@ -257,7 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="checkpoint every N swarm steps (default 50000; 0: only on SIGINT / SIGTERM)",
     )
-    p.add_argument("--n-seeds", type=int, help="validate on the first N validation seeds only (smoke tests)")
+    p.add_argument("--n-seeds", type=_positive_count, help="validate on the first N validation seeds only (smoke tests)")
     p.add_argument(
         "--snapshots",
         help="snapshots to validate, e.g. best,last (default: best,last for the thesis's experiments, best for "
@@ -267,6 +274,17 @@ def build_parser() -> argparse.ArgumentParser:
     common(p, default_preset="cpu")
     add_config_options(p)
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "restamp",
+        help="write again the digests of result files changed on purpose",
+        description="Every finished training run and validation at or below each FOLDER gets the SHA-256 of the "
+        "files its config.json vouches for (model files and logs; episodes.csv, with its episode count and mean). "
+        "The commands that read results refuse a file that differs from its digest: restamp is for a maintainer "
+        "who changed one knowingly.",
+    )
+    p.add_argument("folders", nargs="+", metavar="FOLDER", help="a run or validation folder, or a folder above some")
+    p.set_defaults(func=cmd_restamp)
 
     p = sub.add_parser(
         "report",
@@ -324,14 +342,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--figures", default=paths.FIGURES.as_posix(), help="figures folder (default: the repository's thesis_figures/)"
     )
     p.add_argument("--no-gifs", action="store_true", help="leave the episode GIFs out (about 1 min of one core)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--jobs", type=_positive_count, default=2, help="worker processes (default 2)")
     p.add_argument("--model-device", default="cpu", help="torch device for loading the models (default cpu)")
     p.add_argument(
         "--seeds",
-        help="validation seeds of what is validated in full for the first time (--retrain; default 10000:10100); "
+        type=seeds_argument,
+        help="validation seeds of what is validated in full for the first time (--retrain; default 10000-10099); "
         "the checks fly each folder's own seeds",
     )
-    p.add_argument("--n-seeds", type=int, help="use only the first N seeds (smoke tests)")
+    p.add_argument("--n-seeds", type=_positive_count, help="use only the first N seeds (smoke tests)")
     common(p)
     add_config_options(
         p, "retraining settings (with --retrain only: changed for every experiment, e.g. --total-swarm-steps)"
@@ -347,3 +366,6 @@ def main(argv: list[str] | None = None) -> int:
     except paths.MissingResultsError as err:
         print(f"python -m experiments {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except storage.ResultError as err:  # one line that says the way out (experiments.storage)
+        print(f"python -m experiments {args.command}: error: {err}", file=sys.stderr)
+        return 1

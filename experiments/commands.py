@@ -18,11 +18,7 @@ from experiments.options import config_from_args, option_names
 
 
 def _seeds(args: argparse.Namespace) -> list[int]:
-    if args.seeds:
-        lo, _, hi = args.seeds.partition(":")
-        seeds = list(range(int(lo), int(hi))) if hi else [int(s) for s in lo.split(",")]
-    else:
-        seeds = list(VALIDATION_SEEDS)
+    seeds = list(args.seeds) if args.seeds else list(VALIDATION_SEEDS)
     if args.n_seeds is not None:
         seeds = seeds[: args.n_seeds]
     return seeds
@@ -185,7 +181,7 @@ def cmd_beyond(args: argparse.Namespace) -> int:
     from experiments.provenance import digests, run_record, write_config
 
     studies = list(dict.fromkeys(args.studies or beyond.STUDIES))
-    paths.require(args.results, "results folder")
+    paths.existing_results(args.results)
     if args.validate_baselines:
         for study in studies:
             for csv in beyond.validate_baselines(study, args.results, progress=not args.no_progress):
@@ -216,7 +212,7 @@ def cmd_beyond(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from experiments.report import README, ReportError, write_report
 
-    paths.require(args.results, "results folder")
+    paths.existing_results(args.results)
     readme = None if args.no_readme else (Path(args.readme) if args.readme else README)
     try:
         changed = write_report(args.results, readme)
@@ -230,12 +226,25 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_restamp(args: argparse.Namespace) -> int:
+    from experiments.committed import restamp
+
+    for path in args.folders:
+        stamped = restamp(path)
+        for folder, changed in stamped:
+            print(f"{folder.as_posix()}: {'stamped' if changed else 'unchanged'}")
+        if not stamped:
+            print(f"{Path(path).as_posix()}: no finished run or validation", file=sys.stderr)
+            return 1
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from experiments.sweep import SweepInterrupted, parse_seeds, plan, sweep
+    from experiments.sweep import SweepInterrupted, plan, sweep
 
     overrides = {name: getattr(args, name) for name in option_names() if hasattr(args, name)}
     try:
-        seeds = parse_seeds(args.seeds)
+        seeds = args.seeds
         validation_seeds = tuple(VALIDATION_SEEDS[: args.n_seeds] if args.n_seeds else VALIDATION_SEEDS)
         specs = plan(
             args.experiments,

@@ -11,7 +11,6 @@ the folder (:func:`sample_seeds`, :func:`sample_folders`).
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import time
 from collections.abc import Iterable, Sequence
@@ -19,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from experiments import paths
+from experiments import paths, storage
 from experiments.config import TASKS
 from experiments.jobs import Reporting, duration
 from experiments.runs import TrainedRun, parse_run
@@ -29,6 +28,7 @@ SAMPLE = 2
 #: Fields of a validation record that :func:`~experiments.validate.run_validation` writes itself.
 _RECORD_KEYS = {
     "command",
+    "digests",
     "policy",
     "policy_details",
     "task",
@@ -144,8 +144,7 @@ def read_committed(folder: str | Path) -> tuple[dict[str, Any], Any]:
     from experiments.validate import read_episodes
 
     folder = Path(folder)
-    record = json.loads((folder / "config.json").read_text())
-    return record, read_episodes(folder / paths.EPISODES_CSV)
+    return storage.read_record(folder, required=True), read_episodes(folder / paths.EPISODES_CSV)
 
 
 def fly_again(
@@ -310,9 +309,9 @@ def _steps_of(stored: Any) -> int | None:
 def _check_cost(folder: Path, k: int | None) -> float:
     """Seconds one job on ``folder`` takes, from its recorded wall time (a model's batches cost as 50 rows)."""
     try:
-        record = json.loads((folder / "config.json").read_text())
+        record = storage.read_record(folder)
         wall, episodes, n = float(record["wall_time_s"]), int(record["episodes"]), int(record.get("n_drones", 2))
-    except (OSError, KeyError, ValueError, TypeError):
+    except (storage.ResultError, KeyError, ValueError, TypeError):
         return 60.0
     if k is None or k >= episodes:
         return wall
@@ -322,7 +321,52 @@ def _check_cost(folder: Path, k: int | None) -> float:
     return wall * k / episodes
 
 
+def restamp(path: str | Path) -> list[tuple[Path, bool]]:
+    """Write again the digests of every finished training run and validation at or below ``path``.
+
+    For a maintainer who changed a result file on purpose (or for records
+    written before they held digests): each record gets the SHA-256 of the
+    files it vouches for (:func:`experiments.train.vouched_files`, a
+    validation's ``episodes.csv``, whose ``episodes`` and ``metric_mean`` are
+    read again too). Returns ``(folder, changed)`` per folder; a record that
+    already holds the same digests is not rewritten. Each folder is stamped
+    under its lock (:class:`experiments.storage.RunLock`).
+    """
+    from experiments.provenance import write_config
+    from experiments.train import vouched_files
+    from experiments.validate import read_episodes
+
+    path = Path(path)
+    paths.require(path, "folder")
+    records = (
+        [path / storage.CONFIG_NAME]
+        if (path / storage.CONFIG_NAME).is_file()
+        else sorted(path.rglob(storage.CONFIG_NAME))
+    )
+    done = []
+    for config in records:
+        folder = config.parent
+        if folder.name.endswith(paths.PARTIAL_SUFFIX):
+            continue
+        record = storage.read_record(folder, required=True)
+        if record.get("command") == "validate" and (folder / paths.EPISODES_CSV).is_file():
+            df = read_episodes(folder / paths.EPISODES_CSV, verify=False)
+            new = {**record, "episodes": len(df), "metric_mean": float(df["metric"].mean())}
+            new = storage.stamp(new, folder, [paths.EPISODES_CSV])
+        elif record.get("command") == "train" and record.get("status") == "finished":
+            new = storage.stamp(record, folder, vouched_files(folder))
+        else:
+            continue  # tables, figures and unfinished runs vouch for no file
+        changed = new != record
+        if changed:
+            with storage.RunLock(folder, "restamp"):
+                write_config(folder, new)
+        done.append((folder, changed))
+    return done
+
+
 __all__ = [
+    "restamp",
     "SAMPLE",
     "Check",
     "check_committed",

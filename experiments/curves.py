@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from experiments import paths, plotting
+from experiments import paths, plotting, storage
 from experiments.plotting import RUNNING_WINDOW, missing, pyplot, save
 from experiments.runs import TrainedRun, find_validations, training_seeds
 from experiments.stats import mean_interval
@@ -85,14 +85,14 @@ def fig_training_curves(out: Path, results: Path, preset: str = "cpu") -> Path:
         runs = _training_runs(experiment, preset, results)
         curves, evals = [], []
         for folder in runs.values():
-            log = pd.read_csv(folder / paths.TRAINING_LOG)
+            log = pd.read_csv(storage.verify_file(folder / paths.TRAINING_LOG, required=False))
             per_round = log.groupby("swarm_steps").episode_metric.mean()  # the swarms of one round end together
             curves.append(
                 pd.Series(running_average(per_round.to_numpy(), max(1, RUNNING_WINDOW // 8)), per_round.index)
             )
             ev = folder / paths.EVALUATIONS_CSV
             if ev.is_file():
-                e = pd.read_csv(ev)
+                e = pd.read_csv(storage.verify_file(ev, required=False))
                 evals.append(pd.Series(e.mean_metric.to_numpy(), e.swarm_steps.to_numpy()))
                 best = e.loc[e.mean_metric.idxmax()]
                 right.plot(best.swarm_steps, best.mean_metric, "*", color=colour, ms=9, alpha=0.8)
@@ -132,7 +132,7 @@ def fig_training_rewards(out: Path, results: Path, preset: str = "cpu") -> Path:
     for ax, (experiment, task, colour) in zip(axes, REWARD_RUNS):
         curves = []
         for folder in _training_runs(experiment, preset, results).values():
-            log = pd.read_csv(folder / paths.TRAINING_LOG)
+            log = pd.read_csv(storage.verify_file(folder / paths.TRAINING_LOG, required=False))
             per_round = log.groupby("swarm_steps").mean_drone_return.mean()
             curves.append(pd.Series(per_round.to_numpy(), per_round.index))
         if not curves or _band(ax, curves, colour, f"{task}: {experiment}").empty:

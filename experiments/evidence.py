@@ -43,7 +43,6 @@ Examples
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -53,7 +52,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as scipy_stats
 
-from experiments import paths, stats
+from experiments import paths, stats, storage
 
 #: Training seeds a side below which a comparison is "not yet measured".
 MIN_SEEDS = 2
@@ -172,8 +171,7 @@ def check_comparable(name: str, csvs: dict[Any, Path], episodes: dict[Any, pd.Da
     """
 
     def conditions(key: Any) -> dict[str, object]:
-        df, config = episodes[key], csvs[key].parent / "config.json"
-        record = json.loads(config.read_text()) if config.is_file() else {}
+        df, record = episodes[key], storage.read_record(csvs[key].parent)
         return {
             "seeds": [int(x) for x in df["seed"]],
             "episode lengths": sorted({int(x) for x in df["steps"]}),

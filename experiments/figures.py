@@ -233,7 +233,7 @@ def make_figures(
     if unknown:
         raise ValueError(f"unknown figure(s) {unknown}; choose from {', '.join(FIGURES)}")
     if any(n.startswith("7.") or n == "validation" for n in names):  # they read the training runs
-        paths.require(results, "results folder")
+        paths.existing_results(results)
     makers = {
         "5.1": lambda p: fig_wildfire_evolution(p, env_params=env_params),
         "5.2": lambda p: fig_flood_evolution(p, env_params=env_params),

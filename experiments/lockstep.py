@@ -73,8 +73,16 @@ def model_kind(path: str | Path) -> str:
     return MODEL_FORMATS[fmt]
 
 
-def load_model(path: str | Path, device: str = "cpu") -> Any:
-    """Load a trained model with the class that saved it (no code is unpickled)."""
+def load_model(path: str | Path, device: str = "cpu", verify: bool = True) -> Any:
+    """Load a trained model with the class that saved it (no code is unpickled).
+
+    With ``verify`` (the default), a model file in a run folder must match the
+    digest of the run's record (:func:`experiments.storage.verify_file`).
+    """
+    if verify:
+        from experiments.storage import verify_file
+
+        verify_file(path, required=False)
     kind = model_kind(path)
     if kind == "drqn":
         from algorithms.drqn import DRQN

@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import types
 import typing
+from collections.abc import Sequence
 from typing import Any
 
 from algorithms.policies import NET_NAMES as NETS
@@ -29,6 +30,50 @@ from experiments.config import (
     get_config,
 )
 from surveillance_env.rewards import REWARD_SCHEMES
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Seeds as every command writes them: ``"0-4"`` -> [0, 1, 2, 3, 4] (both ends included); ``"0,2,5"`` and
+    ``"1-2,7"`` too; a seed listed twice counts once.
+
+    >>> parse_seeds("0-4"), parse_seeds("1-2,7"), parse_seeds("10000-10002")
+    ([0, 1, 2, 3, 4], [1, 2, 7], [10000, 10001, 10002])
+    """
+    if ":" in text:
+        lo, _, hi = text.partition(":")
+        hint = f" (e.g. {lo}-{int(hi) - 1})" if lo.strip().isdigit() and hi.strip().isdigit() else ""
+        raise ValueError(f"seeds are written FIRST-LAST with both ends included{hint}, not {text!r}")
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, dash, hi = part.strip().partition("-")
+        try:
+            first, last = int(lo), int(hi) if dash else int(lo)
+        except ValueError:
+            raise ValueError(f"seeds are written like 0-4 or 0,2,5; got {text!r}") from None
+        if first < 0 or last < first:
+            raise ValueError(f"seed range {part!r} is empty or negative")
+        seeds.extend(s for s in range(first, last + 1) if s not in seeds)
+    return seeds
+
+
+def seeds_text(seeds: Sequence[int]) -> str:
+    """``"FIRST-LAST"`` for consecutive seeds, else a comma list: what :func:`parse_seeds` reads.
+
+    >>> seeds_text(range(10_000, 10_100)), seeds_text([3, 1])
+    ('10000-10099', '3,1')
+    """
+    seeds = list(seeds)
+    if len(seeds) > 1 and seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ",".join(str(s) for s in seeds)
+
+
+def seeds_argument(text: str) -> list[int]:
+    """:func:`parse_seeds` as an argparse ``type`` (its errors become usage errors)."""
+    try:
+        return parse_seeds(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _parse_bool(text: str) -> bool:
@@ -137,4 +182,4 @@ def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
     return cfg.replace(**changes) if changes else cfg
 
 
-__all__ = ["add_config_options", "config_from_args", "option_names"]
+__all__ = ["add_config_options", "config_from_args", "option_names", "parse_seeds", "seeds_argument", "seeds_text"]

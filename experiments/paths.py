@@ -123,6 +123,16 @@ def require(path: str | Path, what: str) -> Path:
     return path
 
 
+def existing_results(results: str | Path) -> Path:
+    """The results folder ``results`` if it is an existing folder; else a one-line :class:`MissingResultsError`."""
+    path = require(results, "results folder")
+    if not path.is_dir():
+        raise MissingResultsError(
+            f"results folder {path.as_posix()} is a file, not a folder; give a folder with --results"
+        )
+    return path
+
+
 def for_record(path: str | Path) -> str:
     """``path`` relative to the repository when inside it (as runs record their inputs), else absolute."""
     path = Path(path).resolve()
@@ -149,6 +159,7 @@ __all__ = [
     "REPOSITORY",
     "RESULTS",
     "TRAINING_LOG",
+    "existing_results",
     "for_record",
     "require",
     "run_dir",

@@ -50,9 +50,12 @@ def pyplot() -> Any:
 
 
 def save(fig: Any, path: Path) -> Path:
-    """Write ``fig`` as PNG to ``path`` (folders made), close it, return ``path``."""
+    """Write ``fig`` as PNG to ``path`` (folders made; atomically), close it, return ``path``."""
+    from experiments import storage
+
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    storage.save_with(lambda tmp: fig.savefig(tmp, dpi=DPI, bbox_inches="tight", format=path.suffix[1:]), path)
     pyplot().close(fig)
     return path
 

@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-CONFIG_NAME = "config.json"
+from experiments.storage import CONFIG_NAME, read_record, write_text
 
 
 def package_version() -> str:
@@ -191,8 +191,7 @@ def write_config(
     path = folder / CONFIG_NAME
     if outputs_before is not None and path.is_file() and digests(outputs_before) == outputs_before:
         return path
-    path.write_text(json.dumps(_jsonable(record), indent=2, sort_keys=False) + "\n")
-    return path
+    return write_text(path, json.dumps(_jsonable(record), indent=2, sort_keys=False) + "\n")
 
 
 def figures_record(
@@ -207,7 +206,7 @@ def figures_record(
     another preset than ``preset`` (the figures over training seeds).
     """
     record = run_record("figures", preset=preset, figures=list(names))
-    old = read_config(folder)
+    old = read_record(folder)
     drawn: dict[str, Any] = dict(old.get("drawn", {}))
     if not drawn and old.get("command") == "figures":  # a record from before ``drawn``
         made = {key: old.get(key) for key in ("preset", "git_commit", "git_dirty", "written")}
@@ -219,14 +218,6 @@ def figures_record(
     return record
 
 
-def read_config(folder: str | Path) -> dict[str, Any]:
-    """The record a run wrote into ``folder`` (``{}`` when there is none)."""
-    path = Path(folder) / CONFIG_NAME
-    if not path.is_file():
-        return {}
-    return json.loads(path.read_text())
-
-
 __all__ = [
     "CONFIG_NAME",
     "figures_record",
@@ -236,7 +227,6 @@ __all__ = [
     "git_dirty",
     "machine_info",
     "package_version",
-    "read_config",
     "run_record",
     "write_config",
 ]

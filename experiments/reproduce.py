@@ -294,7 +294,7 @@ def reproduce(
     t_start = time.perf_counter()
     results, figures_out = Path(results), Path(figures_out)
     if not retrain:
-        paths.require(results, "results folder")
+        paths.existing_results(results)
     tasks = [t for t in TASKS if task_available(t)]
     for t in TASKS:
         if t not in tasks:

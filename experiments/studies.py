@@ -219,7 +219,8 @@ def validate_baselines(
     list of Path
         The ``episodes.csv`` files written (none when everything was there).
     """
-    from experiments.validate import seeds_text, validate_baseline
+    from experiments.options import seeds_text
+    from experiments.validate import validate_baseline
 
     _check_study(study)
     seeds = [int(s) for s in seeds]

@@ -54,11 +54,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from experiments import paths
+from experiments import paths, storage
 from experiments.config import VALIDATION_SEEDS, get_config
 from experiments.runs import TrainedRun
 
 BACKENDS = ("local", "ray")
+#: Times Ray starts a run's task again after its worker died.
+RAY_RETRIES = 2
 
 
 @dataclass(frozen=True)
@@ -118,25 +120,6 @@ class RunSpec:
         return paths.run_dir(cfg.name, cfg.preset, self.seed, self.results, cfg.changes_from_preset())
 
 
-def parse_seeds(text: str) -> list[int]:
-    """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,2,5"`` and ``"1-2,7"`` too.
-
-    >>> parse_seeds("0-4"), parse_seeds("1-2,7")
-    ([0, 1, 2, 3, 4], [1, 2, 7])
-    """
-    seeds: list[int] = []
-    for part in text.split(","):
-        lo, dash, hi = part.strip().partition("-")
-        try:
-            first, last = int(lo), int(hi) if dash else int(lo)
-        except ValueError:
-            raise ValueError(f"seeds are written like 0-4 or 0,2,5; got {text!r}") from None
-        if first < 0 or last < first:
-            raise ValueError(f"seed range {part!r} is empty or negative")
-        seeds.extend(s for s in range(first, last + 1) if s not in seeds)
-    return seeds
-
-
 def plan(
     experiments: Sequence[str],
     seeds: Sequence[int],
@@ -159,12 +142,11 @@ def plan(
 def _validated_already(folder: Path, model_file: Path, seeds: tuple[int, ...]) -> bool:
     """Whether ``folder`` holds the validation of this very model file on these seeds."""
     from experiments.lockstep import load_model
-    from experiments.validate import seeds_text
+    from experiments.options import seeds_text
 
-    config = folder / "config.json"
-    if not (config.is_file() and (folder / paths.EPISODES_CSV).is_file()):
+    if not ((folder / storage.CONFIG_NAME).is_file() and (folder / paths.EPISODES_CSV).is_file()):
         return False
-    record = json.loads(config.read_text())
+    record = storage.read_record(folder)
     return (
         record.get("seeds") == seeds_text(list(seeds))
         and record.get("model_metadata") == load_model(model_file).metadata
@@ -241,7 +223,7 @@ def progress_line(spec: RunSpec) -> str:
     folder = spec.folder()
     status = run_status(folder)
     if status == "finished":
-        record = json.loads((folder / "config.json").read_text())
+        record = storage.read_record(folder)
         return f"{spec.label}: trained ({record.get('swarm_steps')} swarm steps, {_minutes(record.get('wall_time_s'))})"
     progress = paths.partial_dir(folder) / paths.PROGRESS_NAME
     try:
@@ -267,6 +249,7 @@ def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callab
     lines_of: dict[int, list[str]] = {}
     failed: list[str] = []
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    die_with_sweep = _death_signal()
     last_report = time.monotonic()
     try:
         while pending or running:
@@ -276,7 +259,14 @@ def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callab
                 command = [sys.executable, "-m", "experiments.sweep", json.dumps(asdict(spec))]
                 # a session of its own: a Ctrl-C at the terminal reaches the sweep only, which then
                 # asks each run once to stop (a second signal would stop a run before its checkpoint)
-                proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, text=True, start_new_session=True)
+                proc = subprocess.Popen(
+                    command,
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    text=True,
+                    start_new_session=True,
+                    preexec_fn=die_with_sweep,  # a sweep killed outright takes its runs with it (SIGTERM)
+                )
                 running[key] = (spec, proc)
                 lines_of[key] = []
                 threading.Thread(target=_forward, args=(proc, lines_of[key], log), daemon=True).start()
@@ -294,6 +284,9 @@ def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callab
                     log(f"{spec.label}: done, validation {_means(result['validation'])}")
                 elif proc.returncode == 130:
                     raise SweepInterrupted
+                elif proc.returncode == LOCKED_EXIT:
+                    failed.append(spec.label)
+                    log(f"{spec.label}: skipped: another process is writing it (its line above names it)")
                 else:
                     failed.append(spec.label)
                     log(f"{spec.label}: failed (exit code {proc.returncode}); see the run's config.json")
@@ -309,8 +302,28 @@ def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callab
             proc.wait()
         raise SweepInterrupted from None
     if failed:
-        raise RuntimeError(f"{len(failed)} run(s) failed: {', '.join(failed)}")
+        raise RuntimeError(f"{len(failed)} run(s) failed: {', '.join(failed)}; run the sweep again to resume them")
     return done
+
+
+#: Exit status of a sweep child whose run folder another process holds (EX_TEMPFAIL).
+LOCKED_EXIT = 75
+
+
+def _death_signal() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that asks Linux to send the child SIGTERM when the sweep dies (None elsewhere).
+
+    Resolved here, in the sweep: between fork and exec the child only calls it (no import, no lock).
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    return lambda: prctl(1, int(signal.SIGTERM))  # 1: PR_SET_PDEATHSIG
 
 
 def _forward(proc: subprocess.Popen, lines: list[str], log: Callable[[str], None]) -> None:
@@ -345,8 +358,10 @@ def _run_ray(
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(num_cpus=1, num_gpus=gpus_per_run, max_retries=0)(_ray_task)
-    pending, in_flight, done = list(specs), {}, []
+    # a task whose worker dies (killed, out of memory, node lost) is started again, and resumes from the
+    # run's last checkpoint (run_one resumes); RAY_RETRIES times, then the sweep names the run
+    remote = ray.remote(num_cpus=1, num_gpus=gpus_per_run, max_retries=RAY_RETRIES)(_ray_task)
+    pending, in_flight, done, failed = list(specs), {}, [], []
     last_report = time.monotonic()
     try:
         while pending or in_flight:
@@ -356,7 +371,12 @@ def _run_ray(
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=min(report_every, 1.0))
             for ref in ready:
                 spec = in_flight.pop(ref)
-                result = ray.get(ref)
+                try:
+                    result = ray.get(ref)
+                except Exception as err:  # the task raised, or its worker died RAY_RETRIES + 1 times
+                    failed.append(spec.label)
+                    log(f"{spec.label}: failed ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})")
+                    continue
                 done.append(result)
                 log(f"{spec.label}: done, validation {_means(result['validation'])}")
             if in_flight and time.monotonic() - last_report >= report_every:
@@ -370,6 +390,8 @@ def _run_ray(
     finally:
         if started_here:
             ray.shutdown()
+    if failed:
+        raise RuntimeError(f"{len(failed)} run(s) failed: {', '.join(failed)}; run the sweep again to resume them")
     return done
 
 
@@ -427,6 +449,12 @@ def _child_main(argv: list[str]) -> int:
     spec = RunSpec.from_dict(data)
     try:
         result = run_one(spec, log=lambda line: print(line, flush=True))
+    except storage.RunLockedError as err:
+        print(f"{spec.label}: {err}", flush=True)
+        return LOCKED_EXIT
+    except storage.ResultError as err:
+        print(f"{spec.label}: error: {err}", flush=True)
+        return 1
     except TrainingInterrupted as err:
         print(err, file=sys.stderr)
         return 130
@@ -441,7 +469,6 @@ __all__ = [
     "BACKENDS",
     "RunSpec",
     "SweepInterrupted",
-    "parse_seeds",
     "plan",
     "progress_line",
     "run_one",

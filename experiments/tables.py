@@ -40,11 +40,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from experiments import paths
+from experiments import paths, storage
 from experiments.evidence import PAIR_KEYS, TEST_KEYS, aggregate, check_comparable, compare, fmt, fmt_ci, fmt_test
 from experiments.runs import BaselineRun, find_validations
 from experiments.validate import read_episodes
@@ -356,12 +357,14 @@ def table_files(name: str, out: str | Path) -> list[Path]:
 
 def write_table(table: Table, out: str | Path) -> list[Path]:
     """``<name>.csv`` (aggregates), ``<name>_seeds.csv``, ``<name>_tests.csv`` and ``<name>.md`` into ``out``."""
-    Path(out).mkdir(parents=True, exist_ok=True)
-    written = table_files(table.name, out)
-    table.aggregates.to_csv(written[0], index=False, float_format="%.6g")
-    table.seeds.to_csv(written[1], index=False, float_format="%.6g")
-    table.tests.to_csv(written[2], index=False, float_format="%.6g")
-    written[3].write_text(to_markdown(table))
+    return write_files(table_files(table.name, out), table, to_markdown(table))
+
+
+def write_files(written: list[Path], table: Any, markdown: str) -> list[Path]:
+    """The one writer of every table (the thesis's and the studies'): its three CSVs and its Markdown, atomically."""
+    for path, frame in zip(written, (table.aggregates, table.seeds, table.tests)):
+        storage.write_csv(path, frame, float_format="%.6g")
+    storage.write_text(written[3], markdown)
     return written
 
 
@@ -381,7 +384,7 @@ def make_tables(
     Raises :class:`~experiments.paths.MissingResultsError` when ``results`` has
     no ``validation/`` folder (a table of nothing would look like a result).
     """
-    paths.require(Path(paths.require(results, "results folder")) / "validation", "validation folder")
+    paths.require(Path(paths.existing_results(results)) / "validation", "validation folder")
     out = Path(out) if out is not None else tables_out(results, preset)
     made = []
     for name in names or TABLES:

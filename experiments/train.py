@@ -47,7 +47,6 @@ evaluations; only wall times differ).
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -58,9 +57,17 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
-from experiments import paths
-from experiments.callbacks import EpisodeLogCallback, EvaluationCallback, ProgressBarCallback, UpdateTimer
+from experiments import paths, storage
+from experiments.callbacks import (
+    EVAL_EPISODES_CSV,
+    SNAPSHOTS_DIR,
+    EpisodeLogCallback,
+    EvaluationCallback,
+    ProgressBarCallback,
+    UpdateTimer,
+)
 from experiments.config import EVALUATION_SEEDS, ExperimentConfig, check_training_seed
+from experiments.options import seeds_text
 from experiments.provenance import run_record, write_config
 
 
@@ -163,8 +170,8 @@ def run_status(run: str | Path) -> str | None:
         config = folder / "config.json"
         if config.is_file():
             try:
-                status = json.loads(config.read_text()).get("status")
-            except (OSError, ValueError):
+                status = storage.read_record(folder).get("status")
+            except storage.ResultError:
                 status = "unreadable"
             if folder == run and status == "finished":
                 return "finished"
@@ -185,7 +192,7 @@ def _prepare_folder(cfg: ExperimentConfig, seed: int, final: Path, resume: bool,
     if not work.exists():
         return False
     if resume and checkpoint.is_file():
-        stored = json.loads((work / "config.json").read_text())
+        stored = storage.read_record(work, required=True)
         try:  # read back as a config: settings added since the run started take their defaults
             same = ExperimentConfig.from_dict(stored.get("config") or {}) == cfg
         except (TypeError, ValueError):
@@ -255,16 +262,52 @@ def train(
     TrainingInterrupted
         After SIGINT / SIGTERM, once the checkpoint is written.
     """
-    import torch as th
-
-    from algorithms.checkpoint import StopTraining, load_checkpoint, remaining_timesteps, save_checkpoint
-    from algorithms.memory import keep_freed_memory
-
     check_training_seed(cfg, seed)
     if checkpoint_every is not None and (isinstance(checkpoint_every, bool) or checkpoint_every < 1):
         raise ValueError(f"checkpoint_every must be a positive number of swarm steps, got {checkpoint_every!r}")
     changes = cfg.changes_from_preset()
+    if out is None:
+        paths.existing_results(results)
     final = Path(out) if out is not None else paths.run_dir(cfg.name, cfg.preset, seed, results, changes)
+    with storage.RunLock(final, "training run"):  # one writer: a second train of this run stops here
+        return _train_locked(
+            cfg,
+            seed,
+            final,
+            progress,
+            tensorboard,
+            checkpoint_every,
+            resume,
+            overwrite,
+            progress_file,
+            stop_at_swarm_steps,
+        )
+
+
+def _train_locked(
+    cfg: ExperimentConfig,
+    seed: int,
+    final: Path,
+    progress: bool,
+    tensorboard: bool,
+    checkpoint_every: int | None,
+    resume: bool,
+    overwrite: bool,
+    progress_file: bool,
+    stop_at_swarm_steps: int | None,
+) -> Path:
+    import torch as th
+
+    from algorithms.checkpoint import (
+        CheckpointError,
+        StopTraining,
+        load_checkpoint,
+        remaining_timesteps,
+        save_checkpoint,
+    )
+    from algorithms.memory import keep_freed_memory
+
+    changes = cfg.changes_from_preset()
     resuming = _prepare_folder(cfg, seed, final, resume, overwrite)
     work = paths.partial_dir(final)
     work.mkdir(parents=True, exist_ok=True)
@@ -281,7 +324,7 @@ def train(
         config=cfg.to_dict(),
         status="running",
     )
-    previous = json.loads((work / "config.json").read_text()) if resuming else {}
+    previous = storage.read_record(work, required=True) if resuming else {}
     write_config(work, record)
 
     env = make_env(cfg, seed)
@@ -311,7 +354,12 @@ def train(
         )
     spent = {"wall_s": 0.0, "cpu_s": 0.0, "update_s": 0.0, "gradient_steps": 0}
     if resuming:
-        extra = load_checkpoint(model, checkpoint)
+        try:
+            extra = load_checkpoint(model, checkpoint)
+        except CheckpointError as err:
+            raise storage.UnreadableResultError(
+                f"{err}: the run cannot resume from it; --overwrite starts it again"
+            ) from None
         episodes.restore(extra["episodes"])
         if evaluation is not None:
             evaluation.restore(extra["evaluation"])
@@ -379,11 +427,11 @@ def train(
     spent = state()["spent"]
     del model.train  # back to the class's method before saving
     model.metadata = run_metadata(cfg, seed, "last", model.swarm_steps)
-    model.save(work / paths.MODEL_NAME)
+    storage.save_with(model.save, work / paths.MODEL_NAME)
     if evaluation is not None:
         model.policy.load_state_dict(evaluation.best_state)
         model.metadata = run_metadata(cfg, seed, "best", evaluation.best_swarm_steps)
-        model.save(work / paths.BEST_MODEL_NAME)
+        storage.save_with(model.save, work / paths.BEST_MODEL_NAME)
     env.close()
     for leftover in (checkpoint, work / paths.PROGRESS_NAME):
         leftover.unlink(missing_ok=True)
@@ -405,13 +453,22 @@ def train(
         record.update(
             best_swarm_steps=evaluation.best_swarm_steps,
             best_eval_mean_metric=evaluation.best_score,
-            evaluation_seeds=f"{EVALUATION_SEEDS[0]}:{EVALUATION_SEEDS[0] + cfg.eval_episodes}",
+            evaluation_seeds=seeds_text(EVALUATION_SEEDS[: cfg.eval_episodes]),
         )
-    write_config(work, record)
+    write_config(work, storage.stamp(record, work, vouched_files(work)))
     if final.exists():
         shutil.rmtree(final)  # only a finished run with overwrite=True gets here
     os.replace(work, final)
+    storage.fsync_folder(final.parent)
     return final
+
+
+def vouched_files(folder: str | Path) -> list[str]:
+    """The files of a finished run folder that its record holds digests of: models, snapshots, logs."""
+    folder = Path(folder)
+    names = [paths.MODEL_NAME, paths.BEST_MODEL_NAME, paths.TRAINING_LOG, paths.EVALUATIONS_CSV, EVAL_EPISODES_CSV]
+    snapshots = sorted(p.relative_to(folder).as_posix() for p in (folder / SNAPSHOTS_DIR).glob("*.zip"))
+    return [name for name in names if (folder / name).is_file()] + snapshots
 
 
 __all__ = [

@@ -58,11 +58,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
-from experiments import paths
+from experiments import paths, storage
 from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, get_config
 from experiments.lockstep import ValidatedPolicy
+from experiments.options import seeds_text
 from experiments.provenance import run_record, write_config
 from experiments.runs import TrainedRun
 
@@ -154,13 +156,6 @@ def validate_policy(
     return pd.DataFrame(rows, columns=COVERAGE_COLUMNS if coverage else COLUMNS)
 
 
-def seeds_text(seeds: Sequence[int]) -> str:
-    """``"START:STOP"`` for consecutive seeds (the command line's syntax), else a comma list."""
-    if seeds and list(seeds) == list(range(seeds[0], seeds[0] + len(seeds))):
-        return f"{seeds[0]}:{seeds[0] + len(seeds)}"
-    return ",".join(str(s) for s in seeds)
-
-
 def write_validation(
     df: pd.DataFrame,
     folder: str | Path,
@@ -171,7 +166,11 @@ def write_validation(
     wall_time_s: float,
     extra: dict[str, Any] | None = None,
 ) -> Path:
-    """Write ``episodes.csv`` and ``config.json`` into ``folder``; returns the CSV path."""
+    """Write ``episodes.csv`` and ``config.json`` into ``folder`` (atomically); returns the CSV path.
+
+    The record holds the CSV's SHA-256 (:func:`experiments.storage.stamp`), which
+    every reader checks (:func:`read_episodes`).
+    """
     from experiments.provenance import digests
 
     folder = Path(folder)
@@ -179,7 +178,7 @@ def write_validation(
     csv = folder / paths.EPISODES_CSV
     before = digests([csv])
     # repr-exact floats: a re-run must be comparable bit for bit with the file
-    df.to_csv(csv, index=False, float_format="%.17g")
+    storage.write_csv(csv, df, float_format="%.17g")
     record = run_record(
         "validate",
         policy=policy.name,
@@ -193,13 +192,54 @@ def write_validation(
         wall_time_s=round(wall_time_s, 1),
         **(extra or {}),
     )
-    write_config(folder, record, outputs_before=before)  # the same episodes: the record that made them stays
+    write_config(folder, storage.stamp(record, folder, [paths.EPISODES_CSV]), outputs_before=before)
     return csv
 
 
-def read_episodes(path: str | Path) -> pd.DataFrame:
-    """A validation CSV as written by :func:`write_validation` (exact floats)."""
-    return pd.read_csv(path)  # pandas >= 3 parses floats round-trip exactly (tested)
+#: Columns every validation CSV has; each must be a finite number in every row.
+EPISODE_COLUMNS = ("seed", "metric", "r1", "r2", "r3", "r4")
+
+
+def read_episodes(path: str | Path, verify: bool = True) -> pd.DataFrame:
+    """A validation CSV as written by :func:`write_validation` (exact floats), checked before it is used.
+
+    With ``verify`` (the default) the file must match the SHA-256 its folder's
+    record holds, and its number of rows the record's ``episodes``.
+
+    Raises
+    ------
+    experiments.storage.ChangedResultError
+        The file differs from its digest (or the record has none).
+    experiments.storage.UnreadableResultError
+        A missing file or record, a column missing, a value that is not a finite number.
+    """
+    path = Path(path)
+    if verify:
+        storage.verify_file(path)
+    try:
+        df = pd.read_csv(path)  # pandas >= 3 parses floats round-trip exactly (tested)
+    except (OSError, ValueError) as err:
+        raise storage.UnreadableResultError(f"{storage.shown(path)} cannot be read as a CSV ({err})") from None
+    missing = [c for c in EPISODE_COLUMNS if c not in df.columns]
+    if missing:
+        raise storage.UnreadableResultError(
+            f"{storage.shown(path)} lacks the column(s) {', '.join(missing)} (header: {', '.join(map(str, df.columns))})"
+        )
+    for column in EPISODE_COLUMNS:
+        values = pd.to_numeric(df[column], errors="coerce")
+        bad = ~np.isfinite(values.to_numpy(dtype=float))
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise storage.UnreadableResultError(
+                f"{storage.shown(path)}: {column} of row {row + 2} is {df[column].iloc[row]!r}, not a finite number"
+            )
+    if verify:
+        episodes = storage.read_record(path.parent).get("episodes")
+        if episodes is not None and int(episodes) != len(df):
+            raise storage.UnreadableResultError(
+                f"{storage.shown(path)} has {len(df)} rows where its record says {episodes} episodes"
+            )
+    return df
 
 
 def run_validation(
@@ -214,7 +254,7 @@ def run_validation(
     coverage: bool = False,
     coverage_range_m: float | None = None,
 ) -> pd.DataFrame:
-    """:func:`validate_policy` then :func:`write_validation`.
+    """:func:`validate_policy` then :func:`write_validation`, holding the folder's lock (:class:`~experiments.storage.RunLock`).
 
     With ``coverage=True`` the CSV has the ``coverage`` column and the run
     record says ``"coverage": true``; without it both are as before.
@@ -222,20 +262,21 @@ def run_validation(
     import torch as th
 
     th.set_num_threads(1)  # one thread always: fastest here (measured), and part of the fixed conditions
-    t0 = time.perf_counter()
-    df = validate_policy(
-        policy,
-        task,
-        seeds,
-        n_drones,
-        env_params,
-        progress=progress,
-        coverage=coverage,
-        coverage_range_m=coverage_range_m,
-    )
-    if coverage:
-        extra = {**(extra or {}), "coverage": True, "coverage_range_m": coverage_range_m}
-    write_validation(df, folder, policy, task, n_drones, env_params or {}, time.perf_counter() - t0, extra)
+    with storage.RunLock(folder, "validation"):  # one writer: a second validation of this folder stops here
+        t0 = time.perf_counter()
+        df = validate_policy(
+            policy,
+            task,
+            seeds,
+            n_drones,
+            env_params,
+            progress=progress,
+            coverage=coverage,
+            coverage_range_m=coverage_range_m,
+        )
+        if coverage:
+            extra = {**(extra or {}), "coverage": True, "coverage_range_m": coverage_range_m}
+        write_validation(df, folder, policy, task, n_drones, env_params or {}, time.perf_counter() - t0, extra)
     return df
 
 
@@ -497,7 +538,6 @@ __all__ = [
     "COVERAGE_COLUMNS",
     "read_episodes",
     "run_validation",
-    "seeds_text",
     "validate_baseline",
     "validate_model",
     "validate_trained",

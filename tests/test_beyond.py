@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from _budgets import RUN
+from _results import write_episodes
 
 from experiments import beyond, paths, stats, studies
 from experiments.cli import main
@@ -32,16 +33,11 @@ def episodes(mean: float, coverage: float | None = None, r4: float = -4.0) -> pd
 
 def write_run(results: Path, experiment: str, seed: int, mean: float, snapshot: str = "best", **kw) -> Path:
     folder = paths.validation_dir("wildfire", TrainedRun(experiment, "cpu", seed, snapshot).name, results)
-    folder.mkdir(parents=True)
-    episodes(mean, **kw).to_csv(folder / paths.EPISODES_CSV, index=False)
-    return folder
+    return write_episodes(folder, episodes(mean, **kw))
 
 
 def write_baseline(results: Path, name: str, mean: float, **kw) -> Path:
-    folder = paths.validation_dir("wildfire", name, results)
-    folder.mkdir(parents=True)
-    episodes(mean, **kw).to_csv(folder / paths.EPISODES_CSV, index=False)
-    return folder
+    return write_episodes(paths.validation_dir("wildfire", name, results), episodes(mean, **kw))
 
 
 def synthetic_results(root: Path) -> Path:
@@ -229,7 +225,8 @@ def test_validations_of_another_camera_are_refused(results):
     for folder in (results / "validation" / "wildfire").glob("*cam100*"):
         wrong = folder.name == "wildfire_dqn_cam100__cpu__seed1_best"
         params = {} if wrong else {"camera_max_range_m": 100.0}
-        (folder / "config.json").write_text(json.dumps({"n_drones": 2, "env_params": params}))
+        record = json.loads((folder / "config.json").read_text())  # keeps the digest: the CSV is unchanged
+        (folder / "config.json").write_text(json.dumps({**record, "n_drones": 2, "env_params": params}))
     with pytest.raises(IncomparableError, match=r"wildfire_dqn_cam100__cpu__seed1_best.*environment parameters differ"):
         beyond.build_study("observability", "cpu", results)
 
@@ -300,7 +297,8 @@ def build_choices() -> list[str]:
 
 
 def test_the_beyond_command_refuses_incomparable_validations(results, tmp_path, capsys):
-    (results / "validation" / "wildfire" / "heuristic" / "config.json").write_text(json.dumps({"n_drones": 3}))
+    config = results / "validation" / "wildfire" / "heuristic" / "config.json"
+    config.write_text(json.dumps({**json.loads(config.read_text()), "n_drones": 3}))  # the CSV still matches
     args = ["beyond", "--results", str(results), "--tables-out", str(tmp_path / "t"), "--study", "qmix"]
     assert main([*args, "--figures-out", str(tmp_path / "f")]) == 2
     assert "swarm sizes differ" in capsys.readouterr().err

@@ -259,7 +259,7 @@ def test_validate_policy_with_coverage_adds_one_column_and_changes_nothing_else(
 
 def test_run_validation_with_coverage_writes_the_column_and_says_so(tmp_path):
     from experiments.lockstep import HeuristicLockstep
-    from experiments.provenance import read_config
+    from experiments.storage import read_record as read_config
     from experiments.validate import COLUMNS, COVERAGE_COLUMNS, read_episodes, run_validation
 
     args = (HeuristicLockstep(), "wildfire")

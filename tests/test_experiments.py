@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from _budgets import TINY
+from _results import write_episodes
 
 from experiments import paths
 from experiments.cli import main
@@ -160,9 +161,7 @@ def _write_episodes(results: Path, task: str, policy: str, metrics: list[float])
             "steps": 5000,
         }
     )
-    folder = paths.validation_dir(task, policy, results)
-    folder.mkdir(parents=True)
-    df.to_csv(folder / paths.EPISODES_CSV, index=False)
+    write_episodes(paths.validation_dir(task, policy, results), df)
 
 
 def test_table_7_1_from_synthetic_csvs_matches_a_hand_computed_welch_test(tmp_path):
@@ -543,7 +542,7 @@ def test_smoke_train_validate_compare_figures(tmp_path):
         out = paths.validation_dir("wildfire", name, results)
         assert main(["validate", policy, *val, "--out", str(out)]) == 0
     assert main(["validate", "heuristic", "--task", "wildfire", *val]) == 0  # to scratch/: other seeds and length
-    scratch = paths.validation_dir("wildfire", "heuristic", results, {"seeds": "10000:10002", "episode_steps": 40})
+    scratch = paths.validation_dir("wildfire", "heuristic", results, {"seeds": "10000-10001", "episode_steps": 40})
     assert scratch.parts[-4] == "scratch" and (scratch / paths.EPISODES_CSV).is_file()
     assert not paths.validation_dir("wildfire", "heuristic", results).exists()
     scratch.rename(paths.validation_dir("wildfire", "heuristic", results))

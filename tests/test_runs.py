@@ -103,6 +103,7 @@ def test_a_finished_run_is_never_overwritten_unless_asked(tmp_path):
 
 def test_a_run_with_non_preset_settings_goes_to_scratch(tmp_path):
     results = tmp_path / "results"
+    results.mkdir()
     cfg = tiny(total_swarm_steps=100, eval_every=None)
     run = train(cfg, 0, progress=False, tensorboard=False, results=results)
     assert run.parent.parent == results / "scratch" / "training"

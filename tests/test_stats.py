@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _results import write_episodes
 from scipy import stats as scipy_stats
 
 from experiments import paths
@@ -53,11 +54,12 @@ def test_seed_welch_is_scipys_on_the_seed_means():
 
 def _episodes(results: Path, task: str, policy: str, metrics) -> None:
     m = np.asarray(metrics, dtype=float)
-    folder = paths.validation_dir(task, policy, results)
-    folder.mkdir(parents=True)
-    pd.DataFrame(
-        {"seed": 10_000 + np.arange(len(m)), "metric": m, "r1": m, "r2": 0.0, "r3": 0.0, "r4": 0.0, "steps": 5000}
-    ).to_csv(folder / paths.EPISODES_CSV, index=False)
+    write_episodes(
+        paths.validation_dir(task, policy, results),
+        pd.DataFrame(
+            {"seed": 10_000 + np.arange(len(m)), "metric": m, "r1": m, "r2": 0.0, "r3": 0.0, "r4": 0.0, "steps": 5000}
+        ),
+    )
 
 
 def test_seed_table_has_a_row_per_seed_aggregates_tests_and_verdicts(tmp_path):

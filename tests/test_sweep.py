@@ -16,8 +16,9 @@ import pytest
 from _budgets import SWEEP_RUN as TINY
 
 from experiments import paths
+from experiments.options import parse_seeds
 from experiments.runs import TrainedRun
-from experiments.sweep import RunSpec, parse_seeds, plan, progress_line, sweep
+from experiments.sweep import RunSpec, plan, progress_line, sweep
 from experiments.train import TrainingInterrupted, run_status, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,6 +37,8 @@ def test_seed_ranges_and_bad_settings_fail_before_any_run(tmp_path):
     for bad in ("a-b", "4-2", "-1"):
         with pytest.raises(ValueError):
             parse_seeds(bad)
+    with pytest.raises(ValueError, match=r"e\.g\. 10000-10099"):
+        parse_seeds("10000:10100")  # one syntax for every command: a Python slice is refused with the equivalent
     with pytest.raises(TypeError, match="unknown experiment setting"):
         plan(["wildfire_dqn_independent"], [0], "cpu", tmp_path, overrides={"batchsize": 3})
     assert not any(tmp_path.iterdir())
@@ -69,7 +72,7 @@ def test_local_sweep_trains_validates_resumes_and_skips(tmp_path):
         assert run_status(spec.folder()) == "finished"
         for snapshot in paths.SNAPSHOTS:
             name = TrainedRun(spec.experiment, "cpu", spec.seed, snapshot).name
-            folder = paths.validation_dir("wildfire", name, results, {"seeds": "10000:10002", "model": "x"})
+            folder = paths.validation_dir("wildfire", name, results, {"seeds": "10000-10001", "model": "x"})
             (csv,) = folder.parent.glob(f"{name}-*/episodes.csv")  # scratch/, named by what differs
             assert list(pd.read_csv(csv).seed) == list(VALIDATION)
     record = json.loads((specs[1].folder() / "config.json").read_text())
