@@ -151,7 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--task", choices=["wildfire", "flood"], help="task of a baseline (default wildfire)")
     p.add_argument("--model", help="model file (default: the experiment's run folder, see --train-seed)")
-    p.add_argument("--train-seed", type=_count_argument, default=0, help="training seed of the default model (default 0)")
+    p.add_argument(
+        "--train-seed", type=_count_argument, default=0, help="training seed of the default model (default 0)"
+    )
     p.add_argument(
         "--snapshot",
         choices=paths.SNAPSHOTS,
@@ -253,7 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--seeds", type=seeds_argument, default="0-4", help="training seeds, e.g. 0-4 or 0,2,5 (default 0-4)"
     )
-    p.add_argument("--jobs", type=_positive_count, default=1, help="runs at the same time, one CPU core each (default 1)")
+    p.add_argument(
+        "--jobs", type=_positive_count, default=1, help="runs at the same time, one CPU core each (default 1)"
+    )
     p.add_argument("--backend", choices=["local", "ray"], default="local", help="child processes or Ray tasks")
     p.add_argument("--address", help="Ray cluster to join (e.g. auto or ray://HEAD:10001; default: a local Ray)")
     p.add_argument("--gpus-per-run", type=float, default=0.0, help="GPUs each Ray task declares (default 0)")
@@ -264,7 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="checkpoint every N swarm steps (default 50000; 0: only on SIGINT / SIGTERM)",
     )
-    p.add_argument("--n-seeds", type=_positive_count, help="validate on the first N validation seeds only (smoke tests)")
+    p.add_argument(
+        "--n-seeds", type=_positive_count, help="validate on the first N validation seeds only (smoke tests)"
+    )
     p.add_argument(
         "--snapshots",
         help="snapshots to validate, e.g. best,last (default: best,last for the thesis's experiments, best for "
