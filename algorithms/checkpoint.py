@@ -27,6 +27,13 @@ asks for). Resuming is :func:`load_checkpoint` into a freshly built model of
 the same config and env, then ``learn(remaining, reset_num_timesteps=False)``
 (:func:`remaining_timesteps`).
 
+**Integrity.** ``torch.load`` reads a damaged file without a word (a flipped
+bit in a tensor loads as another number), so every checkpoint has a digest
+file beside it, ``PATH.sha256``, with the SHA-256 of the checkpoint and of the
+one before it, written before the new checkpoint replaces the old one: a
+process killed between the two writes leaves a checkpoint that matches one of
+them, and a damaged one matches neither (:class:`CheckpointError`).
+
 **Trust.** A checkpoint is a pickle (``torch.save`` of Python objects):
 load only checkpoints your own runs wrote. Finished runs delete theirs; what
 they publish are model files, which load without unpickling code.
@@ -64,6 +71,8 @@ True
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import pathlib
 import random
@@ -137,8 +146,66 @@ def save_checkpoint(model: Any, path: str | pathlib.Path, extra: dict[str, Any] 
     }
     partial = path.with_name(path.name + ".writing")
     th.save(state, partial)
+    with open(partial, "rb") as f:
+        os.fsync(f.fileno())
+    digests = {"sha256": _sha256(partial), "previous": _recorded_digests(path).get("sha256")}
+    _write_durably(_digest_path(path), json.dumps(digests).encode())  # first the digest, then the file
     os.replace(partial, path)  # a checkpoint is whole or absent, even if the process dies here
+    _fsync_folder(path.parent)
     return path
+
+
+def _digest_path(path: pathlib.Path) -> pathlib.Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def _sha256(path: pathlib.Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _recorded_digests(path: pathlib.Path) -> dict[str, Any]:
+    try:
+        digests = json.loads(_digest_path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return digests if isinstance(digests, dict) else {}
+
+
+def _write_durably(path: pathlib.Path, data: bytes) -> None:
+    partial = path.with_name(path.name + ".writing")
+    with open(partial, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(partial, path)
+    _fsync_folder(path.parent)
+
+
+def _fsync_folder(folder: pathlib.Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def check_checkpoint(path: str | pathlib.Path) -> None:
+    """Raise :class:`CheckpointError` unless ``path`` is the checkpoint its digest file names (or the one before)."""
+    path = pathlib.Path(path)
+    recorded = _recorded_digests(path)
+    if not recorded:
+        raise CheckpointError(f"{path.as_posix()} has no readable digest file ({_digest_path(path).name})")
+    if _sha256(path) not in {recorded.get("sha256"), recorded.get("previous")} - {None}:
+        raise CheckpointError(f"{path.as_posix()} is damaged (its SHA-256 is not the one written with it)")
 
 
 def load_checkpoint(model: Any, path: str | pathlib.Path) -> dict[str, Any]:
@@ -147,12 +214,13 @@ def load_checkpoint(model: Any, path: str | pathlib.Path) -> dict[str, Any]:
     Raises
     ------
     CheckpointError
-        If the file is missing or unreadable, or was written by another model
-        class or another config.
+        If the file is missing, damaged (:func:`check_checkpoint`) or unreadable,
+        or was written by another model class or another config.
     """
     path = pathlib.Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path.as_posix()}")
+    check_checkpoint(path)
     try:
         state = th.load(path, map_location=model.device, weights_only=False)
     except Exception as err:  # pickle and zip errors of many kinds
@@ -195,6 +263,7 @@ def remaining_timesteps(model: Any) -> int:
 
 __all__ = [
     "CheckpointError",
+    "check_checkpoint",
     "StopTraining",
     "load_checkpoint",
     "remaining_timesteps",

@@ -57,7 +57,7 @@ higher ...", "worse" as "... hurts", "... lower"; ``not yet measured`` and
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -503,8 +503,11 @@ def make_beyond(
     preset: str = "cpu",
     studies: Sequence[str] = STUDIES,
     snapshot: str = "best",
+    log: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Tables and figures of ``studies``; returns the paths written (per study: 4 table files, 1 figure).
+
+    Every study is built (every CSV read and checked) before any file is written.
 
     Parameters
     ----------
@@ -519,15 +522,19 @@ def make_beyond(
         Some of :data:`STUDIES`.
     snapshot : {"best", "last"}
         Snapshot of the findings and figures.
+    log : callable, optional
+        Called with each study's findings, a line each (``beyond, STUDY: ...``).
     """
     paths.existing_results(results)
     studies = [_check_study(s) for s in dict.fromkeys(studies)]
     tables_out = Path(tables_out) if tables_out is not None else paths.tables_dir(results) / "beyond"
     figures_out = Path(figures_out) if figures_out is not None else paths.FIGURES
     written: list[Path] = []
-    for study in studies:
-        table = build_study(study, preset, results, snapshot)
+    built = {study: build_study(study, preset, results, snapshot) for study in studies}  # all read before any write
+    for study, table in built.items():
         written += write_study(table, tables_out)
+        for line in table.findings if log is not None else []:
+            log(f"beyond, {study}: {line}")
         written.append(FIGURES[study](table, figures_out / FIGURE_NAMES[study]))
     return written
 

@@ -65,7 +65,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from experiments import paths
+from experiments import paths, storage
 from experiments.committed import (
     SAMPLE,
     Check,
@@ -452,7 +452,7 @@ def reproduce(
         try:
             made.extend(make())
             tables_dirs.append(where)
-        except IncomparableError as err:
+        except (IncomparableError, storage.ResultError) as err:  # nothing of it written
             failed.append(f"{what}: {err}")
             log(f"{what}: error: {err}")
 
@@ -559,13 +559,7 @@ def _beyond(results: Path, figures_out: Path, preset: str, log: Callable[[str], 
     out = paths.tables_dir(results) / "beyond"
     studies = list(beyond.STUDIES)
     before = digests(f for study in studies for f in beyond.table_files(study, out))
-    written: list[Path] = []
-    for study in studies:
-        table = beyond.build_study(study, preset, results, "best")
-        written += beyond.write_study(table, out)
-        written.append(beyond.FIGURES[study](table, figures_out / beyond.FIGURE_NAMES[study]))
-        for line in table.findings:
-            log(f"beyond, {study}: {line}")
+    written = beyond.make_beyond(results, out, figures_out, preset, studies, "best", log=log)
     record = run_record(
         "beyond",
         preset=preset,

@@ -386,11 +386,9 @@ def make_tables(
     """
     paths.require(Path(paths.existing_results(results)) / "validation", "validation folder")
     out = Path(out) if out is not None else tables_out(results, preset)
-    made = []
-    for name in names or TABLES:
-        table = build_table(name, preset, results)
+    made = [build_table(name, preset, results) for name in names or TABLES]  # every input read and checked
+    for table in made:  # before any file is written: a refused input leaves every table as it was
         write_table(table, out)
-        made.append(table)
     return made
 
 

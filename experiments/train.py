@@ -433,7 +433,7 @@ def _train_locked(
         model.metadata = run_metadata(cfg, seed, "best", evaluation.best_swarm_steps)
         storage.save_with(model.save, work / paths.BEST_MODEL_NAME)
     env.close()
-    for leftover in (checkpoint, work / paths.PROGRESS_NAME):
+    for leftover in (checkpoint, checkpoint.with_name(checkpoint.name + ".sha256"), work / paths.PROGRESS_NAME):
         leftover.unlink(missing_ok=True)
 
     wall, cpu = spent["wall_s"], spent["cpu_s"]

@@ -116,5 +116,19 @@ def test_a_checkpoint_of_another_config_or_class_is_refused(tmp_path):
     with pytest.raises(CheckpointError, match="no checkpoint"):
         load_checkpoint(build("dqn"), tmp_path / "missing.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="has no readable digest file"):
         load_checkpoint(build("dqn"), tmp_path / "junk.pt")
+    # one flipped bit: torch.load would read it without a word; its digest does not match
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="is damaged"):
+        load_checkpoint(build("dqn"), path)
+
+
+def test_a_process_killed_between_the_digest_and_the_checkpoint_leaves_a_checkpoint_that_loads(tmp_path):
+    path = save_checkpoint(build("dqn"), tmp_path / "c.pt")
+    old = path.read_bytes()
+    save_checkpoint(build("dqn"), path, extra={"second": True})
+    path.write_bytes(old)  # as if the rename of the second had never happened; its digest was written first
+    load_checkpoint(build("dqn"), path)

@@ -15,19 +15,27 @@ from _budgets import TINY
 from experiments import jobs, paths
 from experiments import reproduce as rep
 from experiments.cli import main
+from experiments.committed import restamp as restamp_folders
 from experiments.runs import TrainedRun
+from experiments.storage import ChangedResultError
 from experiments.validate import read_episodes
 
 REPO = Path(__file__).resolve().parents[1]
 COMMITTED = REPO / "results" / "validation"
 
 
-def _tamper(csv: Path, seed: int, column: str = "metric") -> None:
-    """Move one value of the row of ``seed`` by one unit in the last place (written as the validation writes)."""
-    df = read_episodes(csv)
+def _tamper(csv: Path, seed: int, column: str = "metric", restamp: bool = True) -> None:
+    """Move one value of the row of ``seed`` by one unit in the last place (written as the validation writes).
+
+    ``restamp``: and write the folder's digest again, as a maintainer who changed it knowingly would (the
+    change is then for the re-flown episodes to find); without it the digest no longer matches.
+    """
+    df = read_episodes(csv, verify=False)
     row = df.index[df.seed == seed][0]
     df.loc[row, column] = np.nextafter(df.loc[row, column], np.inf)
     df.to_csv(csv, index=False, float_format="%.17g")
+    if restamp:
+        assert restamp_folders(csv.parent) == [(csv.parent, True)]
 
 
 def _bytes(*roots: Path) -> dict[str, str]:
@@ -146,7 +154,10 @@ def test_check_passes_on_a_committed_folder_and_finds_a_row_changed_in_its_last_
     assert check.ok and check.seeds == tuple(seeds) and "2 sampled episode(s) equal the committed rows" in check.line()
 
     other = next(s for s in range(10_000, 10_100) if s not in seeds)
-    _tamper(folder / paths.EPISODES_CSV, other)  # outside the sample: not flown, not seen
+    _tamper(folder / paths.EPISODES_CSV, other, restamp=False)  # outside the sample, but the digest differs
+    with pytest.raises(ChangedResultError, match="episodes.csv has changed since its record was written"):
+        rep.check_committed(folder)
+    _tamper(folder / paths.EPISODES_CSV, other)  # stamped on purpose, outside the sample: not flown, not seen
     assert rep.check_committed(folder).ok
     _tamper(folder / paths.EPISODES_CSV, seeds[1], "r3")
     check = rep.check_committed(folder)
