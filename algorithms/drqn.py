@@ -8,11 +8,11 @@ an episode replay buffer (:class:`algorithms.buffers.EpisodeReplayBuffer`).
 
 Network (``net=``, see :mod:`algorithms.policies`)
 
-=========  =====================================================================
-``thesis``  image CNN + feature MLP (as the DQN), concat (200), FC 200, LSTM(100),
-            linear to 2 Q-values
-``compact`` the compact branches, concat (128), FC 64, LSTM(64), linear to 2
-=========  =====================================================================
+===========  =====================================================================
+``thesis``   image CNN + feature MLP (as the DQN), concat (200), FC 200, LSTM(100),
+             linear to 2 Q-values
+``compact``  the compact branches, concat (128), FC 64, LSTM(64), linear to 2
+===========  =====================================================================
 
 Training (one gradient step)
 

@@ -121,8 +121,16 @@ def _title(markdown: str, source: Path) -> str:
     raise ReportError(f"{source.as_posix()} has no title")
 
 
+def _headline(line: str) -> bool:
+    """Whether a table's line belongs in the README: its verdicts, not its bars and notes (those stay in the report)."""
+    return not line.startswith("Bars for ") and "is NaN" not in line
+
+
 def readme_block(results: str | Path = paths.RESULTS) -> str:
-    """The README's results block: the headline rows and verdicts of the tables over seeds and the studies."""
+    """The README's results block: the headline rows and verdicts of the tables over seeds and the studies.
+
+    The bars each table checks and its notes stay in ``results/REPORT.md``.
+    """
     results = Path(results)
     root = paths.tables_dir(results)
     lines: list[str] = []
@@ -141,13 +149,13 @@ def readme_block(results: str | Path = paths.RESULTS) -> str:
             cells = [row[i] if i < len(row) else "" for i in keep]
             cells.append(row[thesis] if thesis is not None and thesis < len(row) else "")
             lines.append("| " + " | ".join(cells) + " |")
-        lines += [""] + [f"- {v}" for v in _verdicts(text)] + [""]
+        lines += [""] + [f"- {v}" for v in _verdicts(text) if _headline(v)] + [""]
     findings = []
     for name in STUDIES:
         path = root / "beyond" / f"{name}.md"
         if path.is_file():
             text = path.read_text()
-            findings += [f"- {_title(text, path)}: {v}" for v in _verdicts(text)]
+            findings += [f"- {_title(text, path)}: {v}" for v in _verdicts(text) if _headline(v)]
     if findings:
         lines += ["**Beyond the thesis** (`results/tables/beyond/`)", "", *findings, ""]
     if not lines:

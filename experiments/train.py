@@ -72,7 +72,7 @@ from experiments.provenance import run_record, write_config
 
 
 class TrainingInterrupted(Exception):
-    """A run ended by SIGINT or SIGTERM; its checkpoint is in :attr:`folder` (resume with ``resume=True``)."""
+    """A run ended by SIGINT or SIGTERM; its checkpoint is in ``folder`` (resume with ``resume=True``)."""
 
     def __init__(self, folder: Path, swarm_steps: int, signal_name: str) -> None:
         self.folder, self.swarm_steps, self.signal_name = folder, swarm_steps, signal_name

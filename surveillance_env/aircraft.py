@@ -3,7 +3,7 @@
 All drones of a swarm are identical, so one :class:`Aircraft` describes every
 one of them; the state of the swarm lives in arrays owned by
 :class:`~surveillance_env.world.World`. The hot loops are compiled with numba
-(see :mod:`surveillance_env._kernels`); this module holds the parameters and
+(see ``surveillance_env._kernels``); this module holds the parameters and
 the reference formulas that the tests check against.
 """
 

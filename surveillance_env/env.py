@@ -116,7 +116,7 @@ class SurveillanceEnv(ParallelEnv):
     >>> sorted(infos["drone_0"])
     ['reward_terms']
 
-    **Global state** (PettingZoo's :meth:`state` and :attr:`state_space`),
+    **Global state** (PettingZoo's :meth:`state` and ``state_space``),
     for centralized training (e.g. :class:`algorithms.qmix.QMIX`'s mixer); the
     drones never see it. A float32 vector of length 5N + B^2 (B =
     ``state_blocks``): for every drone, in index order, x / side, y / side,

@@ -76,7 +76,7 @@ class FloodParams:
     spinup_updates : int
         Flood updates run before the drones appear (0; an integer >= 0).
     flow_solver : str
-        "numba" (default): :class:`~surveillance_env._overland.NumbaOverlandFlow`, a compiled
+        "numba" (default): ``surveillance_env._overland.NumbaOverlandFlow``, a compiled
         copy of Landlab's scheme with identical results; "landlab": Landlab's own
         ``OverlandFlow`` (the reference, ~4x slower).
     terrain : ThesisTerrainParams or ValleyTerrainParams
@@ -151,7 +151,7 @@ class FloodWorld(ActiveCellWorld):
     zones, and some thin out below the detection depth everywhere before the
     episode ends (r1 then uses the map diagonal). With its closed edges no water
     leaves the map: the volume changes only where the steep-slopes floor resets
-    a depth below ``h_init`` (:attr:`~surveillance_env._overland.NumbaOverlandFlow.floor_volume_m3`,
+    a depth below ``h_init`` (``NumbaOverlandFlow.floor_volume_m3``,
     ~0.1 % of the water per episode on the seeds tried). On the ``"valleys"`` terrain
     the edges are open and water leaving through them is lost.
 
@@ -170,7 +170,7 @@ class FloodWorld(ActiveCellWorld):
     grid : landlab.RasterModelGrid
         Fields ``topographic__elevation`` and ``surface_water__depth`` (m) at nodes.
     terrain : Terrain
-        The eroded terrain, redrawn at every reset; owns :attr:`grid`.
+        The eroded terrain, redrawn at every reset; owns ``grid``.
     flow : NumbaOverlandFlow or landlab OverlandFlow
         This episode's flow solver (None before the first reset).
     active : ndarray (n, n) bool

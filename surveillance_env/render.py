@@ -201,7 +201,7 @@ class FrameRecorder:
     """A :func:`~surveillance_env.rollout.rollout` hook that keeps frames of one environment.
 
     A frame (:func:`frame`) after the reset, every ``every`` steps, and after the
-    rollout's last step; they pile up in :attr:`frames`.
+    rollout's last step; they pile up in ``frames``.
     """
 
     def __init__(self, every: int = 25, env_index: int = 0, dpi: int = 80, size_in: float = 5.0) -> None:

@@ -3,7 +3,7 @@
 The map-dependent terms (r1: distance to the nearest active cell, r2: inactive
 cells around the drone) change only when the cells update, so they are
 precomputed as two maps at each cell update; a step then reads one value of
-each map per drone (see :func:`surveillance_env._kernels.observe`).
+each map per drone (see ``surveillance_env._kernels.observe``).
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ class RewardMaps:
     ``inactive_count[row, col]``: inactive cells of the map within r0 of it
     (cells off the map do not count).
 
-    What the compiled step reads is one (2, H, W) array, :attr:`stacked`: the
+    What the compiled step reads is one (2, H, W) array, ``stacked``: the
     squared distance in cells from each cell to the nearest active cell of its
     own column (``2**40`` where the column has none), from which the step takes
     a drone's exact distance as the least of W sums along its row, and the

@@ -10,7 +10,7 @@ carves valleys into the noise. Two generators are offered:
     The generator of the thesis's code (``FloodWorld.simple_topography`` of
     ``dabalda/drl_for_natural_disaster_monitoring``, built on the Fourier noise
     of ``dandrino/terrain-erosion-3-ways``): ridged fractal noise, the sum over
-    octaves p = 1..9 of |fBm band [2^p, 2^(p+1)) - 0.5| / 2^p, normalised,
+    octaves p = 1..9 of ``|fBm band [2^p, 2^(p+1)) - 0.5| / 2^p``, normalised,
     then (1 - x)^2 x 200 m, which makes broad flat lowlands and sharp ridges;
     all four grid edges closed (no water or sediment leaves); 100 steps of
     dt = 0.5 of D4 routing + ``FastscapeEroder(K_sp=0.3, m_sp=0.5, n_sp=1)``,
@@ -23,7 +23,7 @@ carves valleys into the noise. Two generators are offered:
     routing + ``FastscapeEroder(K_sp=0.05)`` with 0.1 m/yr uplift first:
     ~18-22 m of relief, a valley network, small floods that settle early.
 
-The erosion runs on :class:`~surveillance_env._erosion.NumbaStreamPowerErosion`
+The erosion runs on ``surveillance_env._erosion.NumbaStreamPowerErosion``
 (``erosion_solver="numba"``, the default), a compiled twin of the Landlab loop
 that gives the same elevations bit for bit ~15 times faster, or on Landlab's
 own components (``erosion_solver="landlab"``, the reference).
@@ -318,7 +318,7 @@ def fourier_band_noise(
 def ridged_fractal_surface(
     rng: np.random.Generator, shape: tuple[int, int], octaves: int = 9, exponent: float = -1.0
 ) -> np.ndarray:
-    """The thesis's ridged noise in [0, 1]: (1 - normalise(sum_p |band_p - 0.5| / 2^p))^2.
+    """The thesis's ridged noise in [0, 1]: ``(1 - normalise(sum_p |band_p - 0.5| / 2^p))^2``.
 
     Octave p = 1..octaves is :func:`fourier_band_noise` in (2^p, 2^(p+1)); the
     folded octaves are ridges where the band noise crosses its middle value,
