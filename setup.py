@@ -46,7 +46,14 @@ setup(
         # sweeps on a local Ray or a Ray cluster: python -m experiments sweep ... --backend ray
         "cluster": ["ray>=2.40"],
         # the documentation site (docs/) and its browser test (Chromium from the system's packages)
-        "docs": ["sphinx>=9.0", "furo", "myst-parser>=4", "numpydoc>=1.8", "sphinx-copybutton", "websocket-client>=1.8"],
+        "docs": [
+            "sphinx>=9.0",
+            "furo",
+            "myst-parser>=4",
+            "numpydoc>=1.8",
+            "sphinx-copybutton",
+            "websocket-client>=1.8",
+        ],
     },
     classifiers=[
         "Programming Language :: Python :: 3",
