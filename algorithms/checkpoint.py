@@ -73,13 +73,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import pathlib
 import random
 from typing import Any
 
 import numpy as np
 import torch as th
+
+from algorithms import durable
 
 CHECKPOINT_FORMAT = "algorithms.checkpoint"
 CHECKPOINT_VERSION = 1
@@ -146,13 +147,9 @@ def save_checkpoint(model: Any, path: str | pathlib.Path, extra: dict[str, Any] 
     }
     partial = path.with_name(path.name + ".writing")
     th.save(state, partial)
-    with open(partial, "rb") as f:
-        os.fsync(f.fileno())
     digests = {"sha256": _sha256(partial), "previous": _recorded_digests(path).get("sha256")}
-    _write_durably(_digest_path(path), json.dumps(digests).encode())  # first the digest, then the file
-    os.replace(partial, path)  # a checkpoint is whole or absent, even if the process dies here
-    _fsync_folder(path.parent)
-    return path
+    durable.write_bytes(_digest_path(path), json.dumps(digests).encode())  # first the digest, then the file
+    return durable.replace(partial, path)  # a checkpoint is whole or absent, even if the process dies here
 
 
 def _digest_path(path: pathlib.Path) -> pathlib.Path:
@@ -173,29 +170,6 @@ def _recorded_digests(path: pathlib.Path) -> dict[str, Any]:
     except (OSError, ValueError):
         return {}
     return digests if isinstance(digests, dict) else {}
-
-
-def _write_durably(path: pathlib.Path, data: bytes) -> None:
-    partial = path.with_name(path.name + ".writing")
-    with open(partial, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(partial, path)
-    _fsync_folder(path.parent)
-
-
-def _fsync_folder(folder: pathlib.Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def check_checkpoint(path: str | pathlib.Path) -> None:

@@ -38,6 +38,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from algorithms import durable
+
 CONFIG_NAME = "config.json"
 DIGESTS_KEY = "digests"
 LOCK_SUFFIX = ".lock"
@@ -103,53 +105,21 @@ def _disk_full(folder: Path) -> bool:
         return False
 
 
-def fsync_folder(folder: str | Path) -> None:
-    """Flush ``folder``'s entries (a rename in it) to the disk; a no-op where folders cannot be opened."""
-    with contextlib.suppress(OSError):
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def temporary(path: str | Path) -> Path:
-    """A temporary name beside ``path`` for writing it atomically (unique to this process)."""
-    path = Path(path)
-    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+fsync_folder = durable.fsync_folder
+temporary = durable.temporary
 
 
 def replace(tmp: str | Path, path: str | Path) -> Path:
     """Flush the finished ``tmp`` to the disk, rename it over ``path`` and flush the folder."""
-    tmp, path = Path(tmp), Path(path)
     with writing(path):
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-        fsync_folder(path.parent)
-    return path
+        return durable.replace(tmp, path)
 
 
 def write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically and durably (module docstring)."""
-    path = Path(path)
-    tmp = temporary(path)
-    try:
-        with writing(path):
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-            fsync_folder(path.parent)
-    finally:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-    return path
+    """Write ``data`` to ``path`` atomically and durably (:mod:`algorithms.durable`)."""
+    with writing(path):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        return durable.write_bytes(path, data)
 
 
 def save_with(save: Any, path: str | Path) -> Path:

@@ -265,7 +265,7 @@ def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callab
                     stdout=subprocess.PIPE,
                     text=True,
                     start_new_session=True,
-                    preexec_fn=die_with_sweep,  # a sweep killed outright takes its runs with it (SIGTERM)
+                    preexec_fn=die_with_sweep,  # a sweep killed outright takes its runs with it (SIGHUP)
                 )
                 running[key] = (spec, proc)
                 lines_of[key] = []
@@ -311,7 +311,9 @@ LOCKED_EXIT = 75
 
 
 def _death_signal() -> Callable[[], None] | None:
-    """A ``preexec_fn`` that asks Linux to send the child SIGTERM when the sweep dies (None elsewhere).
+    """A ``preexec_fn`` that asks Linux to send the child SIGHUP when the sweep dies (None elsewhere).
+
+    A run takes SIGHUP as a request to checkpoint and stop (:func:`experiments.train.train`).
 
     Resolved here, in the sweep: between fork and exec the child only calls it (no import, no lock).
     """
@@ -323,7 +325,7 @@ def _death_signal() -> Callable[[], None] | None:
         prctl = ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
         return None
-    return lambda: prctl(1, int(signal.SIGTERM))  # 1: PR_SET_PDEATHSIG
+    return lambda: prctl(1, int(signal.SIGHUP))  # 1: PR_SET_PDEATHSIG
 
 
 def _forward(proc: subprocess.Popen, lines: list[str], log: Callable[[str], None]) -> None:

@@ -87,9 +87,13 @@ class RunFolderError(RuntimeError):
 
 
 class _StopRequest:
-    """SIGINT / SIGTERM handlers that ask the run to stop at its next rollout boundary (a second signal stops now)."""
+    """SIGINT / SIGTERM / SIGHUP handlers that ask the run to stop at its next rollout boundary.
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    A second SIGINT or SIGTERM stops it at once; SIGHUP, what a sweep's child gets when its sweep
+    dies (:mod:`experiments.sweep`), may come more than once and only ever asks for the checkpoint.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self) -> None:
         self.signal_name: str | None = None
@@ -97,6 +101,8 @@ class _StopRequest:
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.signal_name is not None:
+            if signum == signal.SIGHUP:
+                return
             raise KeyboardInterrupt
         self.signal_name = signal.Signals(signum).name
 

@@ -340,14 +340,14 @@ def test_the_one_line_errors_of_bad_arguments(tmp_path, capsys):
     assert not (tmp_path / "none").exists()
 
 
-def test_a_sweep_child_gets_sigterm_when_its_parent_is_killed(tmp_path):
-    """PR_SET_PDEATHSIG: a run whose sweep died gets the SIGTERM that makes it checkpoint and stop."""
+def test_a_sweep_child_gets_sighup_when_its_parent_is_killed(tmp_path):
+    """PR_SET_PDEATHSIG: a run whose sweep died gets the SIGHUP that makes it checkpoint and stop."""
     if not sys.platform.startswith("linux"):
         pytest.skip("Linux only")
     marker = tmp_path / "child"
     child = (
         "import signal, sys, time\n"
-        "signal.signal(signal.SIGTERM, lambda *a: (open(sys.argv[1], 'w').write('SIGTERM'), sys.exit(0)))\n"
+        "signal.signal(signal.SIGHUP, lambda *a: (open(sys.argv[1], 'w').write('SIGHUP'), sys.exit(0)))\n"
         "open(sys.argv[1], 'w').write('ready')\n"
         "time.sleep(120)"
     )
@@ -364,9 +364,9 @@ def test_a_sweep_child_gets_sigterm_when_its_parent_is_killed(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     deadline = time.time() + 30
-    while marker.read_text() != "SIGTERM" and time.time() < deadline:
+    while marker.read_text() != "SIGHUP" and time.time() < deadline:
         time.sleep(0.1)
-    assert marker.read_text() == "SIGTERM"
+    assert marker.read_text() == "SIGHUP"
 
 
 @pytest.mark.slow
