@@ -71,6 +71,7 @@ from experiments.evidence import RULE, IncomparableError, aggregate, check_compa
 from experiments.evidence import fmt as _f
 from experiments.evidence import fmt_ci as _ci
 from experiments.evidence import fmt_p as _p
+from experiments.provenance import digests, run_record, write_config
 from experiments.runs import BaselineRun, find_validations
 from experiments.studies import (  # noqa: F401 (the study specifications, re-exported)
     _COLOURS,
@@ -508,6 +509,8 @@ def make_beyond(
     """Tables and figures of ``studies``; returns the paths written (per study: 4 table files, 1 figure).
 
     Every study is built (every CSV read and checked) before any file is written.
+    The tables folder's record holds the digests of the table files (as
+    :func:`experiments.tables.make_tables` does).
 
     Parameters
     ----------
@@ -531,11 +534,22 @@ def make_beyond(
     figures_out = Path(figures_out) if figures_out is not None else paths.FIGURES
     written: list[Path] = []
     built = {study: build_study(study, preset, results, snapshot) for study in studies}  # all read before any write
+    tables = [f for study in studies for f in table_files(study, tables_out)]
+    before = digests(tables)  # the figures are left out: PNG bytes may differ between runs of the same inputs
     for study, table in built.items():
         written += write_study(table, tables_out)
         for line in table.findings if log is not None else []:
             log(f"beyond, {study}: {line}")
         written.append(FIGURES[study](table, figures_out / FIGURE_NAMES[study]))
+    record = run_record(
+        "beyond",
+        preset=preset,
+        snapshot=snapshot,
+        results=paths.for_record(results),
+        studies=studies,
+        figures=[paths.for_record(p) for p in written if p.suffix == ".png"],
+    )
+    write_config(tables_out, record, outputs_before=before, vouches=[f.name for f in tables])
     return written
 
 

@@ -189,8 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Compute the tables from results/validation/ (nothing is retrained or re-flown).",
     )
     p.add_argument("--tables", nargs="+", help="only these tables (table_7_1, table_drqn_vs_dqn, table_flood)")
-    p.add_argument("--out", help="output folder (default: results/tables)")
-    common(p)
+    p.add_argument("--out", help="output folder (default: results/tables/PRESET)")
+    common(p, default_preset="cpu")
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser(
@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--only", nargs="+", metavar="FIG", help="only these figures (5.1 5.2 5.3 7.1 7.2 7.3 7.4 validation)"
     )
     p.add_argument("--episode-steps", type=int, help="shorten the episodes flown (smoke tests only)")
-    common(p)
+    common(p, default_preset="cpu")
     p.set_defaults(func=cmd_figures)
 
     p = sub.add_parser(

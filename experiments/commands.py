@@ -137,21 +137,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     from experiments import tables
     from experiments.evidence import IncomparableError
-    from experiments.provenance import digests, run_record, write_config
 
     out = Path(args.out) if args.out else tables.tables_out(args.results, args.preset)
-    before = digests(f for name in (args.tables or tables.TABLES) for f in tables.table_files(name, out))
     try:
         made = tables.make_tables(args.results, args.preset, out, names=args.tables)
     except IncomparableError as err:
         print(f"python -m experiments compare: error: {err}", file=sys.stderr)
         return 2
-    names = [t.name for t in made]
-    texts = [tables.to_markdown(t) for t in made]
-    record = run_record("compare", preset=args.preset, results=paths.for_record(args.results), tables=names)
-    write_config(out, record, outputs_before=before)
-    for text in texts:
-        print(text)
+    for table in made:
+        print(tables.to_markdown(table))
     print(f"tables written to {out.as_posix()}/")
     return 0
 
@@ -178,7 +172,6 @@ def cmd_figures(args: argparse.Namespace) -> int:
 def cmd_beyond(args: argparse.Namespace) -> int:
     from experiments import beyond
     from experiments.evidence import IncomparableError
-    from experiments.provenance import digests, run_record, write_config
 
     studies = list(dict.fromkeys(args.studies or beyond.STUDIES))
     paths.existing_results(args.results)
@@ -188,22 +181,11 @@ def cmd_beyond(args: argparse.Namespace) -> int:
                 print(f"validated {csv.as_posix()}")
     tables_out = Path(args.tables_out) if args.tables_out else paths.tables_dir(args.results) / "beyond"
     figures_out = Path(args.figures_out) if args.figures_out else paths.FIGURES
-    # the figures are left out of the digests: PNG bytes may differ between runs of the same inputs
-    before = digests(f for study in studies for f in beyond.table_files(study, tables_out))
     try:
         written = beyond.make_beyond(args.results, tables_out, figures_out, args.preset, studies, args.snapshot)
     except IncomparableError as err:
         print(f"python -m experiments beyond: error: {err}", file=sys.stderr)
         return 2
-    record = run_record(
-        "beyond",
-        preset=args.preset,
-        snapshot=args.snapshot,
-        results=paths.for_record(args.results),
-        studies=studies,
-        figures=[paths.for_record(p) for p in written if p.suffix == ".png"],
-    )
-    write_config(tables_out, record, outputs_before=before)
     for path in written:
         print(path.as_posix())
     return 0

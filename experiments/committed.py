@@ -321,6 +321,10 @@ def _check_cost(folder: Path, k: int | None) -> float:
     return wall * k / episodes
 
 
+#: The commands whose folders hold tables (their records vouch for the table files).
+TABLE_COMMANDS = ("compare", "beyond")
+
+
 def restamp(path: str | Path) -> list[tuple[Path, bool]]:
     """Write again the digests of every finished training run and validation at or below ``path``.
 
@@ -328,7 +332,7 @@ def restamp(path: str | Path) -> list[tuple[Path, bool]]:
     written before they held digests): each record gets the SHA-256 of the
     files it vouches for (:func:`experiments.train.vouched_files`, a
     validation's ``episodes.csv``, whose ``episodes`` and ``metric_mean`` are
-    read again too). Returns ``(folder, changed)`` per folder; a record that
+    read again too, a tables folder's CSV and Markdown files). Returns ``(folder, changed)`` per folder; a record that
     already holds the same digests is not rewritten. Each folder is stamped
     under its lock (:class:`experiments.storage.RunLock`).
     """
@@ -355,8 +359,10 @@ def restamp(path: str | Path) -> list[tuple[Path, bool]]:
             new = storage.stamp(new, folder, [paths.EPISODES_CSV])
         elif record.get("command") == "train" and record.get("status") == "finished":
             new = storage.stamp(record, folder, vouched_files(folder))
+        elif record.get("command") in TABLE_COMMANDS:
+            new = storage.stamp(record, folder, [f.name for f in folder.iterdir() if f.suffix in (".csv", ".md")])
         else:
-            continue  # tables, figures and unfinished runs vouch for no file
+            continue  # figures and unfinished runs vouch for no file
         changed = new != record
         if changed:
             with storage.RunLock(folder, "restamp"):

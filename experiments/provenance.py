@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from experiments.storage import CONFIG_NAME, read_record, write_text
+from experiments.storage import CONFIG_NAME, DIGESTS_KEY, digests_of, read_record, write_text
 
 
 def package_version() -> str:
@@ -176,7 +176,10 @@ def digests(files: Any) -> dict[str, str | None]:
 
 
 def write_config(
-    folder: str | Path, record: dict[str, Any], outputs_before: dict[str, str | None] | None = None
+    folder: str | Path,
+    record: dict[str, Any],
+    outputs_before: dict[str, str | None] | None = None,
+    vouches: Any = None,
 ) -> Path:
     """Write ``record`` as ``folder/config.json``; returns the path.
 
@@ -185,11 +188,23 @@ def write_config(
     every output came out byte for byte as it was: the record then still
     names the commit and time that made those outputs, and a command that
     changed nothing leaves ``git status`` clean.
+
+    ``vouches`` names files of ``folder`` (POSIX names relative to it) that
+    this command wrote: the record holds their SHA-256 under ``digests``,
+    beside the digests the folder's record already held for its other files
+    (a command that writes some tables of a folder keeps vouching for the
+    rest, which :func:`experiments.storage.verify_file` then still checks).
+    A record kept by the rule above is rewritten when its digests differ.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / CONFIG_NAME
-    if outputs_before is not None and path.is_file() and digests(outputs_before) == outputs_before:
+    old = read_record(folder) if path.is_file() else {}
+    if vouches is not None:
+        kept = {n: d for n, d in old.get(DIGESTS_KEY, {}).items() if (folder / n).is_file()}
+        record = {**record, DIGESTS_KEY: dict(sorted({**kept, **digests_of(folder, vouches)}.items()))}
+    unchanged = outputs_before is not None and path.is_file() and digests(outputs_before) == outputs_before
+    if unchanged and (vouches is None or old.get(DIGESTS_KEY) == record[DIGESTS_KEY]):
         return path
     return write_text(path, json.dumps(_jsonable(record), indent=2, sort_keys=False) + "\n")
 

@@ -19,7 +19,10 @@ Nothing here computes a statistic or types a number: every figure comes
 from a table file, so a seed that lands changes the README through
 ``report`` and nowhere else (a test compares the committed README's block
 with what ``report`` writes). A file whose text is unchanged is not
-rewritten, so on unchanged results ``git status`` stays clean.
+rewritten, so on unchanged results ``git status`` stays clean. Every table
+is checked against the digest its folder's record holds before it is
+quoted (:func:`experiments.storage.verify_file`): a table changed by hand
+is refused with one line naming it, and nothing is written.
 
 Examples
 --------
@@ -68,6 +71,11 @@ def _tables(results: Path) -> list[tuple[str, Path]]:
     return [(section, path) for section, path in found if path.is_file()]
 
 
+def _read(path: Path) -> str:
+    """The text of a table file, once it matches the digest its folder's record holds."""
+    return storage.verify_file(path).read_text()
+
+
 def _demote(markdown: str) -> str:
     """Headings one level down, so that each table sits under its section of the report."""
     return re.sub(r"^(#+) ", lambda m: "#" + m.group(1) + " ", markdown, flags=re.M)
@@ -92,7 +100,7 @@ def build_report(results: str | Path = paths.RESULTS) -> str:
             section = where
             lines += ["", f"## {where[0].upper()}{where[1:]}"]
         rel = path.relative_to(results).as_posix()
-        lines += ["", _demote(path.read_text().strip()), "", f"(`results/{rel}`)"]
+        lines += ["", _demote(_read(path).strip()), "", f"(`results/{rel}`)"]
     return "\n".join(lines) + "\n"
 
 
@@ -138,7 +146,7 @@ def readme_block(results: str | Path = paths.RESULTS) -> str:
         path = root / HEADLINE_PRESET / f"{name}.md"
         if not path.is_file():
             continue
-        text = path.read_text()
+        text = _read(path)
         header, _, *rows = _summary_rows(text, path)
         keep = [header.index(c) for c in ("method", "snapshot", "seeds", "IQM [95 % CI]", "worst seed", "best seed")]
         thesis = header.index("thesis") if "thesis" in header else None
@@ -154,7 +162,7 @@ def readme_block(results: str | Path = paths.RESULTS) -> str:
     for name in STUDIES:
         path = root / "beyond" / f"{name}.md"
         if path.is_file():
-            text = path.read_text()
+            text = _read(path)
             findings += [f"- {_title(text, path)}: {v}" for v in _verdicts(text) if _headline(v)]
     if findings:
         lines += ["**Beyond the thesis** (`results/tables/beyond/`)", "", *findings, ""]
@@ -181,18 +189,17 @@ def _write_if_changed(path: Path, text: str) -> bool:
 
 
 def write_report(results: str | Path = paths.RESULTS, readme: str | Path | None = README) -> list[Path]:
-    """Write ``results/REPORT.md`` and the README's block (``readme=None``: no README); returns the files changed."""
+    """Write ``results/REPORT.md`` and the README's block (``readme=None``: no README); returns the files changed.
+
+    Both texts are composed (every table read and verified) before either is written.
+    """
     results = Path(results)
-    changed = []
     report = results / REPORT_NAME
-    if _write_if_changed(report, build_report(results)):
-        changed.append(report)
+    texts = [(report, build_report(results))]
     if readme is not None:
         readme = Path(readme)
-        text = readme.read_text()
-        if _write_if_changed(readme, replace_block(text, readme_block(results))):
-            changed.append(readme)
-    return changed
+        texts.append((readme, replace_block(readme.read_text(), readme_block(results))))
+    return [path for path, text in texts if _write_if_changed(path, text)]
 
 
 __all__ = [

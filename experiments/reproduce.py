@@ -80,7 +80,7 @@ from experiments.committed import (
 from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, ExperimentConfig, get_config
 from experiments.evidence import IncomparableError
 from experiments.jobs import Job, Outcome, Reporting, duration, run_jobs
-from experiments.provenance import digests, figures_record, run_record, write_config
+from experiments.provenance import digests, figures_record, write_config
 from experiments.runs import TrainedRun, parse_run, trained_runs
 from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
@@ -490,8 +490,9 @@ def reproduce(
         readme = README if Path(results).resolve() == paths.RESULTS.resolve() else None
         for path in write_report(results, readme):
             log(f"wrote {Path(path).as_posix()}")
-    except ReportError as err:
-        log(f"report: {err}")
+    except (ReportError, storage.ResultError) as err:  # a changed table: the report is left as it was
+        failed.append(f"report: {err}")
+        log(f"report: error: {err}")
 
     wall = time.perf_counter() - t_start
     for path in [*written, *animations]:
@@ -539,10 +540,7 @@ def _tables(results: Path, preset: str, names: list[str], log: Callable[[str], N
     from experiments import tables
 
     out = tables.tables_out(results, preset)
-    before = digests(f for n in names for f in tables.table_files(n, out))
     made = tables.make_tables(results, preset, out, names=names)
-    record = run_record("compare", preset=preset, results=paths.for_record(results), tables=[t.name for t in made])
-    write_config(out, record, outputs_before=before)
     if preset == SINGLE_RUN_PRESET:
         log(f"tables of the {preset} preset's single runs (one training seed per method): {out.as_posix()}/")
         return made
@@ -557,19 +555,7 @@ def _beyond(results: Path, figures_out: Path, preset: str, log: Callable[[str], 
     from experiments import beyond
 
     out = paths.tables_dir(results) / "beyond"
-    studies = list(beyond.STUDIES)
-    before = digests(f for study in studies for f in beyond.table_files(study, out))
-    written = beyond.make_beyond(results, out, figures_out, preset, studies, "best", log=log)
-    record = run_record(
-        "beyond",
-        preset=preset,
-        snapshot="best",
-        results=paths.for_record(results),
-        studies=studies,
-        figures=[paths.for_record(p) for p in written if p.suffix == ".png"],
-    )
-    write_config(out, record, outputs_before=before)
-    return written
+    return beyond.make_beyond(results, out, figures_out, preset, beyond.STUDIES, "best", log=log)
 
 
 __all__ = [

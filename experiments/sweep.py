@@ -25,8 +25,9 @@ ETA), read from the ``progress.json`` each run keeps.
 Backends
 --------
 ``local``
-    Each run is a child process (``python -m experiments.sweep RUN-JSON``),
-    ``--jobs`` of them at a time, one CPU core each.
+    Each run is a job of the one job pool (:func:`experiments.jobs.run_jobs`,
+    isolated: a child process of its own that a Ctrl-C asks once to stop and
+    that dies with the sweep), ``--jobs`` of them at a time, one CPU core each.
 ``ray``
     Each run is a Ray task (``pip install -e ".[cluster]"``) that declares
     the CPUs (and GPU) it needs: on a local Ray started for the sweep, or on
@@ -45,8 +46,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -243,101 +242,46 @@ class SweepInterrupted(Exception):
 
 
 def _run_local(specs: list[RunSpec], jobs: int, report_every: float, log: Callable[[str], None]) -> list[dict]:
-    """Child processes, ``jobs`` at a time; each writes its result as the last line of its stdout."""
-    pending, done = list(specs), []
-    running: dict[int, tuple[RunSpec, subprocess.Popen]] = {}  # by position in the plan
-    lines_of: dict[int, list[str]] = {}
-    failed: list[str] = []
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    die_with_sweep = _death_signal()
-    last_report = time.monotonic()
+    """The runs on the one job pool (:func:`experiments.jobs.run_jobs`), each a child process of its own."""
+    from experiments.jobs import Job, JobsInterrupted, run_jobs
+
+    by_label = {spec.label: spec for spec in specs}
+    todo = [Job("run", spec.label, 0.0, _run_job, (asdict(spec),)) for spec in specs]  # equal costs: plan order
     try:
-        while pending or running:
-            while pending and len(running) < jobs:
-                spec = pending.pop(0)
-                key = len(specs) - len(pending) - 1
-                command = [sys.executable, "-m", "experiments.sweep", json.dumps(asdict(spec))]
-                # a session of its own: a Ctrl-C at the terminal reaches the sweep only, which then
-                # asks each run once to stop (a second signal would stop a run before its checkpoint)
-                proc = subprocess.Popen(
-                    command,
-                    env=env,
-                    stdout=subprocess.PIPE,
-                    text=True,
-                    start_new_session=True,
-                    preexec_fn=die_with_sweep,  # a sweep killed outright takes its runs with it (SIGHUP)
-                )
-                running[key] = (spec, proc)
-                lines_of[key] = []
-                threading.Thread(target=_forward, args=(proc, lines_of[key], log), daemon=True).start()
-            time.sleep(0.2)
-            for key, (spec, proc) in list(running.items()):
-                if proc.poll() is None:
-                    continue
-                proc.wait()
-                time.sleep(0.05)  # let the reader take the last line
-                del running[key]
-                lines = lines_of.pop(key)
-                if proc.returncode == 0 and lines:
-                    result = json.loads(lines[-1])
-                    done.append(result)
-                    log(f"{spec.label}: done, validation {_means(result['validation'])}")
-                elif proc.returncode == 130:
-                    raise SweepInterrupted
-                elif proc.returncode == LOCKED_EXIT:
-                    failed.append(spec.label)
-                    log(f"{spec.label}: skipped: another process is writing it (its line above names it)")
-                else:
-                    failed.append(spec.label)
-                    log(f"{spec.label}: failed (exit code {proc.returncode}); see the run's config.json")
-            if running and time.monotonic() - last_report >= report_every:
-                last_report = time.monotonic()
-                for spec, _ in running.values():
-                    log(progress_line(spec))
-    except (KeyboardInterrupt, SweepInterrupted):
-        for _, proc in running.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)  # each run saves a checkpoint and exits
-        for _, proc in running.values():
-            proc.wait()
+        outcomes = run_jobs(
+            todo,
+            jobs,
+            log,
+            isolated=True,
+            report=lambda job: progress_line(by_label[job.label]),
+            report_every=report_every,
+        )
+    except JobsInterrupted:
         raise SweepInterrupted from None
+    failed = [o.label for o in outcomes if o.error]
     if failed:
         raise RuntimeError(f"{len(failed)} run(s) failed: {', '.join(failed)}; run the sweep again to resume them")
-    return done
+    return [o.value for o in outcomes]
 
 
-#: Exit status of a sweep child whose run folder another process holds (EX_TEMPFAIL).
-LOCKED_EXIT = 75
+def _run_job(spec_dict: dict[str, Any]) -> Any:
+    """One run as a job of the pool (in its own process): its outcome line, and its result as the value."""
+    from experiments.jobs import Interrupted, Outcome, say
+    from experiments.train import TrainingInterrupted
 
-
-def _death_signal() -> Callable[[], None] | None:
-    """A ``preexec_fn`` that asks Linux to send the child SIGHUP when the sweep dies (None elsewhere).
-
-    A run takes SIGHUP as a request to checkpoint and stop (:func:`experiments.train.train`).
-
-    Resolved here, in the sweep: between fork and exec the child only calls it (no import, no lock).
-    """
-    if not sys.platform.startswith("linux"):
-        return None
-    import ctypes
-
+    spec = RunSpec.from_dict(spec_dict)
     try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-    return lambda: prctl(1, int(signal.SIGHUP))  # 1: PR_SET_PDEATHSIG
-
-
-def _forward(proc: subprocess.Popen, lines: list[str], log: Callable[[str], None]) -> None:
-    """Log a child's lines as they come, keeping them; its last line is its JSON result, not logged."""
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        line = line.rstrip("\n")
-        if not line.strip():
-            continue
-        lines.append(line)
-        if not line.startswith("{"):
-            log(line)
+        result = run_one(spec, log=say)
+    except storage.RunLockedError as err:  # another process writes it: the lock names it
+        return Outcome("run", spec.label, f"{spec.label}: skipped: {err}", error="locked")
+    except storage.ResultError as err:
+        return Outcome("run", spec.label, f"{spec.label}: error: {err}", error=str(err))
+    except TrainingInterrupted as err:  # its checkpoint is saved
+        raise Interrupted(str(err)) from None
+    except KeyboardInterrupt:
+        raise Interrupted("validation interrupted: it is redone when the sweep runs again") from None
+    line = f"{spec.label}: done, validation {_means(result['validation'])}"
+    return Outcome("run", spec.label, line, value=result)
 
 
 def _means(means: dict[str, float]) -> str:
@@ -443,30 +387,6 @@ def _terminate(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def _child_main(argv: list[str]) -> int:
-    """``python -m experiments.sweep RUN-JSON``: one run of the local backend (its result: the last stdout line)."""
-    from experiments.train import TrainingInterrupted
-
-    data = json.loads(argv[0])
-    spec = RunSpec.from_dict(data)
-    try:
-        result = run_one(spec, log=lambda line: print(line, flush=True))
-    except storage.RunLockedError as err:
-        print(f"{spec.label}: {err}", flush=True)
-        return LOCKED_EXIT
-    except storage.ResultError as err:
-        print(f"{spec.label}: error: {err}", flush=True)
-        return 1
-    except TrainingInterrupted as err:
-        print(err, file=sys.stderr)
-        return 130
-    except KeyboardInterrupt:  # during a validation: it is redone when the sweep runs again
-        print(f"{spec.label}: validation interrupted", file=sys.stderr)
-        return 130
-    print(json.dumps(result), flush=True)
-    return 0
-
-
 __all__ = [
     "BACKENDS",
     "RunSpec",
@@ -477,7 +397,3 @@ __all__ = [
     "sweep",
     "validate_run",
 ]
-
-if __name__ == "__main__":
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    sys.exit(_child_main(sys.argv[1:]))

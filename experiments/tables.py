@@ -381,14 +381,24 @@ def make_tables(
 ) -> list[Table]:
     """Every table (or ``names``) of ``preset``, written into ``out`` (default ``results/tables/PRESET/``).
 
+    The folder's record (``config.json``, :func:`~experiments.provenance.write_config`)
+    holds the digests of its table files, which ``report`` verifies before
+    quoting them; it is kept as it was when no table changed.
+
     Raises :class:`~experiments.paths.MissingResultsError` when ``results`` has
     no ``validation/`` folder (a table of nothing would look like a result).
     """
+    from experiments.provenance import digests, run_record, write_config
+
     paths.require(Path(paths.existing_results(results)) / "validation", "validation folder")
     out = Path(out) if out is not None else tables_out(results, preset)
     made = [build_table(name, preset, results) for name in names or TABLES]  # every input read and checked
+    files = [f for table in made for f in table_files(table.name, out)]
+    before = digests(files)
     for table in made:  # before any file is written: a refused input leaves every table as it was
         write_table(table, out)
+    record = run_record("compare", preset=preset, results=paths.for_record(results), tables=[t.name for t in made])
+    write_config(out, record, outputs_before=before, vouches=[f.name for f in files])
     return made
 
 

@@ -563,7 +563,7 @@ def test_smoke_train_validate_compare_figures(tmp_path):
             == "validate"
         )
 
-    assert main(["compare", *common]) == 0
+    assert main(["compare", "--preset", "quick", *common]) == 0
     md = (paths.tables_dir(results) / "quick" / "table_7_1.md").read_text()
     assert "random policy" in md and "team reward" not in md.split("|---")[1]  # team not trained: noted, not a row
     figs = tmp_path / "figs"
@@ -581,6 +581,8 @@ def test_smoke_train_validate_compare_figures(tmp_path):
                 "7.3",
                 "--episode-steps",
                 "40",
+                "--preset",
+                "quick",
                 *common,
             ]
         )

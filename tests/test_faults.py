@@ -142,6 +142,46 @@ def test_a_sweep_killed_outright_takes_its_run_down_with_a_checkpoint_and_a_reru
     no_duplicated_rows(folder)
 
 
+@pytest.mark.slow
+def test_a_ray_worker_killed_mid_run_is_started_again_and_resumes_from_its_checkpoint(tmp_path):
+    """Ray retries a run whose worker died (RAY_RETRIES), and the retry resumes the run's checkpoint."""
+    pytest.importorskip("ray")
+    import threading
+
+    from experiments.sweep import sweep
+
+    settings = {"n_envs": 2, "episode_steps": 40, "total_swarm_steps": 6000, "learning_starts": 60,
+                "eval_every": 1000, "eval_episodes": 1, "batch_size": 16, "buffer_size": 2000}  # fmt: skip
+    (spec,) = plan(["wildfire_dqn_independent"], [0], "cpu", tmp_path, overrides=settings, checkpoint_every=1000,
+                   validation_seeds=(20000,), snapshots=("last",))  # fmt: skip
+    folder = spec.folder()
+    lines: list[str] = []
+    outcome: dict = {}
+
+    def run() -> None:
+        try:
+            outcome["done"] = sweep([spec], jobs=1, backend="ray", log=lines.append)
+        except Exception as err:  # noqa: BLE001 (the assertion below shows it)
+            outcome["error"] = err
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    checkpoint = paths.partial_dir(folder) / paths.CHECKPOINT_NAME
+    deadline = time.time() + 420  # Ray starts, then its worker imports torch and SB3
+    while not checkpoint.is_file() and time.time() < deadline and thread.is_alive():
+        time.sleep(0.2)
+    assert checkpoint.is_file(), (outcome, lines)
+    worker = storage.RunLock(folder).holder()["pid"]
+    os.kill(worker, signal.SIGKILL)
+    thread.join(timeout=900)
+    assert not thread.is_alive() and "error" not in outcome, (outcome, lines)
+    assert [r["seed"] for r in outcome["done"]] == [0]
+    assert run_status(folder) == "finished"
+    record = json.loads((folder / "config.json").read_text())
+    assert record["resumed"] and record["swarm_steps"] >= 6000  # the run ends at a rollout boundary
+    no_duplicated_rows(folder)
+
+
 # -- results changed or damaged ------------------------------------------------------------------
 @pytest.fixture
 def validations(tmp_path) -> Path:
@@ -353,8 +393,8 @@ def test_a_sweep_child_gets_sighup_when_its_parent_is_killed(tmp_path):
     )
     parent = (
         "import subprocess, sys, time\n"
-        "from experiments.sweep import _death_signal\n"
-        "subprocess.Popen([sys.executable, '-c', sys.argv[1], sys.argv[2]], preexec_fn=_death_signal())\n"
+        "from experiments.jobs import death_signal\n"
+        "subprocess.Popen([sys.executable, '-c', sys.argv[1], sys.argv[2]], preexec_fn=death_signal())\n"
         "time.sleep(120)"
     )
     proc = subprocess.Popen([sys.executable, "-c", parent, child, str(marker)], cwd=REPO)

@@ -199,7 +199,9 @@ def test_compare_refuses_episodes_of_other_lengths_or_seeds_naming_the_files(tmp
         run_validation(
             BaselineRun(name).make_policy(), "wildfire", folder, seeds, 2, {"episode_steps": steps}, progress=False
         )
-    assert main(["compare", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
+    assert (
+        main(["compare", "--preset", "quick", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
+    )
     err = capsys.readouterr().err
     assert "validation/wildfire/random/episodes.csv" in err and "validation/wildfire/heuristic/episodes.csv" in err
     assert "episode lengths differ ([30] vs [20])" in err
@@ -207,7 +209,9 @@ def test_compare_refuses_episodes_of_other_lengths_or_seeds_naming_the_files(tmp
     run_validation(
         BaselineRun("heuristic").make_policy(), "wildfire", folder, [10_000], 2, {"episode_steps": 30}, progress=False
     )
-    assert main(["compare", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
+    assert (
+        main(["compare", "--preset", "quick", "--results", str(results), "--tables", "table_7_1", "--no-progress"]) == 2
+    )
     assert "seeds differ (2 vs 1 seeds)" in capsys.readouterr().err
     assert not paths.tables_dir(results).exists()
 
@@ -231,13 +235,17 @@ def test_a_command_that_changes_no_output_keeps_its_record(tmp_path):
         progress=False,
     )
     record = (folder / "config.json").read_bytes()
-    assert main(["compare", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
+    assert (
+        main(["compare", "--preset", "quick", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
+    )
     tables_record = (paths.tables_dir(results) / "quick" / "config.json").read_bytes()
     time.sleep(1.1)  # the records hold a time stamp to the second
     run_validation(
         BaselineRun("heuristic").make_policy(), "wildfire", folder, [10_000], 2, {"episode_steps": 20}, progress=False
     )
-    assert main(["compare", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
+    assert (
+        main(["compare", "--preset", "quick", "--results", str(results), "--no-progress", "--tables", "table_7_1"]) == 0
+    )
     assert (folder / "config.json").read_bytes() == record
     assert (paths.tables_dir(results) / "quick" / "config.json").read_bytes() == tables_record
     # other episodes: a new record
