@@ -54,6 +54,8 @@ setup(
             "sphinx-copybutton",
             "websocket-client>=1.8",
         ],
+        # the wildfire and flood tasks in BenchMARL (MAPPO, IPPO, QMIX, VDN, ...): experiments.benchmarl_tasks
+        "benchmarl": ["benchmarl>=1.5.2", "torchrl>=0.11,<0.12"],
     },
     classifiers=[
         "Programming Language :: Python :: 3",

@@ -11,6 +11,8 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import importlib.util  # noqa: E402
+
 from surveillance_env import __version__  # noqa: E402
 
 project = "drone-swarm-surveillance"
@@ -37,6 +39,8 @@ html_static_path: list[str] = []
 autodoc_typehints = "none"
 autodoc_member_order = "bysource"
 autodoc_default_options = {"members": True, "show-inheritance": False}
+# The BenchMARL extra's modules are documented without it installed too
+autodoc_mock_imports = [m for m in ("torchrl", "tensordict", "benchmarl") if importlib.util.find_spec(m) is None]
 numpydoc_show_class_members = False
 numpydoc_class_members_toctree = False
 numpydoc_xref_param_type = False
@@ -48,7 +52,8 @@ nitpick_ignore_regex = [
     (
         r"py:.*",
         r"(stable_baselines3|gymnasium|pettingzoo|numpy|np|torch|th|pandas|pd|landlab|scipy|ray|onnxruntime|"
-        r"tqdm|matplotlib|pathlib|typing|collections|dataclasses|argparse|concurrent|multiprocessing)(\..*)?",
+        r"tqdm|matplotlib|pathlib|typing|collections|dataclasses|argparse|concurrent|multiprocessing|"
+        r"torchrl|tensordict|benchmarl)(\..*)?",
     ),
     (r"py:.*", r"'?(Any|Path|Callable|Sequence|Iterable|Iterator|Mapping|ClassVar|TypeVar|NamedTuple)\b.*"),
     # Stable-Baselines3's and torch's classes that docstrings name by their short names

@@ -526,3 +526,23 @@ def fire_advance(burning, fuel, log_keep, uniforms):
                 ignited = uniforms[j] < -math.expm1(lk)
                 j += 1
             burning[y, x] = (was or ignited) and fuel[y, x] > 0
+
+
+@njit(cache=True)
+def block_shares(active, blocks, out):
+    """The share of active cells in each of the ``blocks`` x ``blocks`` square blocks of ``active``, into ``out``.
+
+    Row-major over the blocks, as ``active.reshape(b, s, b, s).mean(axis=(1, 3)).ravel()``
+    (``s`` = side / b) and to the bit: an integer count over the block's cell count in
+    float64, then rounded into ``out``'s float32.
+    """
+    size = active.shape[0] // blocks
+    cells = float(size * size)
+    for bi in range(blocks):
+        for bj in range(blocks):
+            count = 0
+            for i in range(bi * size, (bi + 1) * size):
+                for j in range(bj * size, (bj + 1) * size):
+                    if active[i, j]:
+                        count += 1
+            out[bi * blocks + bj] = count / cells

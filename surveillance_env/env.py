@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from surveillance_env import _kernels
 from surveillance_env._validation import require_int, split_params
 from surveillance_env.aircraft import AircraftParams
 from surveillance_env.rewards import REWARD_SCHEMES, RewardParams, combine
@@ -25,6 +27,28 @@ def _task_classes(task: str) -> tuple[type, type]:
 
         return FloodParams, FloodWorld
     raise ValueError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+
+
+def global_states(envs: Sequence[SurveillanceEnv], out: np.ndarray | None = None) -> np.ndarray:
+    """The global states of ``envs`` (:meth:`SurveillanceEnv.state`), one row each, float32 (E, 5N + B^2).
+
+    The swarms must share N and B (``state_blocks``); their drones are computed
+    in one array operation, their blocks by a compiled loop. ``out``, when
+    given, receives them.
+    """
+    first = envs[0]
+    n, size = first.n_drones, first.world.size_m
+    if out is None:
+        out = np.empty((len(envs), first.state_space.shape[0]), dtype=np.float32)
+    kinematics = np.stack([env.world.state for env in envs])  # (E, N, 4): x, y, heading, bank
+    drones = out[:, : 5 * n].reshape(len(envs), n, 5)
+    drones[..., 0:2] = kinematics[..., 0:2] / size
+    drones[..., 2] = np.cos(kinematics[..., 2])
+    drones[..., 3] = np.sin(kinematics[..., 2])
+    drones[..., 4] = kinematics[..., 3] / first.world.aircraft.max_bank_rad
+    for e, env in enumerate(envs):  # the share of active cells per block, row-major
+        _kernels.block_shares(env.world.active, env.state_blocks, out[e, 5 * n :])
+    return out
 
 
 class SurveillanceEnv(ParallelEnv):
@@ -239,19 +263,7 @@ class SurveillanceEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         """The swarm's global state now (class docstring, **Global state**), float32 (5N + B^2,)."""
-        world = self.world
-        out = np.empty(self.state_space.shape, dtype=np.float32)
-        n = self.n_drones
-        drones = out[: 5 * n].reshape(n, 5)
-        drones[:, 0:2] = world.positions / world.size_m
-        drones[:, 2] = np.cos(world.headings)
-        drones[:, 3] = np.sin(world.headings)
-        drones[:, 4] = world.banks / world.aircraft.max_bank_rad
-        b = self.state_blocks
-        side = world.active.shape[0]
-        blocks = world.active.reshape(b, side // b, b, side // b).mean(axis=(1, 3))
-        out[5 * n :] = blocks.ravel()
-        return out
+        return global_states([self])[0]
 
     def reset(
         self, seed: int | None = None, options: dict | None = None

@@ -1,0 +1,123 @@
+"""The tasks in TorchRL and BenchMARL: the batched environment's specs and episodes, and a few frames of training."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torchrl = pytest.importorskip("torchrl", reason='the benchmarl extra is not installed: pip install -e ".[benchmarl]"')
+import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+
+from surveillance_env import SurveillanceEnv  # noqa: E402
+from surveillance_env.torchrl_env import GROUP, SwarmTorchEnv  # noqa: E402
+from surveillance_env.vec_env import training_streams  # noqa: E402
+
+TASKS = ("wildfire", "flood")
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_the_batched_environment_passes_torchrls_spec_check(task):
+    from torchrl.envs.utils import check_env_specs
+
+    env = SwarmTorchEnv(task, n_envs=2, n_drones=3, episode_steps=12, seed=0)
+    check_env_specs(env)
+    assert env.batch_size == torch.Size([2])
+    assert env.full_action_spec_unbatched[GROUP, "action"].shape == torch.Size([3])
+    assert env.observation_spec[GROUP, "observation", "image"].shape == torch.Size([2, 3, 30, 40, 1])
+    bare = SwarmTorchEnv(task, n_envs=2, n_drones=1, episode_steps=12, seed=0, global_state=False, channels_last=False)
+    check_env_specs(bare)
+    assert "state" not in bare.observation_spec.keys()
+    assert bare.observation_spec[GROUP, "observation", "image"].shape == torch.Size([2, 1, 1, 30, 40])
+
+
+class _Table:
+    """A policy of fixed random actions, one per step and drone, whatever the observation."""
+
+    def __init__(self, n_envs: int, n_drones: int, steps: int) -> None:
+        self.actions = np.random.default_rng(7).integers(0, 2, (steps, n_envs, n_drones))
+        self.step = 0
+
+    def __call__(self, td: TensorDict) -> TensorDict:
+        td.set((GROUP, "action"), torch.from_numpy(self.actions[self.step]))
+        self.step += 1
+        return td
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_its_episodes_are_those_of_surveillance_env_for_the_same_seed(task):
+    """Through an automatic reset: every swarm's second episode is drawn from its stream too."""
+    n_envs, n_drones, length, steps = 2, 2, 9, 20
+    env = SwarmTorchEnv(task, n_envs=n_envs, n_drones=n_drones, episode_steps=length, seed=3)
+    policy = _Table(n_envs, n_drones, steps)
+    td = env.rollout(steps, policy=policy, break_when_any_done=False)
+    for e, stream in enumerate(training_streams(3, n_envs)):
+        ref = SurveillanceEnv(task, n_drones=n_drones, episode_steps=length)
+        obs, done = ref.reset_swarm(stream), False
+        for t in range(steps):
+            if done:
+                obs = ref.reset_swarm()  # the next episode of the swarm's generator
+            image = td[GROUP, "observation", "image"][e, t].permute(0, 3, 1, 2).numpy()
+            np.testing.assert_array_equal(image, obs.images)
+            np.testing.assert_array_equal(td[GROUP, "observation", "features"][e, t].numpy(), obs.features)
+            np.testing.assert_array_equal(td["state"][e, t].numpy(), ref.state())
+            obs, rewards, done = ref.step_swarm(policy.actions[t, e])
+            np.testing.assert_array_equal(td["next", GROUP, "reward"][e, t, :, 0].numpy(), rewards.astype(np.float32))
+            assert bool(td["next", "done"][e, t]) == done == ((t + 1) % length == 0)
+
+
+def test_a_reset_mask_resets_only_the_swarms_it_marks():
+    from torchrl.envs.utils import step_mdp
+
+    env = SwarmTorchEnv("wildfire", n_envs=2, episode_steps=30, seed=1)
+    td = env.rand_step(env.reset())
+    current = step_mdp(td)  # as a collector hands it back, with the swarms to reset marked
+    current.set("_reset", torch.tensor([[False], [True]]))
+    after = env.reset(current)
+    moved = td["next", "state"]
+    assert torch.equal(after["state"][0], moved[0])  # swarm 0 flies on
+    assert not torch.equal(after["state"][1], moved[1])  # swarm 1 starts its next episode
+    with pytest.raises(ValueError, match="n_envs"):
+        SwarmTorchEnv("wildfire", n_envs=0)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_benchmarl_trains_mappo_and_qmix_on_the_task_for_a_few_hundred_frames(task, tmp_path):
+    pytest.importorskip("benchmarl", reason='the benchmarl extra is not installed: pip install -e ".[benchmarl]"')
+    from benchmarl.algorithms import MappoConfig, QmixConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import CnnConfig, MlpConfig
+
+    from experiments.benchmarl_tasks import get_task
+
+    with pytest.raises(ValueError, match="wildfire or flood"):
+        get_task("earthquake")
+    with pytest.raises(ValueError):
+        get_task(task, speed_mps=-1)
+    cfg = ExperimentConfig.get_from_yaml()
+    settings = {
+        "max_n_frames": 240, "on_policy_collected_frames_per_batch": 120, "on_policy_n_envs_per_worker": 2,
+        "on_policy_n_minibatch_iters": 1, "on_policy_minibatch_size": 60, "off_policy_collected_frames_per_batch": 120,
+        "off_policy_n_envs_per_worker": 2, "off_policy_train_batch_size": 32, "off_policy_memory_size": 480,
+        "off_policy_n_optimizer_steps": 1, "off_policy_init_random_frames": 0, "evaluation": False, "loggers": [],
+        "create_json": False, "checkpoint_interval": 0, "render": False, "save_folder": str(tmp_path),
+    }  # fmt: skip
+    for key, value in settings.items():
+        setattr(cfg, key, value)
+    cnn = CnnConfig(cnn_num_cells=[8, 8], cnn_kernel_sizes=3, cnn_strides=2, cnn_paddings=1,
+                    cnn_activation_class=torch.nn.ReLU, mlp_num_cells=[16], mlp_layer_class=torch.nn.Linear,
+                    mlp_activation_class=torch.nn.ReLU)  # fmt: skip
+    for algorithm in (MappoConfig, QmixConfig):  # on-policy with a centralized critic; off-policy with a mixer
+        experiment = Experiment(
+            task=get_task(task, n_drones=2, episode_steps=50),
+            algorithm_config=algorithm.get_from_yaml(),
+            model_config=cnn,
+            critic_model_config=MlpConfig.get_from_yaml(),
+            seed=0,
+            config=cfg,
+        )
+        before = [p.detach().clone() for p in experiment.policy.parameters()]
+        experiment.run()
+        assert experiment.total_frames == 240
+        after = list(experiment.policy.parameters())
+        assert any(not torch.equal(a, b) for a, b in zip(before, after)), f"{algorithm.__name__} did not learn"
