@@ -134,7 +134,8 @@ def main(argv: list[str] | None = None) -> None:
         "",
         "Random actions, one torch thread, the best of "
         f"{args.repeats} timed calls of {args.swarm_steps} swarm steps; ratio: the cost of a swarm step in "
-        "SwarmTorchEnv in units of SwarmVecEnv's. The issue's bound for BenchMARL's collection is a ratio of 2.",
+        "SwarmTorchEnv in units of SwarmVecEnv's (the goal for BenchMARL's collection: at most 2). TorchRL's step "
+        "costs a fixed part per call (specs, the next-step tensordict), which E swarms share.",
     ]
     publish(SECTION, lines, write=not args.no_write)
 
