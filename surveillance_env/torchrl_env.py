@@ -56,8 +56,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from surveillance_env.env import SurveillanceEnv, global_states
-from surveillance_env.vec_env import training_streams
+from surveillance_env.env import global_states
+from surveillance_env.vec_env import make_swarms, training_streams
 
 #: The one agent group: every drone shares a policy (BenchMARL's ``group_map``).
 GROUP = "agents"
@@ -97,9 +97,7 @@ class SwarmTorchEnv(EnvBase):
         seed: int | None = None,
         **params: Any,
     ) -> None:
-        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
-            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
-        self.swarms = [SurveillanceEnv(task, n_drones, reward_scheme, **params) for _ in range(int(n_envs))]
+        self.swarms = make_swarms(task, n_envs, n_drones, reward_scheme, **params)
         super().__init__(device=device, batch_size=torch.Size([int(n_envs)]))
         first = self.swarms[0]
         self.task, self.n_drones, self.channels_last = task, int(n_drones), bool(channels_last)

@@ -29,6 +29,19 @@ def training_streams(seed: int, n_swarms: int) -> list[np.random.SeedSequence]:
     return np.random.SeedSequence((TRAINING_STREAM_TAG, int(seed))).spawn(int(n_swarms))
 
 
+def make_swarms(
+    task: str, n_envs: int, n_drones: int = 2, reward_scheme: str = "independent", **params: Any
+) -> list[SurveillanceEnv]:
+    """E identical swarms, the environments that :class:`SwarmVecEnv` and ``SwarmTorchEnv`` step together.
+
+    Raises ``ValueError`` unless ``n_envs`` is an integer >= 1 (and for any bad setting, as
+    :class:`SurveillanceEnv` does).
+    """
+    if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+        raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+    return [SurveillanceEnv(task, n_drones=n_drones, reward_scheme=reward_scheme, **params) for _ in range(n_envs)]
+
+
 class SwarmVecEnv(VecEnv):
     """Presents E :class:`SurveillanceEnv` swarms of N drones as E*N sub-environments.
 
@@ -86,11 +99,7 @@ class SwarmVecEnv(VecEnv):
     ) -> None:
         if not isinstance(global_state, (bool, np.bool_)):
             raise ValueError(f"global_state must be True or False, got {global_state!r}")
-        if not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
-            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
-        self.envs = [
-            SurveillanceEnv(task, n_drones=n_drones, reward_scheme=reward_scheme, **params) for _ in range(n_envs)
-        ]
+        self.envs = make_swarms(task, n_envs, n_drones, reward_scheme, **params)
         first = self.envs[0]
         self.task = task
         self.n_envs = int(n_envs)
