@@ -17,6 +17,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 from experiments import paths, storage  # noqa: E402
 from experiments.commands import (  # noqa: E402
+    cmd_benchmarl,
     cmd_beyond,
     cmd_compare,
     cmd_figures,
@@ -51,6 +52,9 @@ commands:
               re-validates every episode (~75 min), --retrain trains from scratch first
   beyond      the studies beyond the thesis (camera range, swarm size, QMIX) over training seeds:
               tables into results/tables/beyond/, figures thesis_figures/beyond_*.png
+  benchmarl   train BenchMARL's MAPPO, IPPO, QMIX or VDN on the wildfire at a preset's budget
+              (results/training/benchmarl_ALGO/) and validate them as the DQN's runs (needs the
+              benchmarl extra)
   report      results/REPORT.md and the README's results block, composed from the tables
 
 experiments: {experiments}
@@ -280,6 +284,28 @@ def build_parser() -> argparse.ArgumentParser:
     common(p, default_preset="cpu")
     add_config_options(p)
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "benchmarl",
+        help="train and validate BenchMARL's algorithms on the wildfire (resumable; the benchmarl extra)",
+        description="Train every (algorithm, seed) run of BenchMARL's algorithms that is not finished, at the "
+        "preset's budget in swarm steps with the DQN's evaluations and replay settings "
+        "(experiments.benchmarl_runs), then validate its snapshots on the validation seeds through this "
+        "package's validation (float64). Run the same command again after an interruption: an unfinished "
+        "run trains again from its start.",
+    )
+    p.add_argument(
+        "algorithms", nargs="+", choices=["mappo", "ippo", "qmix", "vdn"], metavar="ALGORITHM",
+        help="mappo, ippo, qmix, vdn",
+    )  # fmt: skip
+    p.add_argument("--seeds", type=seeds_argument, default="0-2", help="training seeds (default 0-2)")
+    p.add_argument("--snapshots", default="best,last", help="snapshots to validate (default best,last)")
+    p.add_argument("--frames", type=_positive_count, help="another budget in swarm steps (smoke runs, under scratch/)")
+    p.add_argument("--eval-every", type=_positive_count, help="another evaluation interval (smoke runs)")
+    p.add_argument("--n-seeds", type=_positive_count, help="validate on the first N validation seeds only (smoke runs)")
+    p.add_argument("--episode-steps", type=int, help="shorten the episodes (smoke runs only; default: the task's)")
+    common(p, default_preset="cpu")
+    p.set_defaults(func=cmd_benchmarl)
 
     p = sub.add_parser(
         "restamp",

@@ -221,6 +221,43 @@ def cmd_restamp(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_benchmarl(args: argparse.Namespace) -> int:
+    try:
+        from experiments import benchmarl_runs
+    except ImportError as err:
+        print(
+            f"python -m experiments benchmarl: error: {err}; it needs the benchmarl extra: "
+            'pip install -c constraints.txt -e ".[benchmarl]"',
+            file=sys.stderr,
+        )
+        return 2
+    changes = {k: v for k, v in (("frames", args.frames), ("eval_every", args.eval_every)) if v is not None}
+    if args.episode_steps is not None:
+        changes["env_params"] = {"episode_steps": args.episode_steps}
+    results = Path(args.results)
+    if changes or args.n_seeds:  # a smoke run is no preset run: it goes under scratch/
+        results = results / paths.SCRATCH / f"benchmarl{paths.variant_name({**changes, 'n_seeds': args.n_seeds})}"
+    try:
+        p = benchmarl_runs.protocol(args.preset, **changes)
+        folders = benchmarl_runs.sweep_benchmarl(
+            args.algorithms,
+            list(args.seeds),
+            args.preset,
+            results,
+            snapshots=tuple(args.snapshots.split(",")),
+            progress=not args.no_progress,
+            p=p,
+            validation_seeds=VALIDATION_SEEDS[: args.n_seeds] if args.n_seeds else VALIDATION_SEEDS,
+            episode_steps=args.episode_steps,
+        )
+    except (TypeError, ValueError) as err:
+        print(f"python -m experiments benchmarl: error: {err}", file=sys.stderr)
+        return 2
+    for folder in folders:
+        print(f"validated: {folder.as_posix()}")
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from experiments.sweep import SweepInterrupted, plan, sweep
 

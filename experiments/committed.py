@@ -21,7 +21,7 @@ from typing import Any
 from experiments import paths, storage
 from experiments.config import TASKS
 from experiments.jobs import Reporting, duration
-from experiments.runs import TrainedRun, parse_run
+from experiments.runs import BenchmarlRun, TrainedRun, parse_run
 
 #: Sampled validation episodes per folder by default.
 SAMPLE = 2
@@ -86,7 +86,7 @@ def sample_folders(folders: Sequence[Path]) -> list[Path]:
     kept, groups = [], {}
     for folder in folders:
         run = parse_run(folder.name)
-        if not isinstance(run, TrainedRun):
+        if not isinstance(run, (TrainedRun, BenchmarlRun)):
             kept.append(folder)
         else:
             groups.setdefault((folder.parent.name, run.experiment, run.preset), []).append(folder)
@@ -126,6 +126,15 @@ def policy_from_record(record: dict[str, Any], results: str | Path | None = None
             chunk_rows=int(details.get("chunk_rows", 50)),
             source=paths.for_record(model),
         )
+    if kind == "benchmarl":  # a BenchMARL run's snapshot (the benchmarl extra)
+        from experiments.benchmarl_runs import benchmarl_policy
+        from experiments.runs import BenchmarlRun
+
+        model = _model_file(details["model"], Path(results) if results is not None else None)
+        run = parse_run(record["policy"])
+        if not isinstance(run, BenchmarlRun):
+            raise ValueError(f"{record.get('policy')!r} is no BenchMARL run's name")
+        return benchmarl_policy(run, folder=model.parent)
     if kind == "random":
         return RandomPolicy(int(details.get("seed", 0)))
     if kind == "heuristic":

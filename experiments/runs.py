@@ -15,6 +15,10 @@ Two kinds of run are validated and compared:
     policy and the condition that differs (``heuristic__n5``,
     ``random__cam100``).
 
+A third kind, :class:`BenchmarlRun`, is one network of a run of BenchMARL's
+algorithms (:mod:`experiments.benchmarl_runs`), named
+``benchmarl-ALGORITHM__PRESET__seedS_SNAPSHOT``.
+
 One folder-name format holds for every validation, ``results/validation/TASK/NAME/``,
 and :func:`parse_run` reads any such name back; :func:`validated_runs` lists
 the runs whose validation a results folder holds. Nothing else builds or
@@ -52,6 +56,11 @@ THESIS_CAMERA_RANGE_M = 500.0
 KEPT_SNAPSHOT = re.compile(r"^swarm_steps_\d{7}$")
 _TRAINED = re.compile(
     r"^(?P<experiment>\w+?)__(?P<preset>[a-z]+)__seed(?P<seed>\d+)_(?P<snapshot>best|last|swarm_steps_\d{7})$"
+)
+#: BenchMARL's algorithms that this package trains and validates (:mod:`experiments.benchmarl_runs`).
+BENCHMARL_ALGORITHMS: tuple[str, ...] = ("mappo", "ippo", "qmix", "vdn")
+_BENCHMARL = re.compile(
+    r"^benchmarl-(?P<algorithm>[a-z]+)__(?P<preset>[a-z]+)__seed(?P<seed>\d+)_(?P<snapshot>best|last)$"
 )
 _BASELINE = re.compile(r"^(?P<policy>random|heuristic)(?:__n(?P<n>\d+)|__cam(?P<cam>\d+(?:\.\d+)?))?$")
 
@@ -168,8 +177,64 @@ class BaselineRun:
         return self.validation_dir(task, results) / paths.EPISODES_CSV
 
 
-def parse_run(name: str) -> TrainedRun | BaselineRun | None:
+@dataclass(frozen=True, order=True)
+class BenchmarlRun:
+    """One network of a BenchMARL training run on the wildfire (:mod:`experiments.benchmarl_runs`).
+
+    Its training folder is ``training/benchmarl_ALGORITHM/PRESET_seedS/`` (``best.pt``,
+    ``last.pt``), its validation folder's name ``benchmarl-ALGORITHM__PRESET__seedS_SNAPSHOT``.
+
+    >>> run = BenchmarlRun("mappo", "cpu", 1, "last")
+    >>> run.name, run.training_dir("results").as_posix()
+    ('benchmarl-mappo__cpu__seed1_last', 'results/training/benchmarl_mappo/cpu_seed1')
+    >>> parse_run(run.name) == run
+    True
+    """
+
+    algorithm: str
+    preset: str
+    seed: int
+    snapshot: str = "best"
+    task: str = "wildfire"
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in BENCHMARL_ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(BENCHMARL_ALGORITHMS)}, got {self.algorithm!r}")
+        if self.snapshot not in SNAPSHOTS:
+            raise ValueError(f"snapshot must be one of {SNAPSHOTS}, got {self.snapshot!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"the training seed must be an integer >= 0, got {self.seed!r}")
+
+    @property
+    def experiment(self) -> str:
+        """``benchmarl_ALGORITHM``: the name its training folder is kept under."""
+        return f"benchmarl_{self.algorithm}"
+
+    @property
+    def name(self) -> str:
+        return f"benchmarl-{self.algorithm}__{self.preset}__seed{self.seed}_{self.snapshot}"
+
+    def training_dir(self, results: str | Path = paths.RESULTS) -> Path:
+        return paths.run_dir(self.experiment, self.preset, self.seed, results)
+
+    def model_file(self, results: str | Path = paths.RESULTS) -> Path:
+        return self.training_dir(results) / f"{self.snapshot}.pt"
+
+    def validation_dir(self, results: str | Path = paths.RESULTS, changes: dict | None = None) -> Path:
+        return paths.validation_dir(self.task, self.name, results, changes)
+
+    def episodes_csv(self, results: str | Path = paths.RESULTS) -> Path:
+        return self.validation_dir(results) / paths.EPISODES_CSV
+
+    def with_snapshot(self, snapshot: str) -> BenchmarlRun:
+        return BenchmarlRun(self.algorithm, self.preset, self.seed, snapshot, self.task)
+
+
+def parse_run(name: str) -> TrainedRun | BaselineRun | BenchmarlRun | None:
     """The run a validation folder's name stands for, or None for a name of no run."""
+    match = _BENCHMARL.match(name)
+    if match:
+        return BenchmarlRun(match["algorithm"], match["preset"], int(match["seed"]), match["snapshot"])
     match = _TRAINED.match(name)
     if match:
         return TrainedRun(match["experiment"], match["preset"], int(match["seed"]), match["snapshot"])
@@ -261,8 +326,10 @@ def training_seeds(experiment: str, preset: str, results: str | Path = paths.RES
 
 
 __all__ = [
+    "BENCHMARL_ALGORITHMS",
     "SNAPSHOTS",
     "BaselineRun",
+    "BenchmarlRun",
     "TrainedRun",
     "find_validations",
     "median_seed",

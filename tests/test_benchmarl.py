@@ -161,3 +161,59 @@ def flies_our_validation(policy, task):
             f64.append(np.array_equal(ours.net(td.double())[GROUP, "action"].reshape(-1).numpy(), actions))
             f32.append((policy(td.float())[GROUP, "action"].reshape(-1).numpy() == actions).mean())
     assert all(f64) and np.mean(f32) > 0.99
+
+
+def test_a_benchmarl_sweep_trains_selects_and_validates_runs_that_fly_again_bit_for_bit(tmp_path):
+    """IPPO (its critic a second CNN) and VDN (no global state): the two the training test above leaves out."""
+    pytest.importorskip("benchmarl", reason='the benchmarl extra is not installed: pip install -e ".[benchmarl]"')
+    import pandas as pd
+
+    from experiments import benchmarl_runs as br
+    from experiments import storage
+    from experiments.committed import policy_from_record
+    from experiments.runs import BenchmarlRun, parse_run
+    from experiments.validate import read_episodes, validate_policy
+
+    p = br.protocol(
+        "cpu", frames=1600, eval_every=800, eval_episodes=2, ppo_frames_per_batch=800, ppo_minibatch=200,
+        ppo_epochs=1, replay_frames_per_batch=800, random_frames=0, memory=2000, anneal_frames=800,
+        env_params={"episode_steps": 40},
+    )  # fmt: skip
+    from experiments.runs import BENCHMARL_ALGORITHMS
+
+    assert tuple(br.ALGORITHMS) == BENCHMARL_ALGORITHMS
+    assert br.protocol("cpu").frames == 480_000 and br.protocol("cpu").anneal_frames == 168_000  # the DQN's budget
+    with pytest.raises(ValueError, match="multiple of n_envs"):
+        br.protocol("cpu", ppo_frames_per_batch=1001)
+    seeds = [10000, 10001]
+    folders = br.sweep_benchmarl(["ippo", "vdn"], [1], "cpu", tmp_path, p=p, validation_seeds=seeds, progress=False)
+    assert [f.name for f in folders] == [
+        "benchmarl-ippo__cpu__seed1_best", "benchmarl-ippo__cpu__seed1_last",
+        "benchmarl-vdn__cpu__seed1_best", "benchmarl-vdn__cpu__seed1_last",
+    ]  # fmt: skip
+    for algorithm in ("ippo", "vdn"):
+        run = BenchmarlRun(algorithm, "cpu", 1, "best")
+        record = storage.read_record(run.training_dir(tmp_path), required=True)
+        assert record["status"] == "finished" and record["total_frames"] == 1600
+        evaluations = pd.read_csv(run.training_dir(tmp_path) / "evaluations.csv")
+        assert list(evaluations["swarm_steps"]) == [800, 1600]
+        assert record["best_evaluation"] == evaluations["mean_metric"].max()
+        log = pd.read_csv(run.training_dir(tmp_path) / "training_log.csv")
+        assert len(log) == 1600 // 40  # every swarm's episodes of 40 steps, 8 swarms
+        # the best snapshot flies the held-out seeds as its evaluation did
+        best = br.benchmarl_policy(run, tmp_path)
+        again = validate_policy(best, "wildfire", [20000, 20001], 2, {"episode_steps": 40}, progress=False)
+        assert again["metric"].mean() == record["best_evaluation"]
+        for snapshot in ("best", "last"):
+            folder = run.with_snapshot(snapshot).validation_dir(tmp_path)
+            assert parse_run(folder.name) == run.with_snapshot(snapshot)
+            committed = read_episodes(folder / "episodes.csv")
+            flown = validate_policy(
+                policy_from_record(storage.read_record(folder), tmp_path), "wildfire", seeds, 2,
+                {"episode_steps": 40}, progress=False,
+            )  # fmt: skip
+            pd.testing.assert_frame_equal(flown, committed, check_exact=True)
+    # a second sweep finds everything done
+    mtime = (BenchmarlRun("vdn", "cpu", 1, "last").episodes_csv(tmp_path)).stat().st_mtime_ns
+    br.sweep_benchmarl(["vdn"], [1], "cpu", tmp_path, p=p, validation_seeds=seeds, progress=False)
+    assert BenchmarlRun("vdn", "cpu", 1, "last").episodes_csv(tmp_path).stat().st_mtime_ns == mtime
