@@ -10,6 +10,9 @@
 ``qmix``
     Does centralized training help? QMIX vs DQN with team and with
     independent reward, at the thesis's conditions (2 drones, 500 m).
+``benchmarl``
+    The field's algorithms (thesis 8.2.2): BenchMARL's MAPPO, IPPO, QMIX and
+    VDN vs this package's DQN and QMIX, at the thesis's conditions.
 
 Each trained run counts once: its model's mean over the validation episodes
 (``results/validation/wildfire/EXP__PRESET__seedS_SNAPSHOT/episodes.csv``,
@@ -40,7 +43,7 @@ pooled episodes as the thesis computed it, Welch's test on the per-seed means,
 and the probability of improvement with its interval; statistics of
 :mod:`experiments.stats`) and ``<study>.md`` (the tables, the baselines and one
 finding per question). Figures into ``thesis_figures/``:
-``beyond_observability.png``, ``beyond_swarm_size.png``, ``beyond_qmix.png``.
+``beyond_observability.png``, ``beyond_swarm_size.png``, ``beyond_qmix.png``, ``beyond_benchmarl.png``.
 Missing runs are reported (``no runs yet``), never an error; validations that
 flew other episodes (seeds, lengths) or, at one condition, another swarm or
 camera raise :class:`~experiments.evidence.IncomparableError` naming both files.
@@ -178,7 +181,7 @@ def build_study(
 
     Parameters
     ----------
-    study : {"observability", "swarm_size", "qmix"}
+    study : {"observability", "swarm_size", "qmix", "benchmarl"}
     preset : str
         Preset of the trained runs (``cpu``: several seeds per experiment).
     results : path
@@ -438,7 +441,8 @@ def _md_seeds(table: BeyondTable) -> list[str]:
 
 def _md_tests(table: BeyondTable) -> list[str]:
     study = table.study
-    lines = _head((["condition"] if study != "qmix" else []) + _TEST_HEAD, 4 if study == "qmix" else 5)
+    cond = CONDITION_COLUMN[study]
+    lines = _head((["condition"] if cond else []) + _TEST_HEAD, 5 if cond else 4)
     lines[1] = lines[1][: -len("---:|")] + "---|"  # the verdict, left-aligned
     for _, t in table.tests.iterrows():
         if study == "observability":
@@ -471,6 +475,15 @@ def to_markdown(table: BeyondTable) -> str:
         "selected on the held-out evaluation seeds; `last`: the final network. Findings use the "
         f"`{table.snapshot}` snapshots."
     )
+    if table.study == "benchmarl":
+        lines += [
+            "",
+            "BenchMARL's algorithms train at the DQN's budget in swarm steps, with its held-out evaluations "
+            "selecting the `best` snapshot and, for QMIX and VDN, its replay settings "
+            "(`experiments.benchmarl_runs`); MAPPO and IPPO learn from the independent reward, QMIX and VDN "
+            "from the team reward. Every policy flies the same validation episodes, its actions computed in "
+            "float64.",
+        ]
     lines += ["", RULE, "", *_md_aggregates(table), "", "Baselines at each condition:", "", *_md_baselines(table)]
     if len(table.seeds):
         lines += ["", "Per-seed means" + (" per drone" if swarm else "") + ":", "", *_md_seeds(table)]

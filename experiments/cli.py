@@ -50,7 +50,7 @@ commands:
   reproduce   fly a stated sample of the committed validations again and check them bit for bit
               against their CSVs, then every table and figure (~7 min on 2 idle CPU cores); --all
               re-validates every episode (~75 min), --retrain trains from scratch first
-  beyond      the studies beyond the thesis (camera range, swarm size, QMIX) over training seeds:
+  beyond      the studies beyond the thesis (camera range, swarm size, QMIX, BenchMARL) over seeds:
               tables into results/tables/beyond/, figures thesis_figures/beyond_*.png
   benchmarl   train BenchMARL's MAPPO, IPPO, QMIX or VDN on the wildfire at a preset's budget
               (results/training/benchmarl_ALGO/) and validate them as the DQN's runs (needs the
@@ -214,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "beyond",
-        help="the studies beyond the thesis (camera range, swarm size, QMIX): tables and figures",
+        help="the studies beyond the thesis (camera range, swarm size, QMIX, BenchMARL): tables and figures",
         description="Tables (results/tables/beyond/) and figures (thesis_figures/beyond_*.png) of the studies "
         "beyond the thesis, over training seeds, from the validation CSVs only; missing runs are reported. "
         "--validate-baselines first flies the random policy and the hand-written controller at every "
@@ -225,9 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
         dest="studies",
         nargs="+",
         action="extend",
-        choices=["observability", "swarm_size", "qmix"],
+        choices=["observability", "swarm_size", "qmix", "benchmarl"],
         metavar="STUDY",
-        help="only these studies: observability, swarm_size, qmix (repeatable; default: all)",
+        help="only these studies: observability, swarm_size, qmix, benchmarl (repeatable; default: all)",
     )
     p.add_argument(
         "--validate-baselines",

@@ -51,7 +51,7 @@ SINGLE_RUN_PRESET = "quick"
 #: The thesis's tables (over seeds, and the quick preset's single runs), in reading order.
 THESIS_TABLES: tuple[str, ...] = ("table_7_1", "table_drqn_vs_dqn", "table_flood")
 #: The studies beyond the thesis (``results/tables/beyond/``), in reading order.
-STUDIES: tuple[str, ...] = ("qmix", "observability", "swarm_size")
+STUDIES: tuple[str, ...] = ("qmix", "observability", "swarm_size", "benchmarl")
 
 
 class ReportError(ValueError):

@@ -59,6 +59,7 @@ True
 
 from __future__ import annotations
 
+import importlib.util
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -81,7 +82,7 @@ from experiments.config import EXPERIMENTS, TASKS, VALIDATION_SEEDS, ExperimentC
 from experiments.evidence import IncomparableError
 from experiments.jobs import Job, Outcome, Reporting, duration, run_jobs
 from experiments.provenance import digests, figures_record, write_config
-from experiments.runs import TrainedRun, parse_run, trained_runs
+from experiments.runs import BenchmarlRun, TrainedRun, parse_run, trained_runs
 from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
 #: Wall time of the default (sampled) ``reproduce``: measured 19.8 min on 2 CPU cores shared with two
@@ -202,6 +203,13 @@ def plan(
             )
     folders = validation_folders(results, tasks)
     p.committed = len(folders)
+    benchmarl = [f for f in folders if isinstance(parse_run(f.name), BenchmarlRun)]
+    if benchmarl and importlib.util.find_spec("benchmarl") is None:
+        folders = [f for f in folders if f not in benchmarl]
+        p.notes.append(
+            f"the {len(benchmarl)} validation folders of BenchMARL runs are left out: flying them needs the "
+            'benchmarl extra (pip install -c constraints.txt -e ".[benchmarl]")'
+        )
     if all_:
         p.revalidations = folders
     else:

@@ -282,11 +282,15 @@ def find_validations(
     task: str, experiment: str, preset: str, results: str | Path = paths.RESULTS
 ) -> dict[tuple[str, int], Path]:
     """``{(snapshot, seed): episodes.csv}`` of every validated best and last network of ``experiment`` under
-    ``preset`` (what the tables compare; a kept snapshot's validation is not one of them)."""
+    ``preset`` (what the tables compare; a kept snapshot's validation is not one of them). A BenchMARL run's
+    experiment is ``benchmarl_ALGORITHM`` (:attr:`BenchmarlRun.experiment`)."""
     return {
         (run.snapshot, run.seed): run.episodes_csv(results)
-        for run in trained_runs(task, results, experiment=experiment, preset=preset)
-        if run.snapshot in SNAPSHOTS
+        for run in validated_runs(task, results)
+        if isinstance(run, (TrainedRun, BenchmarlRun))
+        and run.experiment == experiment
+        and run.preset == preset
+        and run.snapshot in SNAPSHOTS
     }
 
 

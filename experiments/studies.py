@@ -10,6 +10,11 @@
 ``qmix``
     Does centralized training help? QMIX vs DQN with team and with
     independent reward, at the thesis's conditions (2 drones, 500 m).
+``benchmarl``
+    How do the field's algorithms do on the task (thesis 8.2.2)? BenchMARL's
+    MAPPO, IPPO, QMIX and VDN (:mod:`experiments.benchmarl_runs`) vs this
+    package's DQN (independent reward), and BenchMARL's QMIX vs this
+    package's, at the thesis's conditions; this package's DRQN is listed too.
 
 An :class:`Arm` is a method at a condition (an experiment of
 :mod:`experiments.config`, whose config holds the condition: camera range,
@@ -37,7 +42,7 @@ from experiments.runs import THESIS_CAMERA_RANGE_M, THESIS_N_DRONES, BaselineRun
 from experiments.validate import read_episodes
 
 TASK = "wildfire"
-STUDIES = ("observability", "swarm_size", "qmix")
+STUDIES = ("observability", "swarm_size", "qmix", "benchmarl")
 
 FIGURE_NAMES = {study: f"beyond_{study}.png" for study in STUDIES}
 TABLE_ENDINGS = (".csv", "_seeds.csv", "_tests.csv", ".md")
@@ -53,6 +58,7 @@ TITLES = {
     + " m",
     "swarm_size": "Swarm size: independent-reward DQN with " + _and([f"{n}" for n in BEYOND_SWARM_SIZES]) + " drones",
     "qmix": "Centralized training: QMIX vs DQN with team and with independent reward (2 drones, 500 m)",
+    "benchmarl": "The field's algorithms: BenchMARL's MAPPO, IPPO, QMIX and VDN vs ours (2 drones, 500 m)",
 }
 
 DQN = "DQN"
@@ -61,9 +67,16 @@ DRQN_32 = "DRQN (L = 32)"
 QMIX = "QMIX"
 DQN_TEAM = "DQN (team reward)"
 DQN_INDEPENDENT = "DQN (independent reward)"
+#: BenchMARL's algorithms: method label -> algorithm (:data:`experiments.runs.BENCHMARL_ALGORITHMS`).
+BENCHMARL_METHODS = {
+    "BenchMARL MAPPO": "mappo",
+    "BenchMARL IPPO": "ippo",
+    "BenchMARL QMIX": "qmix",
+    "BenchMARL VDN": "vdn",
+}
 
 #: The condition column of each study's tables (qmix has one condition, the thesis's).
-CONDITION_COLUMN = {"observability": "camera_range_m", "swarm_size": "n_drones", "qmix": None}
+CONDITION_COLUMN = {"observability": "camera_range_m", "swarm_size": "n_drones", "qmix": None, "benchmarl": None}
 
 QUANTITIES = {
     "metric": "mean episode metric",
@@ -78,6 +91,10 @@ _COLOURS = {
     QMIX: "#ff7f0e",
     DQN_TEAM: "#d62728",
     DQN_INDEPENDENT: "#1f77b4",
+    "BenchMARL MAPPO": "#8c564b",
+    "BenchMARL IPPO": "#e377c2",
+    "BenchMARL QMIX": "#bcbd22",
+    "BenchMARL VDN": "#17becf",
 }
 
 
@@ -116,7 +133,7 @@ class Comparison:
 
 
 def conditions(study: str) -> tuple[int | None, ...]:
-    """The camera ranges (m), the swarm sizes, or ``(None,)`` for qmix."""
+    """The camera ranges (m), the swarm sizes, or ``(None,)`` for qmix and benchmarl."""
     _check_study(study)
     if study == "observability":
         return BEYOND_CAMERA_RANGES_M
@@ -146,6 +163,13 @@ def arms(study: str) -> tuple[Arm, ...]:
         for n in BEYOND_SWARM_SIZES:
             experiment = "wildfire_dqn_independent" if n == THESIS_N_DRONES else f"wildfire_dqn_n{n}"
             out.append(Arm(study, n, DQN_INDEPENDENT, experiment))
+    elif study == "benchmarl":
+        out += [Arm(study, None, method, f"benchmarl_{algorithm}") for method, algorithm in BENCHMARL_METHODS.items()]
+        out += [
+            Arm(study, None, DQN_INDEPENDENT, "wildfire_dqn_independent"),
+            Arm(study, None, DRQN_8, "wildfire_drqn"),
+            Arm(study, None, QMIX, "wildfire_qmix"),
+        ]
     else:
         out += [
             Arm(study, None, QMIX, "wildfire_qmix"),
@@ -170,6 +194,10 @@ def comparisons(study: str) -> tuple[Comparison, ...]:
             if n != THESIS_N_DRONES:
                 for quantity in ("metric_per_drone", "coverage"):
                     out.append(Comparison(quantity, by[n, DQN_INDEPENDENT], reference))
+    elif study == "benchmarl":
+        for method in BENCHMARL_METHODS:
+            out.append(Comparison("metric", by[None, method], by[None, DQN_INDEPENDENT]))
+        out.append(Comparison("metric", by[None, "BenchMARL QMIX"], by[None, QMIX]))
     else:
         for other in (DQN_TEAM, DQN_INDEPENDENT):
             out.append(Comparison("metric", by[None, QMIX], by[None, other]))
@@ -282,7 +310,7 @@ def aggregate_columns(study: str) -> list[str]:
 
 def comparison_columns(study: str) -> list[str]:
     _check_study(study)
-    cond = {"observability": ["camera_range_m"], "swarm_size": ["n_drones_a", "n_drones_b"], "qmix": []}[study]
+    cond = {"observability": ["camera_range_m"], "swarm_size": ["n_drones_a", "n_drones_b"]}.get(study, [])
     return [*cond, "quantity", *PAIR_KEYS, "iqm_a", "iqm_b", *TEST_KEYS]
 
 
@@ -303,6 +331,8 @@ def _phrase(study: str, c: Comparison, word: str) -> str:
         return "memory helps" if better else "memory hurts"
     if study == "qmix":
         return "centralized training helps" if better else "centralized training hurts"
+    if study == "benchmarl":
+        return f"{c.a.method} does {'better' if better else 'worse'}"
     a, b = (f"{n} drone{'' if n == 1 else 's'}" for n in (c.a.condition, c.b.condition))
     if c.quantity == "coverage":
         keep = "keeps" if c.a.condition == 1 else "keep"

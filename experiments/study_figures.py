@@ -1,6 +1,7 @@
 """The figures of the studies beyond the thesis: one per study, from its computed table.
 
-``beyond_observability.png``, ``beyond_swarm_size.png``, ``beyond_qmix.png``:
+``beyond_observability.png``, ``beyond_swarm_size.png``, ``beyond_qmix.png``,
+``beyond_benchmarl.png``:
 each method's per-seed values, IQM and 95 % interval per condition, beside the
 baselines at that condition (:mod:`experiments.beyond` computes the tables).
 """
@@ -168,11 +169,20 @@ def fig_swarm_size(table: BeyondTable, out: str | Path) -> Path:
 
 def fig_qmix(table: BeyondTable, out: str | Path) -> Path:
     """Per-seed validation means of QMIX, team and independent DQN with IQM and CI, the baselines as lines."""
+    return _fig_methods(table, out, "Centralized training", (8.4, 4.6))
 
+
+def fig_benchmarl(table: BeyondTable, out: str | Path) -> Path:
+    """Per-seed validation means of BenchMARL's algorithms and ours with IQM and CI, the baselines as lines."""
+    return _fig_methods(table, out, "BenchMARL's algorithms and this package's", (11.0, 4.8))
+
+
+def _fig_methods(table: BeyondTable, out: str | Path, title: str, size: tuple[float, float]) -> Path:
+    """A study of one condition: each method's per-seed means, IQM and CI, the baselines as lines."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8.4, 4.6), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=size, constrained_layout=True)
     agg, seeds = _selected(table)
-    methods = _methods("qmix")
+    methods = _methods(table.study)
     for x, method in enumerate(methods):
         s = seeds[seeds.method == method].sort_values("seed")
         a = agg[agg.method == method]
@@ -203,18 +213,26 @@ def fig_qmix(table: BeyondTable, out: str | Path) -> Path:
         if len(rows):
             ax.axhline(float(rows.mean_metric.iloc[0]), ls=style, color=colour, lw=1.4, label=label)
     measured = set(agg.method)
-    labels = [m.replace(" (", "\n(") + ("" if m in measured else "\n(no runs yet)") for m in methods]
-    ax.set_xticks(range(len(methods)), labels)
+    labels = [
+        m.replace(" (", "\n(").replace("BenchMARL ", "BenchMARL\n") + ("" if m in measured else "\n(no runs yet)")
+        for m in methods
+    ]
+    ax.set_xticks(range(len(methods)), labels, fontsize=8 if len(methods) > 4 else None)
     ax.set_xlim(-0.6, len(methods) - 0.4)
     ax.set_xlabel("method (2 drones, 500 m camera)")
     ax.set_ylabel("mean episode metric over the validation seeds")
     ax.grid(alpha=0.3, axis="y")
     _outside_legend(ax)
-    ax.set_title(f"Centralized training ({table.preset} preset, {table.snapshot} snapshot)", fontsize=10)
+    ax.set_title(f"{title} ({table.preset} preset, {table.snapshot} snapshot)", fontsize=10)
     return save(fig, Path(out))
 
 
-FIGURES = {"observability": fig_observability, "swarm_size": fig_swarm_size, "qmix": fig_qmix}
+FIGURES = {
+    "observability": fig_observability,
+    "swarm_size": fig_swarm_size,
+    "qmix": fig_qmix,
+    "benchmarl": fig_benchmarl,
+}
 
 
-__all__ = ["FIGURES", "fig_observability", "fig_qmix", "fig_swarm_size"]
+__all__ = ["FIGURES", "fig_benchmarl", "fig_observability", "fig_qmix", "fig_swarm_size"]

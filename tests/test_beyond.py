@@ -236,7 +236,7 @@ def test_nothing_measured_is_reported_and_drawn(tmp_path):
     results.mkdir()
     written = beyond.make_beyond(results, tmp_path / "tables", tmp_path / "figures")
     assert sorted(p.name for p in written if p.suffix == ".png") == sorted(beyond.FIGURE_NAMES.values())
-    assert all(p.is_file() and p.stat().st_size > 0 for p in written) and len(written) == 15
+    assert all(p.is_file() and p.stat().st_size > 0 for p in written) and len(written) == 5 * len(beyond.STUDIES)
     md = (tmp_path / "tables" / "qmix.md").read_text()
     assert "| QMIX | - | 0 | no runs yet |" in md
     assert "QMIX vs DQN (team reward): not yet measured (0 seed(s) of QMIX, 0 of DQN (team reward)" in md
