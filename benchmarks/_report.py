@@ -29,6 +29,69 @@ def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages, as text."""
+    import os
+
+    return ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
+
+
+class OtherProcesses:
+    """The CPU that other processes used while a benchmark ran, from ``/proc/stat`` (Linux).
+
+    The load average lags by minutes and counts stopped or waiting work; this
+    counts the cores' busy time over the run minus this process's own::
+
+        with OtherProcesses() as other:
+            ...
+        other.text()  # e.g. "other processes used 0.03 of 2 cores"
+    """
+
+    def __enter__(self) -> OtherProcesses:
+        self.start = self._busy(), self._own()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.end = self._busy(), self._own()
+
+    @staticmethod
+    def _busy() -> tuple[float, float] | None:
+        import os
+
+        try:
+            fields = [float(x) for x in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
+        except (OSError, ValueError):
+            return None
+        tick = os.sysconf("SC_CLK_TCK")
+        idle = fields[3] + (fields[4] if len(fields) > 4 else 0.0)
+        return (sum(fields[:8]) - idle) / tick, sum(fields[:8]) / tick
+
+    @staticmethod
+    def _own() -> float:
+        import os
+
+        t = os.times()
+        return t.user + t.system + t.children_user + t.children_system
+
+    def cores(self) -> float | None:
+        """Cores' worth of CPU the other processes used on average (None where it cannot be read)."""
+        (b0, own0), (b1, own1) = self.start, self.end
+        if b0 is None or b1 is None:
+            return None
+        import os
+
+        wall = (b1[1] - b0[1]) / (os.cpu_count() or 1)
+        return max(0.0, (b1[0] - b0[0]) - (own1 - own0)) / wall if wall > 0 else None
+
+    def text(self) -> str:
+        import os
+
+        cores = self.cores()
+        if cores is None:
+            return "the CPU used by other processes could not be read"
+        return f"other processes used {cores:.2f} of {os.cpu_count()} cores on average during the run"
+
+
 def write_section(name: str, body: str, report: Path = REPORT) -> Path:
     """Write ``body`` as section ``name`` of ``report`` (default results/benchmarks.md), keeping the others."""
     start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"

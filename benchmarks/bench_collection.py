@@ -44,7 +44,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
-from benchmarks._report import machine, publish  # noqa: E402
+from benchmarks._report import load_average, machine, publish  # noqa: E402
 from surveillance_env import SwarmVecEnv  # noqa: E402
 
 SECTION = "collection"  # markers <!-- collection:start --> / <!-- collection:end -->
@@ -108,10 +108,6 @@ def learn_only(task: str, n_envs: int, swarm_steps: int, repeats: int, net: str 
     return best
 
 
-def _load() -> str:
-    return ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="wildfire", choices=["wildfire", "flood"])
@@ -124,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
 
-    load_start = _load()
+    load_start = load_average()
     headers = ["E x N", "env only", "learn, random actions"] + [f"learn, {net} net acting" for net in args.nets]
     rows = []
     for n_envs in args.n_envs:
@@ -135,7 +131,7 @@ def main(argv: list[str] | None = None) -> None:
         cells += [learn_only(args.task, n_envs, args.swarm_steps, args.repeats, net) for net in args.nets]
         rows.append([f"{n_envs} x {N_DRONES}"] + [f"{c:,.0f}" for c in cells])
         print("  " + " | ".join(rows[-1]), flush=True)
-    load_end = _load()
+    load_end = load_average()
 
     lines = [
         "## Collection throughput",

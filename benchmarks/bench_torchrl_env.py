@@ -43,7 +43,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
-from benchmarks._report import git_commit, machine, publish  # noqa: E402
+from benchmarks._report import OtherProcesses, git_commit, load_average, machine, publish  # noqa: E402
 from surveillance_env import SurveillanceEnv, SwarmVecEnv  # noqa: E402
 from surveillance_env.torchrl_env import GROUP, SwarmTorchEnv  # noqa: E402
 
@@ -94,10 +94,6 @@ def pettingzoo_rate(task: str, steps: int, repeats: int) -> float:
     return best
 
 
-def _load() -> str:
-    return ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["wildfire", "flood"], choices=["wildfire", "flood"])
@@ -108,24 +104,25 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
 
-    load_start = _load()
+    load_start = load_average()
     rows = []
-    for task in args.tasks:
-        for n_envs in args.n_envs:
-            steps = max(1, args.swarm_steps // n_envs)
-            for state in (False, True):
-                vec = vec_rate(task, n_envs, steps, args.repeats, state)
-                tor = torch_rate(task, n_envs, steps, args.repeats, state)
-                pz = f"{pettingzoo_rate(task, min(steps, 500), args.repeats):,.0f}" if n_envs == 1 and state else ""
-                cells = [task, f"{n_envs} x {N_DRONES}", "yes" if state else "no", f"{vec:,.0f}", f"{tor:,.0f}"]
-                rows.append([*cells, f"{vec / tor:.2f}", pz])
-                print("  " + " | ".join(rows[-1]), flush=True)
+    with OtherProcesses() as other:
+        for task in args.tasks:
+            for n_envs in args.n_envs:
+                steps = max(1, args.swarm_steps // n_envs)
+                for state in (False, True):
+                    vec = vec_rate(task, n_envs, steps, args.repeats, state)
+                    tor = torch_rate(task, n_envs, steps, args.repeats, state)
+                    pz = f"{pettingzoo_rate(task, min(steps, 500), args.repeats):,.0f}" if n_envs == 1 and state else ""
+                    cells = [task, f"{n_envs} x {N_DRONES}", "yes" if state else "no", f"{vec:,.0f}", f"{tor:,.0f}"]
+                    rows.append([*cells, f"{vec / tor:.2f}", pz])
+                    print("  " + " | ".join(rows[-1]), flush=True)
     lines = [
         "## TorchRL environment (BenchMARL's collection)",
         "",
         f"`python benchmarks/bench_torchrl_env.py`, {datetime.date.today()}; {machine()}; commit {git_commit()}; "
-        f"torch {torch.__version__}; load average {load_start} at start, {_load()} at the end (above the core "
-        "count, other processes shared the CPU).",
+        f"torch {torch.__version__}; load average {load_start} at start, {load_average()} at the end; "
+        f"{other.text()}.",
         "",
         "| task | E x N | global state | SwarmVecEnv (swarm steps/s) | SwarmTorchEnv (swarm steps/s) | ratio | "
         "PettingZooWrapper |",

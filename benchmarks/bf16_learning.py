@@ -44,7 +44,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
-from benchmarks._report import machine, publish  # noqa: E402
+from benchmarks._report import load_average, machine, publish  # noqa: E402
 from experiments.lockstep import RandomPolicy  # noqa: E402
 from surveillance_env import HeuristicPolicy, SurveillanceEnv, SwarmVecEnv  # noqa: E402
 from surveillance_env.rollout import rollout  # noqa: E402
@@ -135,10 +135,6 @@ def _fmt(x: float) -> str:
     return f"{x:.1f}" if np.isfinite(x) else "-"  # "-": no training episode ended in that stretch
 
 
-def _load() -> str:
-    return ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -149,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     th.set_num_threads(1)
     budget = {**BUDGET, "total_swarm_steps": args.swarm_steps}
 
-    load_start = _load()
+    load_start = load_average()
     ref = baselines()
     runs: dict[tuple[int, str], dict[str, Any]] = {}
     for seed in args.seeds:
@@ -168,7 +164,7 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"`python benchmarks/bf16_learning.py`, {datetime.date.today().isoformat()}; {machine()}; "
         f"{bf16_hardware()}; torch {th.__version__}, 1 thread; load average {load_start} at start, "
-        f"{_load()} at the end.",
+        f"{load_average()} at the end.",
         "",
         f"MultiAgentDQN, compact net, {TASK} episodes of {EPISODE_STEPS} steps, {N_ENVS} swarms x {N_DRONES} "
         f"drones, {args.swarm_steps:,} swarm steps, batch {budget['batch_size']} every {budget['train_every']} "

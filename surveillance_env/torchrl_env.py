@@ -61,6 +61,10 @@ from surveillance_env.vec_env import make_swarms, training_streams
 
 #: The one agent group: every drone shares a policy (BenchMARL's ``group_map``).
 GROUP = "agents"
+#: What the next root takes from a step (:meth:`SwarmTorchEnv.step_and_maybe_reset`) and what it leaves.
+_GROUP_STEP_KEYS = ("observation", "reward", "done", "terminated", "truncated")
+_ROOT_NEXT_KEYS = ("done", "terminated", "truncated", "state")
+_ROOT_STEP_KEYS = ("next", GROUP, "_reset", *_ROOT_NEXT_KEYS)
 
 
 class SwarmTorchEnv(EnvBase):
@@ -102,17 +106,18 @@ class SwarmTorchEnv(EnvBase):
         first = self.swarms[0]
         self.task, self.n_drones, self.channels_last = task, int(n_drones), bool(channels_last)
         self.global_state = bool(global_state)
+        self._one_channel = first.world.aircraft.image_shape[0] == 1
         self.episode_steps = int(first.world.episode_steps)
         e, n = int(n_envs), self.n_drones
         c, h, w = first.world.aircraft.image_shape
         self._image_shape = (h, w, c) if self.channels_last else (c, h, w)
         features = int(first.world.feature_size)
         state = int(first.state_space.shape[0])
-        self._images = np.zeros((e, n, c, h, w), dtype=np.float32)
+        # the observation of the step being built: fresh arrays each step (handed to torch without a copy),
+        # the images already in the layout the spec says
+        self._images = np.zeros((e, n, *self._image_shape), dtype=np.float32)
         self._features = np.zeros((e, n, features), dtype=np.float32)
-        self._state = np.zeros((e, state), dtype=np.float32)
-        self._rewards = np.zeros((e, n, 1), dtype=np.float32)
-        self._done = np.zeros((e, 1), dtype=bool)
+        self._last = (self._images.copy(), self._features.copy())
         self._streams: list[np.random.SeedSequence | None] = [None] * e
 
         observation = Composite(
@@ -144,53 +149,90 @@ class SwarmTorchEnv(EnvBase):
 
     # -- the batch, as tensors -----------------------------------------------------------------
     def _write(self, e: int, obs: Any) -> None:
-        self._images[e] = obs.images
+        images = obs.images
+        if self.channels_last:  # (N, C, H, W) -> (N, H, W, C): for one channel a reshape of the same bytes
+            images = images.reshape(self._images.shape[1:]) if self._one_channel else images.transpose(0, 2, 3, 1)
+        self._images[e] = images
         self._features[e] = obs.features
 
-    def _tensordict(self, done: torch.Tensor, rewards: np.ndarray | None = None) -> TensorDict:
+    def _tensordict(self, done: np.ndarray, rewards: np.ndarray | None = None) -> TensorDict:
         """The observation (and rewards) of every swarm, with ``done``, as one tensordict of batch ``[E]``.
 
         Built without tensordict's per-entry checks (``_new_unsafe``): every entry is a fresh CPU
         tensor of the shape its spec says (``check_env_specs`` in the tests), and the checks cost
-        more than the step of a swarm.
+        more than the step of a swarm. The arrays written for this step become the tensors; the next
+        step writes into new ones.
         """
         e, n = self.batch_size[0], self.n_drones
-        images = torch.from_numpy(self._images.copy())
-        if self.channels_last:
-            images = images.permute(0, 1, 3, 4, 2)
-        features = torch.from_numpy(self._features.copy())
-        observation = TensorDict._new_unsafe({"image": images, "features": features}, batch_size=(e, n))
+        images, features = torch.from_numpy(self._images), torch.from_numpy(self._features)
+        self._last = (self._images, self._features)  # read only from here on: the tensors own them
+        self._images, self._features = np.empty_like(self._images), np.empty_like(self._features)
+        cpu = self.device if self.device == torch.device("cpu") else None
+        observation = TensorDict._new_unsafe({"image": images, "features": features}, batch_size=(e, n), device=cpu)
         group = {"observation": observation}
         if rewards is not None:
-            group["reward"] = torch.from_numpy(rewards.copy())
+            group["reward"] = torch.from_numpy(rewards)
+        done_t = torch.from_numpy(done)
         root = {
-            GROUP: TensorDict._new_unsafe(group, batch_size=(e, n)),
-            "done": done,
-            "terminated": torch.zeros_like(done),
-            "truncated": done.clone(),
+            GROUP: TensorDict._new_unsafe(group, batch_size=(e, n), device=cpu),
+            "done": done_t,
+            "terminated": torch.zeros_like(done_t),
+            "truncated": done_t.clone(),
         }
         if self.global_state:
-            root["state"] = torch.from_numpy(global_states(self.swarms, self._state).copy())
-        td = TensorDict._new_unsafe(root, batch_size=self.batch_size)
-        return td if self.device == torch.device("cpu") else td.to(self.device)
+            root["state"] = torch.from_numpy(global_states(self.swarms))
+        if self.device != torch.device("cpu"):
+            return TensorDict._new_unsafe(root, batch_size=self.batch_size).to(self.device)
+        return TensorDict._new_unsafe(root, batch_size=self.batch_size, device=self.device)
 
     # -- EnvBase -------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDict:
         mask = None if tensordict is None else tensordict.get("_reset", None)
         which = range(len(self.swarms)) if mask is None else np.flatnonzero(mask.reshape(len(self.swarms), -1).any(-1))
+        if len(which) < len(self.swarms):  # the other swarms fly on: their rows are those of the last step
+            self._images[:], self._features[:] = self._last
         for e in which:
             stream, self._streams[e] = self._streams[e], None  # a seed applies to the next reset only
             self._write(e, self.swarms[e].reset_swarm(stream))
-        return self._tensordict(torch.zeros((len(self.swarms), 1), dtype=torch.bool))
+        return self._tensordict(np.zeros((len(self.swarms), 1), dtype=bool))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:
         actions = tensordict.get((GROUP, "action")).detach().cpu().numpy()
+        rewards = np.empty((len(self.swarms), self.n_drones, 1), dtype=np.float32)
+        done = np.empty((len(self.swarms), 1), dtype=bool)
         for e, swarm in enumerate(self.swarms):
-            obs, rewards, truncated = swarm.step_swarm(actions[e])
+            obs, rewards[e, :, 0], done[e, 0] = swarm.step_swarm(actions[e])
             self._write(e, obs)
-            self._rewards[e, :, 0] = rewards
-            self._done[e, 0] = truncated
-        return self._tensordict(torch.from_numpy(self._done.copy()), self._rewards)
+        return self._tensordict(done, rewards)
+
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """TorchRL's step, ``step_mdp`` and partial reset in one pass over this environment's keys.
+
+        What TorchRL's collectors call once per step. The output is that of
+        :meth:`torchrl.envs.EnvBase.step_and_maybe_reset` (tested key by key): the input
+        with ``"next"`` set, and the next root, which holds the next observation, state
+        and done flags and every other key of the root (the action too, as TorchRL keeps it). The generic
+        path spends about as long on its key bookkeeping as 8 swarms spend flying;
+        an input it was not written for (another device, a ``"next"`` or ``"_step"``
+        already there) takes the generic path.
+        """
+        if tensordict.device != self.device or "next" in tensordict.keys() or "_step" in tensordict.keys():
+            return super().step_and_maybe_reset(tensordict)
+        next_td = self._step(tensordict)
+        tensordict.set("next", next_td)
+        group_in, group_next = tensordict.get(GROUP), next_td.get(GROUP)
+        group = {k: v for k, v in group_in.items() if k not in _GROUP_STEP_KEYS}
+        group["observation"] = group_next.get("observation")
+        root = {k: v for k, v in tensordict.items() if k not in _ROOT_STEP_KEYS}
+        root[GROUP] = TensorDict._new_unsafe(group, batch_size=group_in.batch_size, device=tensordict.device)
+        for key in _ROOT_NEXT_KEYS:
+            if key in next_td.keys():
+                root[key] = next_td.get(key)
+        # TorchRL's own partial reset (its done check also marks the swarms to reset, "_reset")
+        out = TensorDict._new_unsafe(root, batch_size=self.batch_size, device=tensordict.device)
+        if bool(next_td.get("done").any()):  # the reset writes into its input: not into the step's "next"
+            out = out.clone()
+        return tensordict, self.maybe_reset(out)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:

@@ -217,3 +217,47 @@ def test_a_benchmarl_sweep_trains_selects_and_validates_runs_that_fly_again_bit_
     mtime = (BenchmarlRun("vdn", "cpu", 1, "last").episodes_csv(tmp_path)).stat().st_mtime_ns
     br.sweep_benchmarl(["vdn"], [1], "cpu", tmp_path, p=p, validation_seeds=seeds, progress=False)
     assert BenchmarlRun("vdn", "cpu", 1, "last").episodes_csv(tmp_path).stat().st_mtime_ns == mtime
+
+
+def test_a_partial_reset_keeps_the_observation_of_the_swarms_that_fly_on():
+    from torchrl.envs.utils import step_mdp
+
+    env = SwarmTorchEnv("flood", n_envs=3, episode_steps=30, seed=2)
+    td = env.rand_step(env.reset())
+    before = step_mdp(td)
+    before.set("_reset", torch.tensor([[False], [True], [False]]))
+    kept = env._reset(before)  # the environment's own output, before TorchRL merges anything
+    image, features = (GROUP, "observation", "image"), (GROUP, "observation", "features")
+    for e in (0, 2):
+        assert torch.equal(kept[image][e], td["next"][image][e])
+        assert torch.equal(kept[features][e], td["next"][features][e])
+    assert not torch.equal(kept[features][1], td["next"][features][1])
+    # the tensors handed out earlier are never written again
+    assert torch.equal(before[features], td["next"][features])
+
+
+@pytest.mark.parametrize("state", [True, False])
+def test_its_fast_step_and_reset_gives_what_torchrls_generic_one_gives(state):
+    """Key by key, through the automatic resets of some swarms, with keys a policy adds to the root."""
+    from torchrl.envs import EnvBase
+
+    def run(step):
+        env = SwarmTorchEnv("wildfire", n_envs=3, n_drones=2, episode_steps=4, seed=5, global_state=state)
+        env.swarms[1].world.episode_steps = 3  # swarm 1 resets alone
+        td, out = env.reset(), []
+        actions = np.random.default_rng(1).integers(0, 2, (11, 3, 2))
+        for t in range(11):
+            td.set((GROUP, "action"), torch.from_numpy(actions[t]))
+            td.set((GROUP, "logits"), torch.full((3, 2, 2), float(t)))  # as a policy writes it
+            td.set("collector_mark", torch.full((3, 1), t))
+            data, td = step(env, td)
+            out.append((data.clone(), td.clone()))
+        return out
+
+    fast = run(lambda env, td: env.step_and_maybe_reset(td))
+    generic = run(lambda env, td: EnvBase.step_and_maybe_reset(env, td))
+    for (d_fast, n_fast), (d_gen, n_gen) in zip(fast, generic):
+        for a, b in ((d_fast, d_gen), (n_fast, n_gen)):
+            assert set(a.keys(True, True)) == set(b.keys(True, True)) and a.device == b.device
+            for key in b.keys(True, True):
+                assert torch.equal(a.get(key), b.get(key)), key
