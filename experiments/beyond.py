@@ -61,14 +61,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from experiments import paths
+from experiments import paths, storage
 from experiments.config import COVERAGE_RANGE_M
 from experiments.evidence import RULE, IncomparableError, aggregate, check_comparable, compare
 from experiments.evidence import fmt as _f
@@ -142,6 +142,8 @@ class BeyondTable:
     baselines: pd.DataFrame
     findings: list[str]
     notes: list[str]
+    #: The greedy evaluations during training of each run (benchmarl: method, seed, swarm_steps, mean_metric).
+    curves: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 Runs = dict[tuple[Arm, str], dict[int, pd.DataFrame]]
@@ -323,7 +325,24 @@ def build_study(
         pd.DataFrame(baselines, columns=baseline_columns(study)),
         findings,
         notes,
+        _curves(study, preset, results, runs) if study == "benchmarl" else pd.DataFrame(),
     )
+
+
+def _curves(study: str, preset: str, results: str | Path, runs: Runs) -> pd.DataFrame:
+    """Every validated run's greedy evaluations on the held-out seeds during training (its ``evaluations.csv``)."""
+    rows = []
+    for arm in arms(study):
+        seeds = sorted({seed for (a, _), by_seed in runs.items() if a == arm for seed in by_seed})
+        for seed in seeds:
+            csv = paths.run_dir(arm.experiment, preset, seed, results) / paths.EVALUATIONS_CSV
+            if csv.is_file():
+                ev = pd.read_csv(storage.verify_file(csv))
+                rows += [
+                    {"method": arm.method, "seed": seed, "swarm_steps": int(k), "mean_metric": float(v)}
+                    for k, v in zip(ev["swarm_steps"], ev["mean_metric"])
+                ]
+    return pd.DataFrame(rows, columns=["method", "seed", "swarm_steps", "mean_metric"])
 
 
 def _test(study: str, c: Comparison, snapshot: str, runs: Runs) -> dict[str, Any]:

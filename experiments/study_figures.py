@@ -173,14 +173,47 @@ def fig_qmix(table: BeyondTable, out: str | Path) -> Path:
 
 
 def fig_benchmarl(table: BeyondTable, out: str | Path) -> Path:
-    """Per-seed validation means of BenchMARL's algorithms and ours with IQM and CI, the baselines as lines."""
-    return _fig_methods(table, out, "BenchMARL's algorithms and this package's", (11.0, 4.8))
+    """Left: per-seed validation means of BenchMARL's algorithms and ours, IQM and CI, the baselines as lines.
+    Right: their greedy evaluations on the held-out seeds during training, the median over seeds and the range."""
+    plt = pyplot()
+    fig, (ax, curves) = plt.subplots(
+        1, 2, figsize=(15.5, 5.0), constrained_layout=True, gridspec_kw={"width_ratios": [3, 2]}
+    )
+    _draw_methods(ax, table, "BenchMARL's algorithms and this package's")
+    for method in _methods(table.study):
+        c = table.curves[table.curves.method == method] if len(table.curves) else table.curves
+        if not len(c):
+            continue
+        by_step = c.groupby("swarm_steps")["mean_metric"]
+        steps = np.asarray(list(by_step.groups), dtype=float) / 1000
+        colour = _COLOURS[method]
+        curves.plot(
+            steps, by_step.median().to_numpy(), "-o", ms=3, color=colour, label=f"{method} ({c.seed.nunique()})"
+        )
+        curves.fill_between(steps, by_step.min().to_numpy(), by_step.max().to_numpy(), color=colour, alpha=0.12)
+    heuristic = table.baselines[table.baselines.baseline == "heuristic"]
+    if len(heuristic):
+        curves.axhline(float(heuristic.mean_metric.iloc[0]), ls="--", color="0.15", lw=1.2)
+    if not len(table.curves):
+        missing(curves, "no training curves yet")
+    curves.set_xlabel("thousands of swarm steps of training")
+    curves.set_ylabel("greedy evaluation (held-out seeds)")
+    curves.grid(alpha=0.3)
+    if curves.get_legend_handles_labels()[0]:
+        curves.legend(fontsize=7, title="median over seeds (seeds)", title_fontsize=7, frameon=False)
+    curves.set_title("During training: the median and the range over seeds", fontsize=10)
+    return save(fig, Path(out))
 
 
 def _fig_methods(table: BeyondTable, out: str | Path, title: str, size: tuple[float, float]) -> Path:
     """A study of one condition: each method's per-seed means, IQM and CI, the baselines as lines."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=size, constrained_layout=True)
+    _draw_methods(ax, table, title)
+    return save(fig, Path(out))
+
+
+def _draw_methods(ax: Any, table: BeyondTable, title: str) -> None:
     agg, seeds = _selected(table)
     methods = _methods(table.study)
     for x, method in enumerate(methods):
@@ -224,7 +257,6 @@ def _fig_methods(table: BeyondTable, out: str | Path, title: str, size: tuple[fl
     ax.grid(alpha=0.3, axis="y")
     _outside_legend(ax)
     ax.set_title(f"{title} ({table.preset} preset, {table.snapshot} snapshot)", fontsize=10)
-    return save(fig, Path(out))
 
 
 FIGURES = {
