@@ -468,21 +468,25 @@ def sweep_benchmarl(
     episode_steps: int | None = None,
 ) -> list[Path]:
     """Train every (algorithm, seed) run that is not finished, then validate its snapshots; returns the
-    validation folders. Run it again after an interruption: what is done is skipped."""
+    validation folders. Run it again after an interruption: what is done is skipped. Several sweeps can
+    share a grid (one per core): a run that another one is training or validating is skipped."""
     done = []
     for seed in seeds:
         for algorithm in algorithms:
             run = BenchmarlRun(algorithm, preset, int(seed), "best")
             folder = run.training_dir(results)
-            if not (folder / storage.CONFIG_NAME).is_file():
-                print(f"benchmarl {algorithm} seed {seed}: training -> {storage.shown(folder)}", flush=True)
-                train_benchmarl(algorithm, seed, preset, results, p=p, progress=progress)
-            for snapshot in snapshots:
-                target = run.with_snapshot(snapshot)
-                if not target.episodes_csv(results).is_file():
-                    print(f"benchmarl {algorithm} seed {seed}: validating {snapshot}", flush=True)
-                    validate_benchmarl(target, results, validation_seeds, progress, episode_steps)
-                done.append(target.validation_dir(results))
+            try:
+                if not (folder / storage.CONFIG_NAME).is_file():
+                    print(f"benchmarl {algorithm} seed {seed}: training -> {storage.shown(folder)}", flush=True)
+                    train_benchmarl(algorithm, seed, preset, results, p=p, progress=progress)
+                for snapshot in snapshots:
+                    target = run.with_snapshot(snapshot)
+                    if not target.episodes_csv(results).is_file():
+                        print(f"benchmarl {algorithm} seed {seed}: validating {snapshot}", flush=True)
+                        validate_benchmarl(target, results, validation_seeds, progress, episode_steps)
+                    done.append(target.validation_dir(results))
+            except storage.RunLockedError as err:  # another sweep has it: this one goes on with the rest
+                print(f"benchmarl {algorithm} seed {seed}: skipped, {err}", flush=True)
     return done
 
 

@@ -213,6 +213,9 @@ def test_a_benchmarl_sweep_trains_selects_and_validates_runs_that_fly_again_bit_
                 {"episode_steps": 40}, progress=False,
             )  # fmt: skip
             pd.testing.assert_frame_equal(flown, committed, check_exact=True)
+    # a sweep beside another one skips the run that the other one holds
+    with storage.RunLock(BenchmarlRun("ippo", "cpu", 2).training_dir(tmp_path)):
+        assert br.sweep_benchmarl(["ippo"], [2], "cpu", tmp_path, p=p, validation_seeds=seeds, progress=False) == []
     # a second sweep finds everything done
     mtime = (BenchmarlRun("vdn", "cpu", 1, "last").episodes_csv(tmp_path)).stat().st_mtime_ns
     br.sweep_benchmarl(["vdn"], [1], "cpu", tmp_path, p=p, validation_seeds=seeds, progress=False)
