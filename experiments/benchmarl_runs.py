@@ -72,7 +72,6 @@ ALGORITHMS: dict[str, tuple[str, str]] = {
     "qmix": ("QmixConfig", "team"),
     "vdn": ("VdnConfig", "team"),
 }
-ON_POLICY = ("mappo", "ippo")
 #: The algorithms that read the swarm's global state (a centralized critic, QMIX's mixer).
 CENTRALIZED = ("mappo", "qmix")
 LOG_COLUMNS = ["episode", "swarm_steps", "mean_drone_return", "env", "wall_time_s"]
