@@ -247,7 +247,7 @@ def parse_run(name: str) -> TrainedRun | BaselineRun | BenchmarlRun | None:
     return None
 
 
-def validated_runs(task: str, results: str | Path = paths.RESULTS) -> list[TrainedRun | BaselineRun]:
+def validated_runs(task: str, results: str | Path = paths.RESULTS) -> list[TrainedRun | BaselineRun | BenchmarlRun]:
     """Every run whose validation ``results`` holds for ``task`` (folders with an ``episodes.csv``), sorted by name."""
     root = Path(results) / "validation" / task
     if not root.is_dir():

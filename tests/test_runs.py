@@ -341,7 +341,7 @@ def test_beyond_thesis_experiments_train_and_validate_through_the_sweep(
 
 # -- the run identity -------------------------------------------------------------------------
 def test_every_committed_validation_folder_is_a_run_whose_name_is_the_folders():
-    from experiments.runs import BaselineRun, TrainedRun, parse_run, validated_runs
+    from experiments.runs import BaselineRun, BenchmarlRun, TrainedRun, parse_run, validated_runs
 
     root = REPO / "results" / "validation"
     folders = [p.parent for p in root.glob("*/*/episodes.csv")]
@@ -350,7 +350,7 @@ def test_every_committed_validation_folder_is_a_run_whose_name_is_the_folders():
         run = parse_run(folder.name)
         assert run is not None, f"{folder.name} is in no folder-name format of experiments.runs"
         assert run.name == folder.name
-        if isinstance(run, TrainedRun):
+        if isinstance(run, (TrainedRun, BenchmarlRun)):
             assert run.task == folder.parent.name and run.episodes_csv(REPO / "results") == folder / "episodes.csv"
             assert run.model_file(REPO / "results").is_file(), f"{folder.name}: no model file"
         else:
