@@ -47,14 +47,18 @@ Needs ``pip install -c constraints.txt -e ".[benchmarl]"``.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import functools
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import numpy as np
 import torch
@@ -314,6 +318,19 @@ class Recorder(Callback):
             self._log.close()
 
 
+@contextlib.contextmanager
+def _benchmarl_progress_bar(progress: bool) -> Iterator[None]:
+    """BenchMARL's own iteration bar, shown only with ``progress`` (its Experiment has no switch for it)."""
+    if progress:
+        yield
+        return
+    import benchmarl.experiment.experiment as module
+    from tqdm import tqdm
+
+    with mock.patch.object(module, "tqdm", functools.partial(tqdm, disable=True)):
+        yield
+
+
 def save_policy(policy: torch.nn.Module, path: Path) -> Path:
     return storage.save_with(lambda tmp: torch.save(policy.state_dict(), tmp), path)
 
@@ -367,7 +384,8 @@ def train_benchmarl(
                 "experiment": {k: _plain(v) for k, v in sorted(vars(experiment.config).items()) if k != "save_folder"},
             }
             try:
-                experiment.run()
+                with _benchmarl_progress_bar(progress):
+                    experiment.run()
             finally:
                 recorder.close()
             save_policy(experiment.policy, work / "last.pt")

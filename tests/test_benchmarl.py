@@ -163,7 +163,7 @@ def flies_our_validation(policy, task):
     assert all(f64) and np.mean(f32) > 0.99
 
 
-def test_a_benchmarl_sweep_trains_selects_and_validates_runs_that_fly_again_bit_for_bit(tmp_path):
+def test_a_benchmarl_sweep_trains_selects_and_validates_runs_that_fly_again_bit_for_bit(tmp_path, capfd):
     """IPPO (its critic a second CNN) and VDN (no global state): the two the training test above leaves out."""
     pytest.importorskip("benchmarl", reason='the benchmarl extra is not installed: pip install -e ".[benchmarl]"')
     import pandas as pd
@@ -187,6 +187,7 @@ def test_a_benchmarl_sweep_trains_selects_and_validates_runs_that_fly_again_bit_
         br.protocol("cpu", ppo_frames_per_batch=1001)
     seeds = [10000, 10001]
     folders = br.sweep_benchmarl(["ippo", "vdn"], [1], "cpu", tmp_path, p=p, validation_seeds=seeds, progress=False)
+    assert "%|" not in capfd.readouterr().err  # no progress bar, BenchMARL's own included
     assert [f.name for f in folders] == [
         "benchmarl-ippo__cpu__seed1_best", "benchmarl-ippo__cpu__seed1_last",
         "benchmarl-vdn__cpu__seed1_best", "benchmarl-vdn__cpu__seed1_last",
