@@ -14,7 +14,9 @@ for the actions of every drone of every episode (the lockstep interface
     kernels round differently on different x86-64 CPUs and an argmax at a
     near-tie would then flip and the episode diverge; in float64 the
     differences are ~1e-16 relative and cannot flip an argmax in practice
-    (reasoning in :class:`ModelPolicy`). Its network always sees batches of
+    (reasoning in :class:`ModelPolicy`); it computes them only for the rows
+    whose action float32 arithmetic cannot prove (:mod:`experiments.certify`).
+    :meth:`ModelPolicy.q_values` runs the float64 network on batches of
     exactly ``chunk_rows`` drones (the last batch padded), because a CPU
     convolution or matrix product may round a row differently depending on
     how many rows come with it: with a fixed batch shape every drone's
@@ -208,6 +210,18 @@ class ModelPolicy:
     * Ties: an exact tie of the two Q-values gives action 0 (the first
       maximum, :func:`numpy.argmax`).
 
+    The float64 Q-values themselves are computed only where they are needed
+    (``certified=True``, the default, for the compact feed-forward network):
+    :class:`experiments.certify.GapCertificate` evaluates every row in float32
+    with a rigorous bound on the error of the gap between the two actions'
+    Q-values; where the gap is larger, its sign is exact arithmetic's, so the
+    action is float64's, and only the other rows (2-8 %) go through the float64
+    network, in batches of at most ``chunk_rows`` without padding (their
+    Q-values may then differ from the padded batches' in float64's last bits,
+    far below any gap an argmax could flip on; see above). The actions, and so
+    every episode, are those of ``certified=False``; a test compares them on
+    many steps and on constructed near-ties.
+
     A model trained with ``precision="bf16"`` keeps fp32 weights, so it too
     is evaluated in float64, without the bf16 rounding of its hidden
     activations that it acted with during training.
@@ -229,14 +243,24 @@ class ModelPolicy:
         Drone rows per network call.
     source : str, optional
         Where the model was read from (for the record).
+    certified : bool
+        Prove most actions from float32 arithmetic (above); False computes every row in float64.
+        Recurrent networks and networks :func:`experiments.certify.unsupported` names always use float64.
     """
 
     #: The arithmetic of the Q-values (recorded in the validation's ``config.json``).
     Q_DTYPE = "float64"
 
     def __init__(
-        self, model: Any, name: str = "model", chunk_rows: int = DEFAULT_CHUNK_ROWS, source: str | None = None
+        self,
+        model: Any,
+        name: str = "model",
+        chunk_rows: int = DEFAULT_CHUNK_ROWS,
+        source: str | None = None,
+        certified: bool = True,
     ) -> None:
+        from experiments.certify import GapCertificate, unsupported
+
         if chunk_rows < 1:
             raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
         self.model = model
@@ -246,6 +270,9 @@ class ModelPolicy:
         self.net = float64_q_network(model)
         self.recurrent = hasattr(self.net, "state_shape")
         self._state: tuple[np.ndarray, np.ndarray] | None = None
+        self.certificate = None
+        if certified and not self.recurrent and unsupported(self.net, int(model.action_space.n)) is None:
+            self.certificate = GapCertificate(self.net)
 
     @property
     def n_drones(self) -> int:
@@ -260,8 +287,31 @@ class ModelPolicy:
             self._state = (np.zeros((layers, rows, hidden)), np.zeros((layers, rows, hidden)))
 
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
-        """Greedy actions ``(rows,)``: the argmax of :meth:`q_values` (ties: action 0)."""
-        return np.argmax(self.q_values(observation), axis=1).astype(np.int64)
+        """Greedy actions ``(rows,)``: the argmax of :meth:`q_values` (ties: action 0), proven from float32 where it can be."""
+        if self.certificate is None:
+            return np.argmax(self.q_values(observation), axis=1).astype(np.int64)
+        from experiments.certify import MARGIN
+
+        self.model.check_observation(observation)
+        images, features = np.asarray(observation["image"]), np.asarray(observation["features"])
+        gap, bound = self.certificate(images, features)
+        actions = np.where(gap > 0, 0, 1).astype(np.int64)
+        doubt = np.flatnonzero(~(np.abs(gap) > MARGIN * bound))
+        for lo in range(0, len(doubt), self.chunk_rows):
+            rows = doubt[lo : lo + self.chunk_rows]
+            actions[rows] = np.argmax(self._feedforward_q(images[rows], features[rows]), axis=1)
+        return actions
+
+    def _feedforward_q(self, images: np.ndarray, features: np.ndarray) -> np.ndarray:
+        """float64 Q-values of a batch of rows as given (no padding)."""
+        import torch as th
+
+        obs = {
+            "image": th.from_numpy(images.astype(np.float64)),
+            "features": th.from_numpy(features.astype(np.float64)),
+        }
+        with th.inference_mode():
+            return _feedforward(self.net, obs).numpy()
 
     def q_values(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         """float64 Q-values ``(rows, actions)`` of one step of every drone; a recurrent model's state advances.
@@ -317,6 +367,8 @@ class ModelPolicy:
             ),
             "chunk_rows": self.chunk_rows,
             "q_values": f"{self.Q_DTYPE}, cpu",
+            # how the float64 actions were obtained (the same actions either way)
+            "actions": "float32 with a certified gap, float64 elsewhere" if self.certificate else "float64",
         }
 
 

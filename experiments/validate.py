@@ -6,8 +6,8 @@ epsilon 0). All episodes of a task have the same length, so the episodes are
 stepped together (:func:`surveillance_env.rollout.rollout`): at every step one
 policy call returns the actions of all drones of all episodes
 (:mod:`experiments.lockstep`), which keeps 100 wildfire
-episodes of 5000 steps with the compact network to 5-10 minutes on one CPU
-core (float64 Q-values, below, cost about twice float32's).
+episodes of 5000 steps with the compact network to a few minutes on one
+CPU core.
 
 Each episode gives one row: its seed, the episode metric (the sum over steps
 and drones of the individual rewards, whatever reward the model was trained
@@ -24,7 +24,10 @@ float64 kernels differ between CPUs too, but by ~1e-16 relative, so an
 argmax could flip only where the two Q-values agree to ~1e-13, which does
 not happen in practice (the closest pair in 100,000 decisions of each of
 two committed models was 1.5e-9 apart, relatively). An exact tie gives
-action 0.
+action 0. The float64 values are computed only for the rows that need them:
+the compact network's actions are proven from float32 arithmetic with a
+rigorous error bound wherever it allows (:mod:`experiments.certify`), the
+same actions at a fraction of the cost.
 
 Training is unaffected: it runs the network at the precision it is
 configured with (fp32 or bf16).

@@ -362,7 +362,7 @@ def test_model_policy_acts_on_float64_q_values_and_leaves_the_model_alone(monkey
 
     model = _undecided_tiny_model(algorithm)
     weights = {k: v.clone() for k, v in model.policy.state_dict().items()}
-    policy = ModelPolicy(model, "tiny", chunk_rows=4)
+    policy = ModelPolicy(model, "tiny", chunk_rows=4, certified=False)  # every row's Q-values (certified: below)
     q_seen = []
     q_values = policy.q_values
     monkeypatch.setattr(policy, "q_values", lambda obs: q_seen.append(q_values(obs)) or q_seen[-1])
@@ -391,7 +391,7 @@ def test_model_policy_acts_on_float64_q_values_and_leaves_the_model_alone(monkey
         assert th.equal(after[key], value), key
     assert all(p.dtype == th.float32 for p in model.policy.parameters())
     assert model.predict(first, episode_start=np.ones(6, bool), deterministic=True)[0].shape == (6,)
-    assert policy.describe()["q_values"] == "float64, cpu"
+    assert policy.describe()["q_values"] == "float64, cpu" and policy.describe()["actions"] == "float64"
 
 
 @pytest.mark.parametrize("algorithm", ["dqn", "drqn"])
@@ -415,7 +415,7 @@ def test_model_policy_rows_do_not_depend_on_their_batch(algorithm, random_obs):
 @pytest.mark.parametrize("algorithm", ["dqn", "drqn"])
 def test_model_policy_breaks_exact_ties_with_action_0_and_resolves_float64_gaps(algorithm, random_obs):
     model = _tiny_model(algorithm)
-    policy = ModelPolicy(model, "tiny", chunk_rows=4)
+    policy = ModelPolicy(model, "tiny", chunk_rows=4, certified=False)  # the float64 copy is edited below
     out = policy.net.q_out if algorithm == "drqn" else policy.net.q_net[-1]
     obs = random_obs(6, image_shape=(1, 30, 40))
     out.weight.data.zero_()
@@ -425,6 +425,26 @@ def test_model_policy_breaks_exact_ties_with_action_0_and_resolves_float64_gaps(
     out.bias.data[1] = -50.0 + 1e-11  # a gap that float32 cannot see at Q = -50 (spacing 4e-6)
     assert (policy.act(obs) == 1).all()
     assert (model.q_values(obs)[0] if algorithm == "drqn" else model.q_values(obs)).std() > 0  # the model is intact
+
+
+def test_certified_actions_break_exact_ties_with_action_0_and_see_the_smallest_float32_gap(random_obs):
+    import torch as th
+
+    model = _tiny_model("dqn")
+    obs = random_obs(6, image_shape=(1, 30, 40))
+    obs["image"] = (obs["image"] > 0.5).astype(np.uint8)
+    out = model.q_net.q_net[-1]
+    with th.no_grad():
+        out.weight.zero_()
+        out.bias[:] = -50.0
+    tied = ModelPolicy(model, "tiny", chunk_rows=4)
+    assert tied.certificate is not None
+    assert (tied.act(obs) == 0).all()  # a gap of exactly 0 is never certified: float64 breaks the tie
+    assert tied.certificate.rows_certified == 0
+    with th.no_grad():
+        out.bias[1] = float(np.nextafter(np.float32(-50.0), np.float32(0)))  # 4e-6 above: float32's spacing
+    close = ModelPolicy(model, "tiny", chunk_rows=4)
+    assert (close.act(obs) == 1).all() and close.certificate.rows_certified == 6
 
 
 def _committed(task: str, policy: str) -> Path:

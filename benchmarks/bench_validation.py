@@ -1,0 +1,99 @@
+"""Validation with certified float32 actions against the float64 path: seconds, ratio, fallback share, same bytes.
+
+Run ``python benchmarks/bench_validation.py`` (``--help`` for options; with
+the default 100 episodes about 25 minutes on 2 CPU cores, most of it the
+flood's float64 run). For a committed wildfire model and a committed flood
+model it validates the same episodes twice in one process, one thread each:
+with :class:`experiments.lockstep.ModelPolicy` computing every row in float64
+(``certified=False``) and with its default, float32 with a certified gap
+(:mod:`experiments.certify`) and float64 for the rest. It writes both
+``episodes.csv`` files, compares their bytes, and rewrites the ``validation``
+section of ``results/benchmarks.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from anywhere
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks._report import OtherProcesses, git_commit, machine, publish  # noqa: E402
+
+DEFAULT_MODELS = (
+    "results/training/wildfire_dqn_independent/cpu_seed0/best.zip",
+    "results/training/flood_dqn/cpu_seed0/best.zip",
+)
+
+
+def validate_both(path: pathlib.Path, episodes: int) -> dict:
+    import torch as th
+
+    from experiments import paths
+    from experiments.lockstep import ModelPolicy, load_model
+    from experiments.validate import VALIDATION_SEEDS, validate_policy, write_validation
+
+    th.set_num_threads(1)
+    model = load_model(path)
+    task = model.metadata["task"]
+    n = int(model.metadata.get("n_drones", 2))
+    params = dict(model.metadata.get("env_params") or {})
+    seeds = list(VALIDATION_SEEDS[:episodes])
+    out: dict = {"model": path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.name}
+    with tempfile.TemporaryDirectory() as scratch:
+        files = {}
+        for label, certified in (("float64", False), ("certified", True)):
+            policy = ModelPolicy(model, "bench", certified=certified)
+            with OtherProcesses() as other:
+                t0 = time.perf_counter()
+                df = validate_policy(policy, task, seeds, n, params, progress=False)
+                seconds = time.perf_counter() - t0
+            folder = pathlib.Path(scratch) / label
+            write_validation(df, folder, policy, task, n, params, seconds)
+            files[label] = (folder / paths.EPISODES_CSV).read_bytes()
+            out[label] = seconds
+            out[f"{label} other"] = other.text()
+            if certified:
+                cert = policy.certificate
+                out["fallback"] = 1 - cert.rows_certified / cert.rows_seen
+                out["rows"] = cert.rows_seen
+        out["same bytes"] = files["float64"] == files["certified"]
+    out["task"] = task
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("models", nargs="*", type=pathlib.Path, default=[ROOT / m for m in DEFAULT_MODELS])
+    parser.add_argument("--episodes", type=int, default=100, help="validation episodes per model (100: all)")
+    parser.add_argument("--print", action="store_true", help="print the section without writing it")
+    args = parser.parse_args(argv)
+    if not 1 <= args.episodes <= 100:
+        parser.error("--episodes must be between 1 and 100")
+    results = [validate_both(path.resolve(), args.episodes) for path in args.models]
+    lines = [
+        "## Validation: certified float32 actions vs float64 (`benchmarks/bench_validation.py`)",
+        "",
+        f"Commit {git_commit()}, {machine()}, one thread; {args.episodes} validation episode(s) per model, "
+        "both ways in one process.",
+        "",
+        "| model | task | float64 s | certified s | speed-up | rows to float64 | same episodes.csv bytes |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for r in results:
+        lines.append(
+            f"| `{r['model']}` | {r['task']} | {r['float64']:.1f} | {r['certified']:.1f} "
+            f"| {r['float64'] / r['certified']:.2f}x | {r['fallback']:.2%} of {r['rows']:,} | {r['same bytes']} |"
+        )
+    lines += ["", "While they ran: " + "; ".join(f"{r['task']}: {r['certified other']}" for r in results) + "."]
+    publish("validation", lines, not args.print)
+    return 0 if all(r["same bytes"] for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
