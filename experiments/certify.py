@@ -43,9 +43,13 @@ last layer and 1e-20 float32 underflow. A row is certified when
 ``|g32| > MARGIN * bound``; :data:`MARGIN` = 2 leaves room for what the
 argument does not see.
 
-float32 matrix products must be IEEE float32: the certificate refuses to run
-when torch is allowed to use lower-precision kernels for them
-(``torch.set_float32_matmul_precision`` other than ``"highest"``).
+float32 products and convolutions must be IEEE float32: the certificate
+refuses every row when torch may use lower-precision kernels for them
+(``torch.set_float32_matmul_precision`` other than ``"highest"``, or a
+oneDNN ``fp32_precision`` other than ``"ieee"``), and when torch would run
+the convolutions with another backend than oneDNN (whose direct algorithm
+torch asks for) or im2col and a matrix product: both are plain sums of
+products; Winograd or FFT kernels are not.
 """
 
 from __future__ import annotations
@@ -136,6 +140,7 @@ class GapCertificate:
         self.b3abs = b3.abs()
         # (out, (dy, dx, in)), stored transposed: MKL multiplies by it faster so (measured)
         self.w3cols_t = w3.permute(0, 2, 3, 1).reshape(w3.shape[0], -1).T.contiguous()
+        self._backends: dict[tuple[int, ...], bool] = {}  # per image batch shape: are the convolutions plain sums?
         self._fc_for: dict[tuple[int, int], Any] = {}  # the image FC's weight, columns channels last, per (h3, w3)
         self.rows_seen = 0
         self.rows_certified = 0
@@ -149,7 +154,7 @@ class GapCertificate:
         import torch.nn.functional as F
 
         rows = len(images)
-        if th.get_float32_matmul_precision() != "highest" or not _binary(images):
+        if not _strict_float32() or not _binary(images) or not self._plain_convolutions(images.shape):
             return np.zeros(rows), np.full(rows, np.inf)
         image = np.ascontiguousarray(images.reshape(rows, images.shape[-2], images.shape[-1]), dtype=np.uint8)
         h1, w1 = _out(image.shape[1]), _out(image.shape[2])
@@ -225,6 +230,30 @@ class GapCertificate:
         self.rows_certified += int(np.count_nonzero(np.abs(gap) > MARGIN * bound))
         return gap, bound
 
+    def _plain_convolutions(self, shape: tuple[int, ...]) -> bool:
+        """Whether torch runs conv2 and conv3 on ``shape``'s images as sums of products (module docstring)."""
+        import torch as th
+
+        key = tuple(shape)
+        if key not in self._backends:
+            rows, h, w = shape[0], _out(_out(shape[-2])), _out(_out(shape[-1]))
+            plain = True
+            for weight, bias, size in (
+                (self.w2, self.b2, (_out(shape[-2]), _out(shape[-1]))),
+                (self.w3, self.b3, (h, w)),
+            ):
+                x = th.empty((rows, weight.shape[1], *size)).contiguous(memory_format=th.channels_last)
+                try:
+                    backend = th._C._select_conv_backend(
+                        x, weight, bias, [2, 2], [1, 1], [1, 1], False, [0, 0], 1, None
+                    )
+                except (AttributeError, RuntimeError, TypeError):  # a torch without this query: assume nothing
+                    plain = False
+                    break
+                plain = plain and backend in (th._C._ConvBackend.Mkldnn, th._C._ConvBackend.Slow2d)
+            self._backends[key] = plain
+        return self._backends[key]
+
     def _image_fc_weight(self, c3: int, h3: int, w3: int) -> Any:
         """The image FC's weight with its columns in channels-last order (torch flattens channel, row, column)."""
         key = (h3, w3)
@@ -238,6 +267,19 @@ class GapCertificate:
 
 def _out(n: int) -> int:
     return (n - 1) // 2 + 1  # a 3x3 convolution of stride 2, padding 1
+
+
+def _strict_float32() -> bool:
+    """Whether torch multiplies and convolves float32 as IEEE float32 (no bfloat16 or TF32 shortcuts allowed)."""
+    import torch as th
+
+    if th.get_float32_matmul_precision() != "highest":
+        return False
+    settings = [getattr(th.backends, "fp32_precision", None)]
+    mkldnn = getattr(th.backends, "mkldnn", None)
+    settings += [getattr(mkldnn, "fp32_precision", None)]
+    settings += [getattr(getattr(mkldnn, k, None), "fp32_precision", None) for k in ("conv", "matmul")]
+    return all(value in (None, "none", "ieee") for value in settings)
 
 
 def _binary(images: np.ndarray) -> bool:

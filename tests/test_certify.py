@@ -122,6 +122,19 @@ def test_the_certificate_declines_what_it_cannot_prove():
         assert np.isinf(cert(obs["image"], obs["features"])[1]).all()
     finally:
         th.set_float32_matmul_precision(previous)
+    conv = getattr(th.backends.mkldnn, "conv", None)
+    if conv is not None and hasattr(conv, "fp32_precision"):  # oneDNN's own switch (torch >= 2.9)
+        previous = conv.fp32_precision
+        conv.fp32_precision = "bf16"
+        try:
+            assert np.isinf(cert(obs["image"], obs["features"])[1]).all()
+        finally:
+            conv.fp32_precision = previous
+    assert np.isfinite(cert(obs["image"], obs["features"])[1]).all()
+    winograd = GapCertificate(policy.net)  # a backend that is no plain sum of products: nothing is certified
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(th._C, "_select_conv_backend", lambda *args: th._C._ConvBackend.NnpackSpatial)
+        assert np.isinf(winograd(obs["image"], obs["features"])[1]).all()
     # the recurrent network and any other architecture keep the float64 path
     drqn = load_model(REPO / "results/training/wildfire_drqn/cpu_seed0/best.zip")
     assert ModelPolicy(drqn, "drqn").certificate is None
