@@ -316,7 +316,7 @@ def _steps_of(stored: Any) -> int | None:
 
 
 def _check_cost(folder: Path, k: int | None) -> float:
-    """Seconds one job on ``folder`` takes, from its recorded wall time (a model's batches cost as 50 rows)."""
+    """Seconds one job on ``folder`` takes, from its recorded wall time (a recurrent model's batches cost as 50 rows)."""
     try:
         record = storage.read_record(folder)
         wall, episodes, n = float(record["wall_time_s"]), int(record["episodes"]), int(record.get("n_drones", 2))
@@ -324,8 +324,9 @@ def _check_cost(folder: Path, k: int | None) -> float:
         return 60.0
     if k is None or k >= episodes:
         return wall
-    if (record.get("policy_details") or {}).get("kind") == "model":
-        chunk = int(record["policy_details"].get("chunk_rows", 50))
+    details = record.get("policy_details") or {}
+    if details.get("kind") == "model" and details.get("algorithm") == "drqn":  # padded float64 batches
+        chunk = int(details.get("chunk_rows", 50))
         return wall * math.ceil(k * n / chunk) / math.ceil(episodes * n / chunk)
     return wall * k / episodes
 

@@ -33,11 +33,12 @@ Retrain (``retrain=True``)
     each, 47-53 min of wall time on 2 shared CPU cores, see their
     ``config.json``; ``thesis`` is a GPU job).
 
-A model acts on float64 Q-values in batches of a fixed number of drone rows
-(:class:`~experiments.lockstep.ModelPolicy`), so a network call costs the same
-for 2 episodes as for 25: a sampled check of a wildfire model costs about a
-quarter of its full validation (about a minute of one core), the flood model
-about 3 minutes.
+A model acts as on float64 Q-values (:class:`~experiments.lockstep.ModelPolicy`),
+proving most actions from float32 arithmetic (:mod:`experiments.certify`), so
+its network costs in proportion to the drone rows it flies and a sampled check
+of 2 episodes about 2/100 of a full validation. A recurrent model still runs
+float64 batches of a fixed number of rows, which cost the same for 2 episodes
+as for 25 (a quarter of its full validation).
 
 The checks, the validations, the episode figures and the episode GIFs are
 independent jobs, run in ``jobs`` worker processes (spawned; the longest
