@@ -140,6 +140,7 @@ class GapCertificate:
         self.b3abs = b3.abs()
         # (out, (dy, dx, in)), stored transposed: MKL multiplies by it faster so (measured)
         self.w3cols_t = w3.permute(0, 2, 3, 1).reshape(w3.shape[0], -1).T.contiguous()
+        self._absolute: dict[int, tuple[Any, Any]] = {}
         self._backends: dict[tuple[int, ...], bool] = {}  # per image batch shape: are the convolutions plain sums?
         self._fc_for: dict[tuple[int, int], Any] = {}  # the image FC's weight, columns channels last, per (h3, w3)
         self.rows_seen = 0
@@ -178,12 +179,13 @@ class GapCertificate:
 
         def dense(x: Any, e: Any, w: Any, b: Any) -> tuple[Any, Any]:
             y = F.linear(x, w, b)
+            wabs, babs = self._abs(w), self._abs(b)
             if e is None:
-                r = gamma(w.shape[1] + 2) * (F.linear(x.abs(), w.abs()) + b.abs())
+                r = gamma(w.shape[1] + 2) * (F.linear(x.abs(), wabs) + babs)
                 pre = r
             else:  # |W| |x| and |W| e in one product
-                both = F.linear(th.cat((x.abs(), e)), w.abs())
-                r = gamma(w.shape[1] + 2) * (both[:rows] + b.abs())
+                both = F.linear(th.cat((x.abs(), e)), wabs)
+                r = gamma(w.shape[1] + 2) * (both[:rows] + babs)
                 pre = r + both[rows:]
             pos, unc = y > pre, y.abs() <= pre
             tape.append((w, r, pre, pos, unc))
@@ -229,6 +231,13 @@ class GapCertificate:
         self.rows_seen += rows
         self.rows_certified += int(np.count_nonzero(np.abs(gap) > MARGIN * bound))
         return gap, bound
+
+    def _abs(self, t: Any) -> Any:
+        """``|t|`` of a weight or bias, computed once."""
+        key = id(t)
+        if key not in self._absolute:
+            self._absolute[key] = (t, t.abs())  # t is kept so that its id stays its own
+        return self._absolute[key][1]
 
     def _plain_convolutions(self, shape: tuple[int, ...]) -> bool:
         """Whether torch runs conv2 and conv3 on ``shape``'s images as sums of products (module docstring)."""
