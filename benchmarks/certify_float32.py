@@ -23,26 +23,15 @@ off by at most ``gamma_{n+2} (|W| |x| + |b|)``; ReLU is 1-Lipschitz):
     float64 from the last hidden layer: the common part of the two Q-values
     (their size is ~17 where the gap is ~0.02) no longer counts.
 ``gradient``
-    The gap's error is a sum over layers of the gap's gradient times that
-    layer's own rounding, wherever every ReLU's side is certain: a unit whose
-    float32 pre-activation exceeds its worst-case error in size has the same
-    side in exact arithmetic, so on those units the network is linear between
-    the float32 and the exact point, and ``|g32 - g| <= sum_l |G_l| . r_l``
-    with ``G_l`` the gap's (signed) gradient at layer l's pre-activation and
-    ``r_l`` its local rounding bound. A unit of uncertain side is cut from the
-    gradient and adds ``|G| e`` with ``e`` its worst-case error. The gradient
-    is computed in float32; its own error is second order (``<= 9 gamma_300``
-    times the ``gap`` bound, which is added with a factor 1e-3), and the sum
-    gets a factor 1 + 1e-3 for its own rounding. The first two convolutions'
-    errors enter through worst-case bounds pooled over each unit's receptive
-    field; conv1 on a 0/1 image needs no more than whether its window holds a
-    lit pixel. A constant 1e-20 covers float32 underflow (at most 2**-126 an
-    operation, flushed or not).
+    :class:`experiments.certify.GapCertificate`, the bound validation uses
+    (its docstring has the argument): the gap's error as a sum over layers of
+    the gap's gradient times that layer's own rounding, through the ReLUs
+    whose side the float32 values prove, and a worst case for the others; a
+    row counts as certified when the gap exceeds
+    :data:`experiments.certify.MARGIN` times the bound.
 
-The ``gradient`` bound is the one a fast validation could use; its cost here
-is torch's: many small elementwise passes over the activations, which a fused
-kernel would remove. Timings are per drone row, one thread, 200 rows a call
-(float64: 50, as validation); compare them within one run only.
+Timings are per drone row, one thread, 200 rows a call (float64: 50, as
+validation runs it); compare them within one run only.
 """
 
 from __future__ import annotations
@@ -62,16 +51,12 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from benchmarks._report import OtherProcesses, git_commit, machine, publish  # noqa: E402
+from experiments.certify import MARGIN, GapCertificate, gamma  # noqa: E402
 
-U = 2.0**-24
 DEFAULT_MODELS = (
     "results/training/wildfire_dqn_independent/cpu_seed0/best.zip",
     "results/training/flood_dqn/cpu_seed0/best.zip",
 )
-
-
-def gamma(n: int) -> float:
-    return n * U / (1 - n * U)
 
 
 class CompactNet:
@@ -146,84 +131,6 @@ def worst_case(net: CompactNet, image: th.Tensor, features: th.Tensor) -> tuple[
     return q.double().numpy(), eq.double().numpy(), gap.numpy(), egap.numpy()
 
 
-def gradient_bound(net: CompactNet, image: th.Tensor, features: th.Tensor) -> tuple[np.ndarray, np.ndarray]:
-    """``gradient``: the gap (float64 from float32 activations) and its rigorous error bound (module docstring)."""
-    rows = len(image)
-    (w1, b1), (w2, b2), (w3, b3) = net.convs
-    g1, g2, g3 = (gamma(w[0].numel() + 2) for w, _ in net.convs)
-    s2, s3 = w2.abs().sum((2, 3)), w3.abs().sum((2, 3))  # |W| summed over the kernel: (out, in)
-    # conv1 on a 0/1 image: per channel, its output's error plus gamma2 times its output, with and without
-    # a lit pixel in the window; conv2's pooled worst case follows from whether its 7x7 image window has one
-    err1_lit, err1_dark = g1 * (w1.abs().sum((1, 2, 3)) + b1.abs()), g1 * b1.abs()
-    v_lit = err1_lit + g2 * th.relu(w1.clamp(min=0).sum((1, 2, 3)) + b1)
-    v_dark = err1_dark + g2 * th.relu(b1)
-    e2_dark = s2 @ v_dark + g2 * b2.abs()
-    e2_lit = s2 @ th.maximum(v_lit, v_dark) + g2 * b2.abs()
-
-    y2 = F.conv2d(F.conv2d(image, w1, b1, 2, 1).relu_(), w2, b2, 2, 1)
-    lit = F.max_pool2d(image, 7, 4, 3)
-    e2 = e2_dark[None, :, None, None] + lit * (e2_lit - e2_dark)[None, :, None, None]
-    pos2, unc2 = y2 > e2, y2.abs() <= e2
-    x2 = y2.relu()
-    y3 = F.conv2d(x2, w3, b3, 2, 1)
-    px, pe = F.max_pool2d(x2, 3, 2, 1), F.max_pool2d(e2 * (pos2 | unc2), 3, 2, 1)
-    r3 = g3 * (F.conv2d(px, s3[:, :, None, None]) + b3.abs()[None, :, None, None])
-    e3 = F.conv2d(pe, s3[:, :, None, None]) + r3
-    pos3, unc3 = y3 > e3, y3.abs() <= e3
-    x3 = y3.relu()
-
-    tape = []
-
-    def dense(x: th.Tensor, e: th.Tensor | None, w: th.Tensor, b: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        y = F.linear(x, w, b)
-        gm = gamma(w.shape[1] + 2)
-        r = gm * (F.linear(x.abs(), w.abs()) + b.abs())
-        pre = r if e is None else r + F.linear(e, w.abs())
-        pos, unc = y > pre, y.abs() <= pre
-        tape.append((w, r, pre, pos, unc))
-        return y.relu(), pre * (pos | unc)
-
-    x, e = x3.flatten(1), (e3 * (pos3 | unc3)).flatten(1)
-    for w, b in net.image_fc:
-        x, e = dense(x, e, w, b)
-    n_image, n_image_layers = x.shape[1], len(tape)
-    f, ef = features, None
-    for w, b in net.feature_fc:
-        f, ef = dense(f, ef, w, b)
-    x, e = th.cat((x, f), 1), th.cat((e, ef), 1)
-    for w, b in net.head:
-        x, e = dense(x, e, w, b)
-    gap = x.double() @ net.wd + net.bd
-    worst = e.double() @ net.wd.abs()
-
-    total = th.zeros(rows)
-
-    def back(grad: th.Tensor, entry: tuple) -> th.Tensor:
-        nonlocal total
-        w, r, pre, pos, unc = entry
-        kept = grad * pos
-        total = total + (grad.abs() * unc * pre).sum(1) + (kept.abs() * r).sum(1)
-        return kept @ w
-
-    grad = net.wd.float().expand(rows, -1)
-    for entry in reversed(tape[n_image_layers + len(net.feature_fc) :]):
-        grad = back(grad, entry)
-    gi, gf = grad[:, :n_image], grad[:, n_image:]
-    for entry in reversed(tape[n_image_layers : n_image_layers + len(net.feature_fc)]):
-        gf = back(gf, entry)
-    for entry in reversed(tape[:n_image_layers]):
-        gi = back(gi, entry)
-    g3 = gi.reshape(y3.shape)
-    total = total + (g3.abs() * unc3 * e3).flatten(1).sum(1)
-    g3 = g3 * pos3
-    total = total + (g3.abs() * r3).flatten(1).sum(1)
-    pad = (y2.shape[2] - 2 * y3.shape[2] + 1, y2.shape[3] - 2 * y3.shape[3] + 1)
-    grad2 = F.conv_transpose2d(g3, w3, None, 2, 1, output_padding=pad)
-    total = total + (grad2.abs() * (pos2 | unc2) * e2).flatten(1).sum(1)  # conv2's and everything before it
-    bound = total.double() * (1 + 1e-3) + 1e-3 * worst + 1e-12 * (x.double() @ net.wd.abs() + abs(net.bd)) + 1e-20
-    return gap.numpy(), bound.numpy()
-
-
 def collect(model_path: pathlib.Path, episodes: int) -> tuple[Any, dict[str, np.ndarray], np.ndarray, str]:
     """Fly ``episodes`` validation episodes on float64 Q-values; every observation and its float64 Q-values."""
     from experiments.lockstep import ModelPolicy, load_model
@@ -269,25 +176,25 @@ def measure(model_path: pathlib.Path, episodes: int, rows: int) -> list[str]:
     from experiments.lockstep import _feedforward
 
     policy, obs, q64, task = collect(model_path, episodes)
-    if not np.isin(obs["image"], (0, 1)).all():
-        raise ValueError("the gradient bound's conv1 step assumes 0/1 images")
     rng = np.random.default_rng(0)
     keep = np.sort(rng.choice(len(q64), size=min(rows, len(q64)), replace=False))
     image = th.from_numpy(obs["image"][keep].astype(np.float32))
     features = th.from_numpy(obs["features"][keep].astype(np.float32))
     reference = np.argmax(q64[keep], axis=1)  # float64, as validation: ties give action 0
     net = CompactNet(policy.net)
+    certificate = GapCertificate(policy.net)
     b200 = [(image[i : i + 200], features[i : i + 200]) for i in range(0, len(keep), 200)]
     b50 = [(image[i : i + 50].double(), features[i : i + 50].double()) for i in range(0, len(keep), 50)]
     th.set_num_threads(1)
     with th.inference_mode(), OtherProcesses() as other:
         parts = [worst_case(net, *b) for b in b200]
         q, eq, gap, egap = (np.concatenate([p[k] for p in parts]) for k in range(4))
-        parts = [gradient_bound(net, *b) for b in b200]
+        parts = [certificate(i.numpy().astype(np.uint8), f.numpy()) for i, f in b200]
         ggap, gbound = (np.concatenate([p[k] for p in parts]) for k in range(2))
         t32 = per_row_seconds(net.q32, b200)
         t_worst = per_row_seconds(lambda i, f: worst_case(net, i, f), b200)
-        t_grad = per_row_seconds(lambda i, f: gradient_bound(net, i, f), b200)
+        b200_obs = [(i.numpy().astype(np.uint8), f.numpy()) for i, f in b200]
+        t_grad = per_row_seconds(certificate, b200_obs)
         t64 = per_row_seconds(lambda i, f: _feedforward(policy.net, {"image": i, "features": f}), b50)
     plain = np.argmax(q, axis=1)
     rel = np.abs(q64[keep, 0] - q64[keep, 1]) / np.abs(q64[keep]).max(axis=1)
@@ -304,7 +211,7 @@ def measure(model_path: pathlib.Path, episodes: int, rows: int) -> list[str]:
     for name, ok, action, bound, size, cost in (
         ("per Q", np.abs(q[:, 0] - q[:, 1]) > eq.sum(1), plain, eq.sum(1), np.abs(q[:, 0] - q[:, 1]), t_worst),
         ("gap", np.abs(gap) > egap, np.where(gap > 0, 0, 1), egap, np.abs(gap), t_worst),
-        ("gradient", np.abs(ggap) > gbound, np.where(ggap > 0, 0, 1), gbound, np.abs(ggap), t_grad),
+        ("gradient", np.abs(ggap) > MARGIN * gbound, np.where(ggap > 0, 0, 1), gbound, np.abs(ggap), t_grad),
     ):
         lines.append(
             f"| {name} | {ok.mean():.2%} | {int((ok & (action != reference)).sum())} | {cost * 1e6:.1f} "
