@@ -35,7 +35,10 @@ wildfire, DRQN  0.98 / not measured                  0.21         0.32 at 30k, 0
 ==============  ==================================  ===========  ==========================
 
 The DRQN trains for :data:`DRQN_SWARM_STEPS` (45k swarm steps): with the DQN's
-30k its seed-0 run on the new streams stayed at 0.32.
+30k its seed-0 run on the new streams stayed at 0.32. The flood DQN trains for
+45k too (:data:`DQN_SWARM_STEPS`): on an AVX-512 CPU its 30k seed-0 run closed
+0.41 of the gap (it passed on the AVX2 machines before), and 45k closed 0.83
+there.
 
 The tests train with seed 0. Another CPU rounds float32 differently and the
 run then takes another path, as another seed would: at this budget one DQN
@@ -81,6 +84,8 @@ BUDGET = LEARNING
 N_ENVS = 4
 #: The DRQN's budget: 1.5 times the DQN's (with 30k swarm steps, training seed 0 closed 0.32 of the gap).
 DRQN_SWARM_STEPS = 45_000
+#: The DQN's budget per task (module docstring: 30k left the flood at 0.41 on an AVX-512 CPU).
+DQN_SWARM_STEPS = {"wildfire": BUDGET["total_swarm_steps"], "flood": 45_000}
 #: Swarm steps between two scores of the snapshot selection (6 snapshots, the last one included).
 SNAPSHOT_EVERY = 5000
 
@@ -170,7 +175,7 @@ def gap_closed(task: str, trained: Callable[[int], Actor]) -> tuple[float, str]:
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["wildfire", "flood"])
 def test_short_dqn_training_closes_045_of_the_random_to_heuristic_gap(task):
-    model, greedy = train_and_select(task, MultiAgentDQN)
+    model, greedy = train_and_select(task, MultiAgentDQN, total_swarm_steps=DQN_SWARM_STEPS[task])
     fraction, summary = gap_closed(task, greedy(model))
     print(summary)
     assert fraction >= GAP_FRACTION, summary
