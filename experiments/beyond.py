@@ -306,6 +306,9 @@ def build_study(
             row["r4_per_drone"] = baseline_value(condition, baseline, "r4_per_drone")
         baselines.append(row)
 
+    curves = _curves(study, preset, results, runs) if study == "benchmarl" else pd.DataFrame()
+    if study == "benchmarl":
+        notes += _budget_notes(runs, base, curves, snapshot)
     tests, findings = [], []
     for comparison in comparisons(study):
         for snap in paths.SNAPSHOTS:
@@ -325,8 +328,35 @@ def build_study(
         pd.DataFrame(baselines, columns=baseline_columns(study)),
         findings,
         notes,
-        _curves(study, preset, results, runs) if study == "benchmarl" else pd.DataFrame(),
+        curves,
     )
+
+
+def _budget_notes(runs: Runs, base: dict, curves: pd.DataFrame, snapshot: str) -> list[str]:
+    """A note for each BenchMARL algorithm none of whose seeds beats the controller at the DQN's budget: its curve."""
+    if (None, "heuristic") not in base:
+        return []
+    controller = float(base[None, "heuristic"]["metric"].mean())
+    notes = []
+    for (arm, snap), by_seed in runs.items():
+        if snap != snapshot or not arm.experiment.startswith("benchmarl_"):
+            continue
+        means = {seed: float(df["metric"].mean()) for seed, df in by_seed.items()}
+        if max(means.values()) > controller:
+            continue
+        text = (
+            f"{arm.method} does not reach the controller at this budget: its best seed validates at "
+            f"{max(means.values()):.0f} against the controller's {controller:.0f} ({len(means)} seed(s))"
+        )
+        curve = curves[curves.method == arm.method]
+        if len(curve):
+            top = curve.loc[curve.mean_metric.idxmax()]
+            text += (
+                f"; its held-out evaluations peaked at {top.mean_metric:.0f} (seed {int(top.seed)}, "
+                f"{int(top.swarm_steps):,} swarm steps), its curves are in the study's figure"
+            )
+        notes.append(text + ". A longer budget was not run.")
+    return notes
 
 
 def _curves(study: str, preset: str, results: str | Path, runs: Runs) -> pd.DataFrame:

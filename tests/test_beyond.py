@@ -212,6 +212,29 @@ def test_qmix_findings_tell_no_difference_from_hurts(results):
     assert aggregates.loc["QMIX", "random"] == pytest.approx(-3540.0)
 
 
+def test_a_benchmarl_algorithm_below_the_controller_is_named_with_its_curve(results):
+    from experiments.runs import BenchmarlRun
+
+    for seed, (mappo, ippo) in enumerate([(-2900.0, -1700.0), (-3000.0, -1750.0)]):
+        write_episodes(BenchmarlRun("mappo", "cpu", seed).validation_dir(results), episodes(mappo))
+        write_episodes(BenchmarlRun("ippo", "cpu", seed).validation_dir(results), episodes(ippo))
+    curve = BenchmarlRun("mappo", "cpu", 1).training_dir(results)
+    curve.mkdir(parents=True)
+    pd.DataFrame({"swarm_steps": [48_000, 96_000], "mean_metric": [-3100.0, -2800.0]}).to_csv(
+        curve / paths.EVALUATIONS_CSV, index=False
+    )
+    from experiments import storage
+    from experiments.provenance import write_config
+
+    write_config(curve, storage.stamp({"command": "benchmarl-train"}, curve, [paths.EVALUATIONS_CSV]))
+    table = beyond.build_study("benchmarl", "cpu", results)
+    [note] = [n for n in table.notes if "does not reach the controller" in n]  # IPPO beats it: no note
+    assert note.startswith("BenchMARL MAPPO does not reach the controller at this budget: its best seed validates")
+    assert "-2900 against the controller's -2569 (2 seed(s))" in note
+    assert "peaked at -2800 (seed 1, 96,000 swarm steps)" in note
+    assert note in beyond.to_markdown(table)
+
+
 def test_the_wording_rule_needs_the_interval_and_the_test():
     assert verdict(2, 2, 1.0, 1.0, 0.3) == "no difference shown"  # 2 vs 2 seeds: [1, 1] by chance 1 in 6
     assert verdict(5, 5, 0.0, 0.2, 0.01) == "worse"
