@@ -86,12 +86,13 @@ from experiments.provenance import digests, figures_record, write_config
 from experiments.runs import BenchmarlRun, TrainedRun, parse_run, trained_runs
 from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
-#: Wall time of the default (sampled) ``reproduce``: measured 19.8 min on 2 CPU cores shared with two
-#: training runs (load average 4), using about 13 min of CPU time in all.
-SAMPLED_TIME = "about 7 min on 2 idle CPU cores (13 min of CPU time; 20 min measured beside two training runs)"
+#: Wall time of the default (sampled) ``reproduce``: measured 3.1 min on 2 idle cores of an AMD EPYC
+#: with AVX-512 (6.2 min of CPU time; 74 episodes of 37 folders), with the certified float32 actions.
+SAMPLED_TIME = "about 3 min on 2 idle CPU cores (3.1 min and 6.2 min of CPU time measured on an AMD EPYC)"
 #: Wall time of ``reproduce --all`` with 2 jobs: the 26 committed validations recorded 146 min of
-#: one core each (a wildfire model 5-10 min, the flood model 14 min); it grows with the runs.
-FULL_TIME = "about 75 min with 2 jobs (the 26 committed validations took 146 min of one core)"
+#: one core each in float64 (a wildfire model 5-10 min, the flood model 14 min); it grows with the runs.
+#: Not measured since the actions are certified from float32 (1.5-1.8x faster on a full validation).
+FULL_TIME = "at most about 75 min with 2 jobs (the 26 float64 validations took 146 min of one core)"
 #: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
 HEADLINE_PRESET = "cpu"
 #: The preset of the single runs (one training seed per method, its last network), tabulated after the headline.
