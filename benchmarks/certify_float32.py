@@ -51,12 +51,8 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from benchmarks._report import OtherProcesses, git_commit, machine, publish  # noqa: E402
+from benchmarks.bench_validation import DEFAULT_MODELS  # noqa: E402
 from experiments.certify import MARGIN, GapCertificate, gamma  # noqa: E402
-
-DEFAULT_MODELS = (
-    "results/training/wildfire_dqn_independent/cpu_seed0/best.zip",
-    "results/training/flood_dqn/cpu_seed0/best.zip",
-)
 
 
 class CompactNet:
@@ -139,7 +135,7 @@ def collect(model_path: pathlib.Path, episodes: int) -> tuple[Any, dict[str, np.
     from surveillance_env.rollout import rollout
 
     model = load_model(model_path)
-    task = model.metadata.get("task") or ("flood" if "flood" in model_path.as_posix() else "wildfire")
+    task = model.metadata["task"]
     policy = ModelPolicy(model)
     images, features, qs = [], [], []
 

@@ -112,10 +112,15 @@ class GapCertificate:
         fe = net64.features_extractor
         (w1, b1), (w2, b2), (w3, b3) = [(f32(m.weight), f32(m.bias)) for m in fe.image_net if isinstance(m, nn.Conv2d)]
         self.w2, self.b2, self.w3, self.b3 = w2, b2, w3, b3
-        self.image_fc = [(f32(m.weight), f32(m.bias)) for m in fe.image_net if isinstance(m, nn.Linear)]
-        self.feature_fc = [(f32(m.weight), f32(m.bias)) for m in fe.feature_net if isinstance(m, nn.Linear)]
+
+        def dense_layer(m: Any) -> tuple[Any, Any, Any, Any]:  # weight, bias and their absolute values
+            w, b = f32(m.weight), f32(m.bias)
+            return w, b, w.abs(), b.abs()
+
+        self.image_fc = [dense_layer(m) for m in fe.image_net if isinstance(m, nn.Linear)]
+        self.feature_fc = [dense_layer(m) for m in fe.feature_net if isinstance(m, nn.Linear)]
         *hidden, out = [m for m in net64.q_net if isinstance(m, nn.Linear)]
-        self.head = [(f32(m.weight), f32(m.bias)) for m in hidden]
+        self.head = [dense_layer(m) for m in hidden]
         self.wd = (out.weight[0] - out.weight[1]).detach().to(th.float64)  # exact: two float32 apart
         self.bd = float(out.bias[0] - out.bias[1])
         self.wd32 = self.wd.to(th.float32)
@@ -140,9 +145,8 @@ class GapCertificate:
         self.b3abs = b3.abs()
         # (out, (dy, dx, in)), stored transposed: MKL multiplies by it faster so (measured)
         self.w3cols_t = w3.permute(0, 2, 3, 1).reshape(w3.shape[0], -1).T.contiguous()
-        self._absolute: dict[int, tuple[Any, Any]] = {}
         self._backends: dict[tuple[int, ...], bool] = {}  # per image batch shape: are the convolutions plain sums?
-        self._fc_for: dict[tuple[int, int], Any] = {}  # the image FC's weight, columns channels last, per (h3, w3)
+        self._fc_for: dict[tuple[int, int], Any] = {}  # the image FC's first layer, channels last, per (h3, w3)
         self.rows_seen = 0
         self.rows_certified = 0
 
@@ -177,9 +181,8 @@ class GapCertificate:
 
         tape: list[tuple[Any, Any, Any, Any, Any]] = []
 
-        def dense(x: Any, e: Any, w: Any, b: Any) -> tuple[Any, Any]:
+        def dense(x: Any, e: Any, w: Any, b: Any, wabs: Any, babs: Any) -> tuple[Any, Any]:
             y = F.linear(x, w, b)
-            wabs, babs = self._abs(w), self._abs(b)
             if e is None:
                 r = gamma(w.shape[1] + 2) * (F.linear(x.abs(), wabs) + babs)
                 pre = r
@@ -192,15 +195,15 @@ class GapCertificate:
             return y.relu(), pre * (pos | unc)
 
         x, e = th.from_numpy(x3), th.from_numpy(e3m)
-        for k, (w, b) in enumerate(self.image_fc):
-            x, e = dense(x, e, self._image_fc_weight(c3, h3, w3) if k == 0 else w, b)
+        for k, layer in enumerate(self.image_fc):
+            x, e = dense(x, e, *(self._image_fc_first(c3, h3, w3) if k == 0 else layer))
         n_image = x.shape[1]
         f, ef = th.from_numpy(np.ascontiguousarray(features, dtype=np.float32)), None
-        for w, b in self.feature_fc:
-            f, ef = dense(f, ef, w, b)
+        for layer in self.feature_fc:
+            f, ef = dense(f, ef, *layer)
         x, e = th.cat((x, f), 1), th.cat((e, ef), 1)
-        for w, b in self.head:
-            x, e = dense(x, e, w, b)
+        for layer in self.head:
+            x, e = dense(x, e, *layer)
         x64 = x.double()
         gap = (x64 @ self.wd + self.bd).numpy()
         worst = (e.double() @ self.wd.abs()).numpy()
@@ -232,13 +235,6 @@ class GapCertificate:
         self.rows_certified += int(np.count_nonzero(np.abs(gap) > MARGIN * bound))
         return gap, bound
 
-    def _abs(self, t: Any) -> Any:
-        """``|t|`` of a weight or bias, computed once."""
-        key = id(t)
-        if key not in self._absolute:
-            self._absolute[key] = (t, t.abs())  # t is kept so that its id stays its own
-        return self._absolute[key][1]
-
     def _plain_convolutions(self, shape: tuple[int, ...]) -> bool:
         """Whether torch runs conv2 and conv3 on ``shape``'s images as sums of products (module docstring)."""
         import torch as th
@@ -263,14 +259,15 @@ class GapCertificate:
             self._backends[key] = plain
         return self._backends[key]
 
-    def _image_fc_weight(self, c3: int, h3: int, w3: int) -> Any:
-        """The image FC's weight with its columns in channels-last order (torch flattens channel, row, column)."""
+    def _image_fc_first(self, c3: int, h3: int, w3: int) -> tuple[Any, Any, Any, Any]:
+        """The image FC's first layer with its weight's columns channels last (torch flattens channel, row, column)."""
         key = (h3, w3)
         if key not in self._fc_for:
-            w = self.image_fc[0][0]
+            w, b, _, babs = self.image_fc[0]
             if w.shape[1] != c3 * h3 * w3:
                 raise ValueError(f"the image FC takes {w.shape[1]} inputs, conv3 gives {c3} x {h3} x {w3}")
-            self._fc_for[key] = w.reshape(-1, c3, h3, w3).permute(0, 2, 3, 1).reshape(w.shape[0], -1).contiguous()
+            w = w.reshape(-1, c3, h3, w3).permute(0, 2, 3, 1).reshape(w.shape[0], -1).contiguous()
+            self._fc_for[key] = (w, b, w.abs(), babs)
         return self._fc_for[key]
 
 
