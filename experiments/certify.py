@@ -1,55 +1,72 @@
-"""Greedy actions from float32 arithmetic, proven to be the ones float64 gives.
+"""Greedy actions from mostly float32 arithmetic, proven to be the ones float64 gives.
 
 Validation flies a model greedily on float64 Q-values
 (:class:`~experiments.lockstep.ModelPolicy`) because a float32 argmax at a
-near-tie flips between CPUs. float64 costs 4-5x float32 on these small
-convolutions (``benchmarks/certify_float32.py``). :class:`GapCertificate`
-evaluates the compact network in float32, together with a rigorous bound on
-how far the float32 *gap* between the two actions' Q-values can lie from the
-exact one. Where the gap is larger than its bound, its sign is the sign of the
-exact gap, and so the action float64 picks. (float64 is itself within ~1e-13
-relative of exact, the premise the float64 path already rests on.) Only the
-other rows, 2-4 % of them, are evaluated again in float64.
+near-tie flips between CPUs. float64 costs 4-6x float32 on this small network
+(``benchmarks/certify_float32.py``). :class:`GapCertificate` evaluates the
+compact network's convolutions in float32 and its dense layers in float64,
+together with a rigorous bound on how far the computed *gap* between the two
+actions' Q-values can lie from the exact one. Where the gap is larger than
+its bound, its sign is the sign of the exact gap, and so the action float64
+picks. (float64 is itself within ~1e-13 relative of exact, the premise the
+float64 path already rests on.) Only the other rows, well under 1 % of them
+on the committed models, are evaluated again in float64.
 
 The bound
 ---------
-``u = 2**-24`` and ``gamma_n = n u / (1 - n u)``. A dot product of n terms
-plus a bias, summed in float32 in any order, with or without FMA, lies within
-``gamma_{n+2} (|W| |x| + |b|)`` of its exact value computed on the same
-(computed) inputs: this layer's *local* rounding ``r``. ReLU is exact and
-1-Lipschitz. Two bounds are carried through the network:
+``u = 2**-24`` and ``gamma_n = n u / (1 - n u)`` (float32; ``gamma64_n`` the
+same with ``2**-53``). A sum of n given terms, in any order, lies within
+``gamma_{n-1}`` times the sum of their magnitudes of the exact sum; a dot
+product of n products (rounded, or fused in FMAs) plus a bias within
+``gamma_{n+1} (|W| |x| + |b|)``. ReLU is exact and 1-Lipschitz.
 
-* the worst case ``e`` of every unit: ``|W| e_in + r``, with the sums over a
-  convolution's window bounded from the window's per-channel maxima (pooled),
-  and zero after a ReLU whose input is below ``-e``;
-* the *side* of every ReLU: a float32 pre-activation ``y`` with ``|y| > e``
-  has the exact pre-activation's sign. Where every side is certain the
-  network is linear between the float32 point and the exact one, so the
-  gap's error is ``sum_l G_l . delta_l``, with ``G_l`` the gap's gradient
-  with respect to layer l's pre-activation (signed, through the certain
-  sides) and ``|delta_l| <= r_l``. A unit of uncertain side is cut from the
-  gradient and adds ``|G| e`` instead (its output is off by at most ``e``).
+* **conv1 and conv2 by lookup.** The image holds only 0 and 1, so each of
+  conv1's windows is one of 512 patterns, and conv2 is a sum over its 9 taps
+  of ``P[tap, pattern] = W2[tap] relu(conv1(pattern))``. This table is
+  computed in float64 and rounded to float32 once, beside a table ``E`` of
+  each entry's error bound (its rounding, float64's own ~1e-13, and
+  ``gamma_10 |P|`` for the sum it enters) (:func:`conv12_table`). conv2's
+  pre-activation is then ``b2 + sum_taps P`` summed in float32, within
+  ``e2 = gamma_10 |b2| + sum_taps E`` of exact: a float32 convolution's
+  146-term dot products become sums of 10 terms, a bound about 15x tighter
+  for 16x fewer operations. A unit whose window holds no lit pixel sums the
+  same rows wherever the image is dark there: that sum is made once per image
+  size. After the ReLU ``e2`` is 0 where the side is certainly negative
+  (``y < -e2``: the exact output is 0 too).
+* **conv3** runs in float32 (oneDNN or im2col: sums of products); its
+  pre-activation is within ``e3 = |W3| e2 + gamma_{289} (|W3| x2 + |b3|)`` of
+  exact, both products bounded from the per-channel maxima of ``x2`` and
+  ``e2`` over each window; ``e3`` is 0 after the ReLU where the side is
+  certainly negative.
+* **The dense layers** run in float64 on those float32 values. Each carries
+  the worst case ``pre = |W| e_in + rho`` of its pre-activation, ``rho`` its
+  own float64 rounding (``2 gamma64 (|W| |x| + |b|)``, bounded from ``max |x|``).
+  A pre-activation ``y`` with ``|y| > pre`` has the exact pre-activation's
+  sign. Where every side is certain the network is linear between the
+  computed point and the exact one, so the gap's error is
+  ``G3 . d3 + sum_l G_l . d_l``, with ``G`` the gap's gradient through the
+  certain sides, ``|d3| <= e3`` conv3's output error and ``|d_l| <= rho_l``.
+  A unit of uncertain side is cut from the gradient and adds ``|G| pre``
+  instead (its output is off by at most ``pre``).
 
-So ``|g32 - g| <= sum_l |G_l| . r_l + sum_uncertain |G| e``. Before the
-third convolution the local terms are not separated: the second
-convolution's ``e`` (everything up to it) enters with the gradient at its
-output. The first convolution acts on a 0/1 image, so its output takes one
-of 512 values per channel (a lookup table) and its bound depends only on
-whether a window holds a lit pixel. The gradient is computed in float32; its
-own error is second order, at most ``9 gamma_300`` times the worst case of the
-gap, which is added with a factor 1e-3. The sum gets a factor 1 + 1e-3 for
-its own rounding (positive terms), 1e-12 of the gap's size covers its float64
-last layer and 1e-20 float32 underflow. A row is certified when
-``|g32| > MARGIN * bound``; :data:`MARGIN` = 2 leaves room for what the
-argument does not see.
+So ``|g - g_exact| <= |G3| . e3 + sum_l (|G_l| . rho_l + sum_uncertain |G| pre)``.
+The gradient is computed in float32; its own error is second order: at most
+``c`` times the worst case ``|w0 - w1| . e`` per term, ``c`` the sum of
+``gamma_{K+1}`` over the products on its way back, which is added for every
+term, doubled. Bound quantities summed in float32 are inflated for their own
+rounding and rounded up where they are stored in float32, the final sum gets
+a factor 1 + 1e-3, 1e-12 of the gap's size covers its float64 last layer and
+1e-20 underflow. A row is certified when ``|g| > MARGIN * bound``;
+:data:`MARGIN` = 2 leaves room for what the argument does not see. (On the
+committed models the bound is 600-1000 times the error actually made.)
 
 float32 products and convolutions must be IEEE float32: the certificate
 refuses every row when torch may use lower-precision kernels for them
 (``torch.set_float32_matmul_precision`` other than ``"highest"``, or a
 oneDNN ``fp32_precision`` other than ``"ieee"``), and when torch would run
-the convolutions with another backend than oneDNN (whose direct algorithm
-torch asks for) or im2col and a matrix product: both are plain sums of
-products; Winograd or FFT kernels are not.
+conv3 with another backend than oneDNN (whose direct algorithm torch asks
+for) or im2col and a matrix product: both are plain sums of products;
+Winograd or FFT kernels are not.
 """
 
 from __future__ import annotations
@@ -59,14 +76,21 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-#: A row is certified when its float32 gap exceeds MARGIN times the bound (module docstring).
+#: A row is certified when its gap exceeds MARGIN times the bound (module docstring).
 MARGIN = 2.0
 _U = 2.0**-24
+#: Relative slack for bound quantities summed in float32 from at most 100 nonnegative terms (gamma(100) < 1e-5).
+_SLACK = 1e-5
 
 
 def gamma(n: int) -> float:
-    """``n u / (1 - n u)`` for float32's unit roundoff u = 2**-24: the relative bound of an n-term sum."""
+    """``n u / (1 - n u)`` for float32's unit roundoff u = 2**-24: the relative bound of an (n+1)-term sum."""
     return n * _U / (1.0 - n * _U)
+
+
+def gamma64(n: int) -> float:
+    """:func:`gamma` for float64's unit roundoff 2**-53."""
+    return n * 2.0**-53 / (1.0 - n * 2.0**-53)
 
 
 def unsupported(net64: Any, n_actions: int) -> str | None:
@@ -88,8 +112,38 @@ def unsupported(net64: Any, n_actions: int) -> str | None:
     return None
 
 
+def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any) -> np.ndarray:
+    """conv2 as sums of table rows: ``(9 * 513 + 1, 2 c2)`` float32 (module docstring).
+
+    ``w1`` (c1, 1, 3, 3), ``b1`` (c1,), ``w2`` (c2, c1, 3, 3), ``b2`` (c2,): float32 arrays. Row
+    ``513 t + k`` holds ``P[t, k] = W2[tap t] relu(conv1(pattern k))`` and, in its second half, the
+    bound ``E[t, k]`` on that entry's error (its rounding to float32, float64's own ~1e-13 and
+    ``gamma_10 |P|`` for the sum it enters). A pattern's bit ``3 dy + dx`` says whether conv1's
+    window has its pixel ``(dy, dx)`` lit; taps are in the order ``3 dy + dx`` of conv2's window;
+    pattern 512 is a zero row (outside conv1's output: conv2's zero padding). The last row is
+    ``b2`` and its bound ``gamma_10 |b2|``.
+    """
+    w1 = np.asarray(w1, dtype=np.float64).reshape(-1, 9)
+    b1 = np.asarray(b1, dtype=np.float64)
+    w2 = np.asarray(w2, dtype=np.float64)
+    b2 = np.asarray(b2, dtype=np.float64)
+    c2, c1 = w2.shape[:2]
+    codes = (np.arange(512)[:, None] >> np.arange(9)[None, :]) & 1  # (512, 9)
+    x1 = np.maximum(codes @ w1.T + b1, 0.0)  # (512, c1): conv1's output for each pattern, float64
+    taps = w2.reshape(c2, c1, 9).transpose(2, 1, 0)  # (9, c1, c2)
+    p64 = np.einsum("kc,tco->tko", x1, taps)
+    p32 = p64.astype(np.float32).astype(np.float64)
+    # what float64 got wrong in x1 and p64, generously: 1e-13 of the sums of magnitudes behind them
+    size = np.einsum("kc,tco->tko", codes @ np.abs(w1.T) + np.abs(b1), np.abs(taps))
+    err = (np.abs(p32 - p64) + 1e-13 * size + gamma(10) * np.abs(p32)) * (1 + 1e-6)  # stays >= once rounded
+    table = np.zeros((9, 513, 2 * c2))
+    table[:, :512, :c2], table[:, :512, c2:] = p32, err
+    bias = np.concatenate((b2, gamma(10) * np.abs(b2) * (1 + 1e-6)))
+    return np.ascontiguousarray(np.concatenate((table.reshape(-1, 2 * c2), bias[None])), dtype=np.float32)
+
+
 class GapCertificate:
-    """float32 gap ``Q0 - Q1`` of every row and a rigorous bound on its error (module docstring).
+    """The gap ``Q0 - Q1`` of every row and a rigorous bound on its error (module docstring).
 
     Parameters
     ----------
@@ -111,42 +165,28 @@ class GapCertificate:
 
         fe = net64.features_extractor
         (w1, b1), (w2, b2), (w3, b3) = [(f32(m.weight), f32(m.bias)) for m in fe.image_net if isinstance(m, nn.Conv2d)]
-        self.w2, self.b2, self.w3, self.b3 = w2, b2, w3, b3
-
-        def dense_layer(m: Any) -> tuple[Any, Any, Any, Any]:  # weight, bias and their absolute values
-            w, b = f32(m.weight), f32(m.bias)
-            return w, b, w.abs(), b.abs()
-
-        self.image_fc = [dense_layer(m) for m in fe.image_net if isinstance(m, nn.Linear)]
-        self.feature_fc = [dense_layer(m) for m in fe.feature_net if isinstance(m, nn.Linear)]
-        *hidden, out = [m for m in net64.q_net if isinstance(m, nn.Linear)]
-        self.head = [dense_layer(m) for m in hidden]
-        self.wd = (out.weight[0] - out.weight[1]).detach().to(th.float64)  # exact: two float32 apart
-        self.bd = float(out.bias[0] - out.bias[1])
-        self.wd32 = self.wd.to(th.float32)
-        g1, g2, self.g3 = (gamma(w[0].numel() + 2) for w in (w1, w2, w3))
-
-        # conv1 on a 0/1 image: the post-ReLU output for each of the 512 windows, summed in float32
-        weights = w1.reshape(w1.shape[0], 9).numpy()
-        codes = np.arange(512)[:, None] >> np.arange(9)[None, :] & 1  # (512, 9): bit k = tap k lit
-        lut = np.broadcast_to(b1.numpy(), (512, w1.shape[0])).copy()
-        for k in range(9):
-            lut += np.where(codes[:, k : k + 1] == 1, weights[:, k][None, :], np.float32(0))
-        self.lut = np.ascontiguousarray(np.maximum(lut, 0), dtype=np.float32)
-        # conv2's worst case e2 per channel, with and without a lit pixel in its 7x7 image window: the pooled
-        # |W2| (e1 + gamma2 x1) + gamma2 |b2|, e1 and x1 bounded per channel (dark: x1 = relu(b1) exactly)
-        abs1 = w1.abs().sum((1, 2, 3))
-        v_lit = g1 * (abs1 + b1.abs()) + g2 * th.relu(w1.clamp(min=0).sum((1, 2, 3)) + b1) * (1 + g1)
-        v_dark = g2 * th.relu(b1)  # a dark window sums exact zeros: conv1 gives b1 exactly
-        s2 = w2.abs().sum((2, 3)).to(th.float64)
-        self.e2_dark = (s2 @ v_dark.double() + g2 * b2.abs().double()).float().numpy()
-        self.e2_lit = (s2 @ th.maximum(v_lit, v_dark).double() + g2 * b2.abs().double()).float().numpy()
+        self.table = (conv12_table(w1.numpy(), b1.numpy(), w2.numpy(), b2.numpy()))
+        self.w3, self.b3 = w3, b3
+        self.g3 = gamma(w3[0].numel() + 1) * (1 + _SLACK)  # r3 and e3 are summed in float32 from window maxima
         self.s3t = w3.abs().sum((2, 3)).T.contiguous()  # (in, out)
-        self.b3abs = b3.abs()
-        # (out, (dy, dx, in)), stored transposed: MKL multiplies by it faster so (measured)
-        self.w3cols_t = w3.permute(0, 2, 3, 1).reshape(w3.shape[0], -1).T.contiguous()
-        self._backends: dict[tuple[int, ...], bool] = {}  # per image batch shape: are the convolutions plain sums?
-        self._fc_for: dict[tuple[int, int], Any] = {}  # the image FC's first layer, channels last, per (h3, w3)
+        self._b3abs: dict[tuple[int, int], np.ndarray] = {}
+        self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
+
+        self.image_fc = [_Dense(m.weight, m.bias) for m in fe.image_net if isinstance(m, nn.Linear)]
+        self.feature_fc = [_Dense(m.weight, m.bias) for m in fe.feature_net if isinstance(m, nn.Linear)]
+        *hidden, out = [m for m in net64.q_net if isinstance(m, nn.Linear)]
+        self.head = [_Dense(m.weight, m.bias) for m in hidden]
+        self.wd = (out.weight[0] - out.weight[1]).detach().to(th.float64).numpy()  # exact: two float32 apart
+        self.bd = float(out.bias[0] - out.bias[1])
+        self.wd32 = self.wd.astype(np.float32)
+        # the gradient's float32 rounding, per term: c times the worst case (module docstring)
+        head = sum(gamma(d.w.shape[0] + 1) for d in self.head)
+        below = max(sum(gamma(d.w.shape[0] + 1) for d in branch) for branch in (self.image_fc, self.feature_fc))
+        terms = 1 + 2 * (len(self.image_fc) + len(self.feature_fc) + len(self.head))
+        self.second_order = 2 * terms * (_U + head + below)
+
+        self._backends: dict[tuple[int, ...], bool] = {}  # per image batch shape: is conv3 a plain sum?
+        self._fc_for: dict[tuple[int, int], _Dense] = {}  # the image FC's first layer, channels last, per (h3, w3)
         self.rows_seen = 0
         self.rows_certified = 0
 
@@ -159,116 +199,125 @@ class GapCertificate:
         import torch.nn.functional as F
 
         rows = len(images)
-        if not _strict_float32() or not _binary(images) or not self._plain_convolutions(images.shape):
+        if not _strict_float32() or not _binary(images) or not self._plain_conv3(images.shape):
             return np.zeros(rows), np.full(rows, np.inf)
         image = np.ascontiguousarray(images.reshape(rows, images.shape[-2], images.shape[-1]), dtype=np.uint8)
-        h1, w1 = _out(image.shape[1]), _out(image.shape[2])
-        h2, w2 = _out(h1), _out(w1)
-        h3, w3 = _out(h2), _out(w2)
-        c2, c3 = self.w2.shape[0], self.w3.shape[0]
+        h3, w3 = _out(_out(_out(image.shape[1]))), _out(_out(_out(image.shape[2])))
+        c2, c3 = self.w3.shape[1], self.w3.shape[0]
 
         # channels last throughout: (rows, row, column, channel)
-        x1, lit1 = _conv1_lut(image, self.lut, h1, w1)
-        y2 = F.conv2d(th.from_numpy(x1).permute(0, 3, 1, 2), self.w2, self.b2, 2, 1).permute(0, 2, 3, 1).contiguous()
-        x2, e2 = _conv2_side(y2.numpy(), lit1, self.e2_dark, self.e2_lit)
+        x2, pooled = _conv12(image, self.table, self._dark(image.shape[1:]), np.float32(1 + _SLACK), h3, w3)
         y3 = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), self.w3, self.b3, 2, 1).permute(0, 2, 3, 1).contiguous()
-        px, pe = _pool3(x2, e2, h3, w3)
-        r3 = self.g3 * (th.from_numpy(px).reshape(-1, c2) @ self.s3t + self.b3abs)
-        e3 = th.from_numpy(pe).reshape(-1, c2) @ self.s3t + r3
-        x3, e3m, pos3, unc3 = _conv3_side(y3.numpy().reshape(rows, -1), e3.numpy().reshape(rows, -1))
-        r3 = r3.numpy().reshape(rows, -1)
-        e3 = e3.numpy().reshape(rows, -1)
+        sums = (th.from_numpy(pooled).reshape(-1, c2) @ self.s3t).numpy().reshape(2, rows, -1)  # |W3| x2, |W3| e2
+        x, e, xmax = _conv3_side(y3.numpy().reshape(rows, -1), sums, self.g3, self.b3abs_cl(h3, w3), 1 + _SLACK)
 
-        tape: list[tuple[Any, Any, Any, Any, Any]] = []
+        tape: list[tuple[_Dense, np.ndarray, np.ndarray]] = []
 
-        def dense(x: Any, e: Any, w: Any, b: Any, wabs: Any, babs: Any) -> tuple[Any, Any]:
-            y = F.linear(x, w, b)
-            if e is None:
-                r = gamma(w.shape[1] + 2) * (F.linear(x.abs(), wabs) + babs)
-                pre = r
-            else:  # |W| |x| and |W| e in one product
-                both = F.linear(th.cat((x.abs(), e)), wabs)
-                r = gamma(w.shape[1] + 2) * (both[:rows] + babs)
-                pre = r + both[rows:]
-            pos, unc = y > pre, y.abs() <= pre
-            tape.append((w, r, pre, pos, unc))
-            return y.relu(), pre * (pos | unc)
+        def dense(layer: _Dense, x: np.ndarray, xmax: np.ndarray, e: np.ndarray | None) -> tuple[np.ndarray, ...]:
+            y = F.linear(th.from_numpy(x), layer.w64, layer.b64).numpy()
+            ep = None if e is None else F.linear(th.from_numpy(e), layer.wabs).numpy()
+            x, e, xmax, pos, cost = _dense_side(y, ep, xmax, layer.rho_w, layer.rho_b, layer.inflate)
+            tape.append((layer, pos, cost))
+            return x, xmax, e
 
-        x, e = th.from_numpy(x3), th.from_numpy(e3m)
+        x3_error = e
         for k, layer in enumerate(self.image_fc):
-            x, e = dense(x, e, *(self._image_fc_first(c3, h3, w3) if k == 0 else layer))
+            x, xmax, e = dense(self._image_fc_first(c3, h3, w3) if k == 0 else layer, x, xmax, e)
         n_image = x.shape[1]
-        f, ef = th.from_numpy(np.ascontiguousarray(features, dtype=np.float32)), None
-        for layer in self.feature_fc:
-            f, ef = dense(f, ef, *layer)
-        x, e = th.cat((x, f), 1), th.cat((e, ef), 1)
+        f = np.ascontiguousarray(features, dtype=np.float64)
+        f, fmax, ef = dense(self.feature_fc[0], f, np.abs(f).max(1, initial=0.0), None)
+        for layer in self.feature_fc[1:]:
+            f, fmax, ef = dense(layer, f, fmax, ef)
+        x, e, xmax = np.concatenate((x, f), 1), np.concatenate((e, ef), 1), np.maximum(xmax, fmax)
         for layer in self.head:
-            x, e = dense(x, e, *layer)
-        x64 = x.double()
-        gap = (x64 @ self.wd + self.bd).numpy()
-        worst = (e.double() @ self.wd.abs()).numpy()
-        size = (x64 @ self.wd.abs()).numpy() + abs(self.bd)
+            x, xmax, e = dense(layer, x, xmax, e)
+        gap = x @ self.wd + self.bd
+        worst = e.astype(np.float64) @ np.abs(self.wd)
+        size = x @ np.abs(self.wd) + abs(self.bd)
 
-        total = th.zeros(rows)
+        total = np.zeros(rows)
 
-        def back(grad: Any, entry: tuple[Any, Any, Any, Any, Any]) -> Any:
-            nonlocal total
-            w, r, pre, pos, unc = entry
-            kept = grad * pos
-            total = total + (grad.abs() * unc * pre).sum(1) + (kept.abs() * r).sum(1)
-            return kept @ w
+        def back(grad: np.ndarray, entry: tuple[_Dense, np.ndarray, np.ndarray], further: bool = True) -> Any:
+            layer, pos, cost = entry
+            kept = _back(grad, pos, cost, total)
+            return (th.from_numpy(kept) @ layer.w).numpy() if further else None
 
         n_dense_image, n_feature = len(self.image_fc), len(self.feature_fc)
-        grad = self.wd32.expand(rows, -1)
+        grad = np.ascontiguousarray(np.broadcast_to(self.wd32, (rows, len(self.wd32))))
         for entry in reversed(tape[n_dense_image + n_feature :]):
             grad = back(grad, entry)
-        gi, gf = grad[:, :n_image], grad[:, n_image:]
-        for entry in reversed(tape[n_dense_image : n_dense_image + n_feature]):
-            gf = back(gf, entry)
+        gi, gf = np.ascontiguousarray(grad[:, :n_image]), np.ascontiguousarray(grad[:, n_image:])
+        for k, entry in reversed(list(enumerate(tape[n_dense_image : n_dense_image + n_feature]))):
+            gf = back(gf, entry, further=k > 0)  # the features are exact: no gradient needed below them
         for entry in reversed(tape[:n_dense_image]):
             gi = back(gi, entry)
-        g3, total3 = _conv3_back(np.ascontiguousarray(gi.numpy()), pos3, unc3, e3, r3)
-        cols = (th.from_numpy(g3).reshape(-1, c3) @ self.w3cols_t.T).numpy()  # (rows * h3 * w3, (dy, dx, c2))
-        total2 = _fold_dot(cols.reshape(rows, h3, w3, 3, 3, c2), e2)
-        bound = (total.double().numpy() + total3 + total2) * (1 + 1e-3) + 1e-3 * worst + 1e-12 * size + 1e-20
+        _add_abs_dot(gi, x3_error, total)  # conv3's output, off by at most its worst case
+        bound = total * (1 + 1e-3) + self.second_order * worst + 1e-12 * size + 1e-20
         self.rows_seen += rows
         self.rows_certified += int(np.count_nonzero(np.abs(gap) > MARGIN * bound))
         return gap, bound
 
-    def _plain_convolutions(self, shape: tuple[int, ...]) -> bool:
-        """Whether torch runs conv2 and conv3 on ``shape``'s images as sums of products (module docstring)."""
+    def _dark(self, shape: tuple[int, int]) -> np.ndarray:
+        """conv2's sums (and their bounds) at every unit of an image of ``shape`` with no lit pixel in its window."""
+        if shape not in self._dark_sums:
+            self._dark_sums[shape] = _dark_sums(self.table, *shape)
+        return self._dark_sums[shape]
+
+    def b3abs_cl(self, h3: int, w3: int) -> np.ndarray:
+        """``|b3|`` for each of conv3's units, flattened channels last."""
+        if (h3, w3) not in self._b3abs:
+            self._b3abs[(h3, w3)] = np.tile(self.b3.abs().numpy(), h3 * w3)
+        return self._b3abs[(h3, w3)]
+
+    def _plain_conv3(self, shape: tuple[int, ...]) -> bool:
+        """Whether torch runs conv3 on ``shape``'s images as a sum of products (module docstring)."""
         import torch as th
 
         key = tuple(shape)
         if key not in self._backends:
             rows, h, w = shape[0], _out(_out(shape[-2])), _out(_out(shape[-1]))
-            plain = True
-            for weight, bias, size in (
-                (self.w2, self.b2, (_out(shape[-2]), _out(shape[-1]))),
-                (self.w3, self.b3, (h, w)),
-            ):
-                x = th.empty((rows, weight.shape[1], *size)).contiguous(memory_format=th.channels_last)
-                try:
-                    backend = th._C._select_conv_backend(
-                        x, weight, bias, [2, 2], [1, 1], [1, 1], False, [0, 0], 1, None
-                    )
-                except (AttributeError, RuntimeError, TypeError):  # a torch without this query: assume nothing
-                    plain = False
-                    break
-                plain = plain and backend in (th._C._ConvBackend.Mkldnn, th._C._ConvBackend.Slow2d)
+            x = th.empty((rows, self.w3.shape[1], h, w)).contiguous(memory_format=th.channels_last)
+            try:
+                backend = th._C._select_conv_backend(
+                    x, self.w3, self.b3, [2, 2], [1, 1], [1, 1], False, [0, 0], 1, None
+                )
+                plain = backend in (th._C._ConvBackend.Mkldnn, th._C._ConvBackend.Slow2d)
+            except (AttributeError, RuntimeError, TypeError):  # a torch without this query: assume nothing
+                plain = False
             self._backends[key] = plain
         return self._backends[key]
 
-    def _image_fc_first(self, c3: int, h3: int, w3: int) -> tuple[Any, Any, Any, Any]:
+    def _image_fc_first(self, c3: int, h3: int, w3: int) -> _Dense:
         """The image FC's first layer with its weight's columns channels last (torch flattens channel, row, column)."""
         key = (h3, w3)
         if key not in self._fc_for:
-            w, b, _, babs = self.image_fc[0]
-            if w.shape[1] != c3 * h3 * w3:
-                raise ValueError(f"the image FC takes {w.shape[1]} inputs, conv3 gives {c3} x {h3} x {w3}")
-            w = w.reshape(-1, c3, h3, w3).permute(0, 2, 3, 1).reshape(w.shape[0], -1).contiguous()
-            self._fc_for[key] = (w, b, w.abs(), babs)
+            first = self.image_fc[0]
+            if first.w.shape[1] != c3 * h3 * w3:
+                raise ValueError(f"the image FC takes {first.w.shape[1]} inputs, conv3 gives {c3} x {h3} x {w3}")
+            w = first.w.reshape(-1, c3, h3, w3).permute(0, 2, 3, 1).reshape(first.w.shape[0], -1)
+            self._fc_for[key] = _Dense(w, first.b64)
         return self._fc_for[key]
+
+
+class _Dense:
+    """A dense layer run in float64, with float32 copies for the worst case and the gradient (module docstring).
+
+    ``rho_w``, ``rho_b``: the bound on its float64 rounding is ``max |x| rho_w + rho_b`` (float64's bound
+    ``gamma64 (|W| |x| + |b|)`` for the sum, with ``|W| |x| <= (row sums of |W|) max |x|``, doubled for
+    this bound's own rounding); ``inflate``: ``|W| e`` summed in float32 is an upper bound once
+    multiplied by it.
+    """
+
+    def __init__(self, weight: Any, bias: Any) -> None:
+        import torch as th
+
+        self.w = weight.detach().to(th.float32).contiguous()  # the model's float32 weights, exactly
+        self.w64, self.b64 = self.w.double(), bias.detach().to(th.float64).contiguous()
+        self.wabs = self.w.abs()
+        n = self.w.shape[1]
+        self.rho_w = (2 * gamma64(n + 1) * self.w64.abs().sum(1)).numpy()
+        self.rho_b = (2 * gamma64(n + 1) * self.b64.abs()).numpy()
+        self.inflate = 1 + 2 * gamma(n)
 
 
 def _out(n: int) -> int:
@@ -295,137 +344,156 @@ def _binary(images: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def _conv1_lut(image, lut, h1, w1):  # pragma: no cover - compiled
+def _conv12(image, table, dark_sums, slack, h3, w3):
     rows, h, w = image.shape
-    c1 = lut.shape[1]
-    out = np.empty((rows, h1, w1, c1), dtype=np.float32)
-    lit = np.empty((rows, h1, w1), dtype=np.bool_)  # a lit pixel in the window
+    h1, w1 = (h - 1) // 2 + 1, (w - 1) // 2 + 1
+    h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
+    cc = table.shape[1]
+    c2 = cc // 2
+    bias = table.shape[0] - 1
+    x2 = np.empty((rows, h2, w2, c2), dtype=np.float32)
+    pooled = np.zeros((2, rows, h3, w3, c2), dtype=np.float32)
+    lit = np.zeros((2 * h1 + 1, 2 * w1 + 1), dtype=np.int64)
+    triple = np.empty((2 * h1 + 1, w1), dtype=np.int64)
+    codes = np.full((2 * h2 + 1, 2 * w2 + 1), 512, dtype=np.int64)
+    acc = np.empty(cc, dtype=np.float32)
+    e2 = np.empty(c2, dtype=np.float32)
+    zero = np.float32(0)
     for r in range(rows):
+        for y in range(h):
+            for x in range(w):
+                lit[y + 1, x + 1] = 1 if image[r, y, x] != 0 else 0
+        for y in range(2 * h1 + 1):
+            for j in range(w1):
+                triple[y, j] = lit[y, 2 * j] | (lit[y, 2 * j + 1] << 1) | (lit[y, 2 * j + 2] << 2)
         for i in range(h1):
             for j in range(w1):
-                code = 0
-                k = 0
-                for dy in range(3):
-                    y = 2 * i - 1 + dy
-                    for dx in range(3):
-                        x = 2 * j - 1 + dx
-                        if 0 <= y < h and 0 <= x < w and image[r, y, x] != 0:
-                            code |= 1 << k
-                        k += 1
-                out[r, i, j, :] = lut[code, :]
-                lit[r, i, j] = code != 0
-    return out, lit
-
-
-@njit(cache=True)
-def _conv2_side(y2, lit1, e_dark, e_lit):  # pragma: no cover - compiled
-    """ReLU of conv2 and its worst case, zero where the side is certainly negative (channels last).
-
-    ``lit1``: conv1's windows that hold a lit pixel; conv2's window of them covers its 7x7 image window.
-    """
-    rows, h2, w2, c2 = y2.shape
-    _, h1, w1 = lit1.shape
-    x2 = np.empty_like(y2)
-    e2 = np.empty_like(y2)
-    for r in range(rows):
+                codes[i + 1, j + 1] = triple[2 * i, j] | (triple[2 * i + 1, j] << 3) | (triple[2 * i + 2, j] << 6)
         for i in range(h2):
             for j in range(w2):
-                lit = False
-                for y in range(max(0, 2 * i - 1), min(h1, 2 * i + 2)):
-                    for x in range(max(0, 2 * j - 1), min(w1, 2 * j + 2)):
-                        lit = lit or lit1[r, y, x]
-                e = e_lit if lit else e_dark
+                dark = True
+                for t in range(9):
+                    code = codes[2 * i + t // 3, 2 * j + t % 3]
+                    dark = dark and (code == 0 or code == 512)
+                if dark:  # the sum is the same for every dark unit at (i, j): made once
+                    row = dark_sums[i, j]
+                    for c in range(cc):
+                        acc[c] = row[c]
+                else:
+                    row = table[bias]
+                    for c in range(cc):
+                        acc[c] = row[c]
+                    for t in range(9):
+                        row = table[513 * t + codes[2 * i + t // 3, 2 * j + t % 3]]
+                        for c in range(cc):
+                            acc[c] += row[c]
+                out = x2[r, i, j]
                 for c in range(c2):
-                    v = y2[r, i, j, c]
-                    x2[r, i, j, c] = max(v, np.float32(0))
-                    e2[r, i, j, c] = np.float32(0) if v < -e[c] else e[c]
-    return x2, e2
+                    v = acc[c]
+                    e = acc[c2 + c] * slack
+                    out[c] = v if v > zero else zero
+                    e2[c] = zero if v < -e else e
+                for wi in range(i // 2, min(h3, (i + 1) // 2 + 1)):
+                    for wj in range(j // 2, min(w3, (j + 1) // 2 + 1)):
+                        px = pooled[0, r, wi, wj]
+                        pe = pooled[1, r, wi, wj]
+                        for c in range(c2):  # (selects, not max(): they vectorize)
+                            px[c] = out[c] if out[c] > px[c] else px[c]
+                            pe[c] = e2[c] if e2[c] > pe[c] else pe[c]
+    return x2, pooled
 
 
 @njit(cache=True)
-def _pool3(x2, e2, h3, w3):  # pragma: no cover - compiled
-    """Per-channel maxima of x2 and e2 over conv3's windows (channels last; both are >= 0)."""
-    rows, h2, w2, c2 = x2.shape
-    px = np.zeros((rows, h3, w3, c2), dtype=np.float32)
-    pe = np.zeros((rows, h3, w3, c2), dtype=np.float32)
-    for r in range(rows):
-        for i in range(h3):
-            for j in range(w3):
-                for y in range(max(0, 2 * i - 1), min(h2, 2 * i + 2)):
-                    for x in range(max(0, 2 * j - 1), min(w2, 2 * j + 2)):
-                        for c in range(c2):
-                            px[r, i, j, c] = max(px[r, i, j, c], x2[r, y, x, c])
-                            pe[r, i, j, c] = max(pe[r, i, j, c], e2[r, y, x, c])
-    return px, pe
+def _dark_sums(table, h, w):  # pragma: no cover - compiled
+    """What :func:`_conv12` sums, in its order, at each conv2 unit whose window holds no lit pixel."""
+    h1, w1 = (h - 1) // 2 + 1, (w - 1) // 2 + 1
+    h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
+    cc = table.shape[1]
+    sums = np.empty((h2, w2, cc), dtype=np.float32)
+    for i in range(h2):
+        for j in range(w2):
+            acc = table[table.shape[0] - 1].copy()
+            for t in range(9):
+                y, x = 2 * i - 1 + t // 3, 2 * j - 1 + t % 3
+                code = 0 if 0 <= y < h1 and 0 <= x < w1 else 512
+                for c in range(cc):
+                    acc[c] += table[513 * t + code, c]
+            sums[i, j] = acc
+    return sums
 
 
 @njit(cache=True)
-def _conv3_side(y3, e3):  # pragma: no cover - compiled
-    """ReLU of conv3, its worst case after it, and its sides (rows of flattened channels-last units)."""
-    rows, n = y3.shape
-    x3 = np.empty((rows, n), dtype=np.float32)
-    e3m = np.empty((rows, n), dtype=np.float32)
-    pos = np.empty((rows, n), dtype=np.bool_)
-    unc = np.empty((rows, n), dtype=np.bool_)
+def _conv3_side(y, sums, g3, b3abs, slack):  # pragma: no cover - compiled
+    """conv3's ReLU (float64), its output's worst case (0 where the side is certainly negative) and each
+    row's largest output. ``sums`` (2, rows, n): ``|W3| x2`` and ``|W3| e2`` from the window maxima."""
+    rows, n = y.shape
+    x = np.empty((rows, n))
+    em = np.empty((rows, n), dtype=np.float32)
+    xmax = np.zeros(rows)
     for r in range(rows):
         for k in range(n):
-            v = y3[r, k]
-            e = e3[r, k]
-            x3[r, k] = max(v, np.float32(0))
-            pos[r, k] = v > e
-            unc[r, k] = abs(v) <= e
-            e3m[r, k] = np.float32(0) if v < -e else e
-    return x3, e3m, pos, unc
+            v = np.float64(y[r, k])
+            e = np.float64(sums[1, r, k]) * slack + g3 * (np.float64(sums[0, r, k]) + b3abs[k])
+            x[r, k] = v if v > 0.0 else 0.0
+            xmax[r] = max(xmax[r], x[r, k])
+            em[r, k] = 0.0 if v < -e else np.float32(e * (1 + 2.0**-22))  # rounded up, so still a bound
+    return x, em, xmax
 
 
 @njit(cache=True)
-def _conv3_back(grad, pos, unc, e3, r3):  # pragma: no cover - compiled
-    """conv3's terms of the bound, and the gradient through its certain sides."""
+def _dense_side(y, ep, xmax, rho_w, rho_b, inflate):  # pragma: no cover - compiled
+    """A dense layer's ReLU, its outputs' worst case, their row maxima, and for the gradient its certain
+    positive sides and each unit's cost (``rho`` where positive, ``pre`` where uncertain, 0 where negative).
+
+    ``ep``: ``|W| e`` of the inputs' worst case (float32), or None for exact inputs.
+    """
+    rows, n = y.shape
+    x = np.empty((rows, n))
+    e = np.empty((rows, n), dtype=np.float32)
+    pos = np.empty((rows, n), dtype=np.float32)
+    cost = np.empty((rows, n))
+    outmax = np.zeros(rows)
+    for r in range(rows):
+        for j in range(n):
+            rho = xmax[r] * rho_w[j] + rho_b[j]
+            pre = rho
+            if ep is not None:
+                pre += np.float64(ep[r, j]) * inflate
+            v = y[r, j]
+            if v > pre:
+                x[r, j], pos[r, j], cost[r, j] = v, 1.0, rho
+            elif v >= -pre:
+                x[r, j], pos[r, j], cost[r, j] = max(v, 0.0), 0.0, pre
+            else:
+                x[r, j], pos[r, j], cost[r, j] = 0.0, 0.0, 0.0
+            e[r, j] = np.float32(pre * (1 + 2.0**-22)) if v >= -pre else np.float32(0)
+            outmax[r] = max(outmax[r], x[r, j])
+    return x, e, outmax, pos, cost
+
+
+@njit(cache=True)
+def _back(grad, pos, cost, total):  # pragma: no cover - compiled
+    """The gradient through a layer's certain sides; adds ``|grad| . cost`` of every row to ``total``."""
     rows, n = grad.shape
-    total = np.zeros(rows)
     kept = np.empty((rows, n), dtype=np.float32)
     for r in range(rows):
         s = 0.0
-        for k in range(n):
-            g = grad[r, k]
-            if pos[r, k]:
-                kept[r, k] = g
-                s += abs(g) * r3[r, k]
-            else:
-                kept[r, k] = np.float32(0)
-                if unc[r, k]:
-                    s += abs(g) * e3[r, k]
-        total[r] = s
-    return kept, total
+        for j in range(n):
+            g = grad[r, j]
+            s += abs(np.float64(g)) * cost[r, j]
+            kept[r, j] = g * pos[r, j]
+        total[r] += s
+    return kept
 
 
 @njit(cache=True)
-def _fold_dot(cols, e2):  # pragma: no cover - compiled
-    """sum over conv2's units of |gradient| * e2, the gradient folded from conv3's columns (col2im; channels last)."""
-    rows, h2, w2, c2 = e2.shape
-    h3, w3 = cols.shape[1], cols.shape[2]
-    total = np.zeros(rows)
-    g = np.zeros((h2, w2, c2), dtype=np.float32)
+def _add_abs_dot(grad, e, total):  # pragma: no cover - compiled
+    rows, n = grad.shape
     for r in range(rows):
-        g[:] = 0
-        for i in range(h3):
-            for dy in range(3):
-                y = 2 * i - 1 + dy
-                if y < 0 or y >= h2:
-                    continue
-                for j in range(w3):
-                    for dx in range(3):
-                        x = 2 * j - 1 + dx
-                        if 0 <= x < w2:
-                            for c in range(c2):
-                                g[y, x, c] += cols[r, i, j, dy, dx, c]
         s = 0.0
-        for y in range(h2):
-            for x in range(w2):
-                for c in range(c2):
-                    s += abs(g[y, x, c]) * e2[r, y, x, c]
-        total[r] = s
-    return total
+        for k in range(n):
+            s += abs(np.float64(grad[r, k])) * np.float64(e[r, k])
+        total[r] += s
 
 
-__all__ = ["MARGIN", "GapCertificate", "gamma", "unsupported"]
+__all__ = ["MARGIN", "GapCertificate", "conv12_table", "gamma", "gamma64", "unsupported"]
