@@ -165,7 +165,7 @@ class GapCertificate:
 
         fe = net64.features_extractor
         (w1, b1), (w2, b2), (w3, b3) = [(f32(m.weight), f32(m.bias)) for m in fe.image_net if isinstance(m, nn.Conv2d)]
-        self.table = (conv12_table(w1.numpy(), b1.numpy(), w2.numpy(), b2.numpy()))
+        self.table = conv12_table(w1.numpy(), b1.numpy(), w2.numpy(), b2.numpy())
         self.w3, self.b3 = w3, b3
         self.g3 = gamma(w3[0].numel() + 1) * (1 + _SLACK)  # r3 and e3 are summed in float32 from window maxima
         self.s3t = w3.abs().sum((2, 3)).T.contiguous()  # (in, out)
