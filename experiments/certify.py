@@ -95,10 +95,15 @@ def gamma64(n: int) -> float:
 
 def unsupported(net64: Any, n_actions: int) -> str | None:
     """Why :class:`GapCertificate` cannot run ``net64`` (a float64 compact Q-network), or None if it can."""
-    import torch.nn as nn
-
     if n_actions != 2:
         return f"{n_actions} actions (the certificate is for two)"
+    return unsupported_image_branch(net64)
+
+
+def unsupported_image_branch(net64: Any) -> str | None:
+    """Why conv1 and conv2 of ``net64`` cannot be looked up (:func:`conv12_table`, :class:`Float64Lookup`), or None."""
+    import torch.nn as nn
+
     fe = getattr(net64, "features_extractor", None)
     if getattr(fe, "net", None) != "compact":
         return f"the {getattr(fe, 'net', type(net64).__name__)!r} network (the certificate is for the compact one)"
@@ -112,7 +117,7 @@ def unsupported(net64: Any, n_actions: int) -> str | None:
     return None
 
 
-def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any) -> np.ndarray:
+def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any, float64: bool = False) -> np.ndarray:
     """conv2 as sums of table rows: ``(9 * 513 + 1, 2 c2)`` float32 (module docstring).
 
     ``w1`` (c1, 1, 3, 3), ``b1`` (c1,), ``w2`` (c2, c1, 3, 3), ``b2`` (c2,): float32 arrays. Row
@@ -121,7 +126,8 @@ def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any) -> np.ndarray:
     ``gamma_10 |P|`` for the sum it enters). A pattern's bit ``3 dy + dx`` says whether conv1's
     window has its pixel ``(dy, dx)`` lit; taps are in the order ``3 dy + dx`` of conv2's window;
     pattern 512 is a zero row (outside conv1's output: conv2's zero padding). The last row is
-    ``b2`` and its bound ``gamma_10 |b2|``.
+    ``b2`` and its bound ``gamma_10 |b2|``. With ``float64``: ``(9 * 513 + 1, c2)``, the rows of
+    ``P`` unrounded, float64 (:class:`Float64Lookup`).
     """
     w1 = np.asarray(w1, dtype=np.float64).reshape(-1, 9)
     b1 = np.asarray(b1, dtype=np.float64)
@@ -132,6 +138,10 @@ def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any) -> np.ndarray:
     x1 = np.maximum(codes @ w1.T + b1, 0.0)  # (512, c1): conv1's output for each pattern, float64
     taps = w2.reshape(c2, c1, 9).transpose(2, 1, 0)  # (9, c1, c2)
     p64 = np.einsum("kc,tco->tko", x1, taps)
+    if float64:
+        table64 = np.zeros((9, 513, c2))
+        table64[:, :512] = p64
+        return np.ascontiguousarray(np.concatenate((table64.reshape(-1, c2), b2[None])))
     p32 = p64.astype(np.float32).astype(np.float64)
     # what float64 got wrong in x1 and p64, generously: 1e-13 of the sums of magnitudes behind them
     size = np.einsum("kc,tco->tko", codes @ np.abs(w1.T) + np.abs(b1), np.abs(taps))
@@ -199,14 +209,14 @@ class GapCertificate:
         import torch.nn.functional as F
 
         rows = len(images)
-        if not _strict_float32() or not _binary(images) or not self._plain_conv3(images.shape):
+        if not _strict_float32() or not binary(images) or not self._plain_conv3(images.shape):
             return np.zeros(rows), np.full(rows, np.inf)
         image = np.ascontiguousarray(images.reshape(rows, images.shape[-2], images.shape[-1]), dtype=np.uint8)
         h3, w3 = _out(_out(_out(image.shape[1]))), _out(_out(_out(image.shape[2])))
         c2, c3 = self.w3.shape[1], self.w3.shape[0]
 
         # channels last throughout: (rows, row, column, channel)
-        x2, pooled = _conv12(image, self.table, self._dark(image.shape[1:]), np.float32(1 + _SLACK), h3, w3)
+        x2, pooled = _conv12(image, self.table, self._dark_units(image.shape[1:]), np.float32(1 + _SLACK), h3, w3)
         y3 = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), self.w3, self.b3, 2, 1).permute(0, 2, 3, 1).contiguous()
         sums = (th.from_numpy(pooled).reshape(-1, c2) @ self.s3t).numpy().reshape(2, rows, -1)  # |W3| x2, |W3| e2
         x, e, xmax = _conv3_side(y3.numpy().reshape(rows, -1), sums, self.g3, self.b3abs_cl(h3, w3), 1 + _SLACK)
@@ -257,7 +267,7 @@ class GapCertificate:
         self.rows_certified += int(np.count_nonzero(np.abs(gap) > MARGIN * bound))
         return gap, bound
 
-    def _dark(self, shape: tuple[int, int]) -> np.ndarray:
+    def _dark_units(self, shape: tuple[int, int]) -> np.ndarray:
         """conv2's sums (and their bounds) at every unit of an image of ``shape`` with no lit pixel in its window."""
         if shape not in self._dark_sums:
             self._dark_sums[shape] = _dark_sums(self.table, *shape)
@@ -299,6 +309,63 @@ class GapCertificate:
         return self._fc_for[key]
 
 
+class Float64Lookup:
+    """The compact network's features in float64, conv1 and conv2 by lookup (float64 where nothing is certified).
+
+    The float64 path runs a float64 copy of the network. Its first two convolutions act on a 0/1
+    image, so they are sums of rows of a float64 table (:func:`conv12_table`'s ``P``, unrounded):
+    the same float64 arithmetic as torch's float64 convolutions in another order (differences of
+    ~1e-16 relative, which the float64 path's premise already admits), at a small fraction of their
+    cost. conv3 and the layers after it are the network's own float64 modules. The recurrent
+    network's validation uses it (its LSTM state is float64, nothing in it is certified), and so do
+    the rows :class:`GapCertificate` leaves to float64.
+
+    Parameters
+    ----------
+    net64 : SwarmQNetwork or RecurrentQNetwork
+        A float64 copy (:func:`experiments.lockstep.float64_q_network`); :func:`unsupported_image_branch`
+        must return None for it.
+    """
+
+    def __init__(self, net64: Any) -> None:
+        import torch as th
+        import torch.nn as nn
+
+        reason = unsupported_image_branch(net64)
+        if reason is not None:
+            raise ValueError(f"Float64Lookup cannot run {reason}")
+        fe = net64.features_extractor
+        convs = [k for k, m in enumerate(fe.image_net) if isinstance(m, nn.Conv2d)]
+        w1, b1, w2, b2 = (
+            t.detach().to(th.float64).numpy()
+            for m in fe.image_net[: convs[1] + 1]
+            if isinstance(m, nn.Conv2d)
+            for t in (m.weight, m.bias)
+        )
+        self.table = conv12_table(w1, b1, w2, b2, float64=True)
+        self.tail = fe.image_net[convs[2] :]  # conv3, its ReLU, the image FC (float64 modules)
+        self.feature_net = fe.feature_net
+        self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
+
+    def __call__(self, images: np.ndarray, features: np.ndarray) -> Any:
+        """The features extractor's float64 output ``(rows, features)`` (a tensor), as the network computes it.
+
+        ``images`` ``(rows, 1, H, W)`` must hold only 0 and 1.
+        """
+        import torch as th
+
+        rows = len(images)
+        if not binary(images):
+            raise ValueError("Float64Lookup needs images of 0 and 1")
+        image = np.ascontiguousarray(images.reshape(rows, images.shape[-2], images.shape[-1]), dtype=np.uint8)
+        shape = image.shape[1:]
+        if shape not in self._dark_sums:
+            self._dark_sums[shape] = _dark_sums(self.table, *shape)
+        x2 = th.from_numpy(_conv12_64(image, self.table, self._dark_sums[shape])).permute(0, 3, 1, 2)
+        f = th.from_numpy(np.asarray(features, dtype=np.float64))
+        return th.cat((self.tail(x2), self.feature_net(f)), dim=1)
+
+
 class _Dense:
     """A dense layer run in float64, with float32 copies for the worst case and the gradient (module docstring).
 
@@ -337,14 +404,50 @@ def _strict_float32() -> bool:
     return all(value in (None, "none", "ieee") for value in settings)
 
 
-def _binary(images: np.ndarray) -> bool:
+def binary(images: np.ndarray) -> bool:
+    """Whether ``images`` hold only 0 and 1 (what the lookups and the certificate need)."""
     if images.dtype == np.uint8 or images.dtype == np.bool_:
         return bool(images.max(initial=0) <= 1)
     return bool(np.isin(images, (0, 1)).all())
 
 
 @njit(cache=True)
-def _conv12(image, table, dark_sums, slack, h3, w3):
+def _patterns(image, r, lit, triple, codes):  # pragma: no cover - compiled
+    """Fill ``codes`` with conv1's window patterns of image ``r`` (bit ``3 dy + dx``: that pixel is lit).
+
+    ``codes`` ``(2 h2 + 1, 2 w2 + 1)`` is framed by 512 (conv2's zero padding): conv2's unit
+    ``(i, j)`` sums the patterns ``codes[2 i + dy, 2 j + dx]``. ``lit`` and ``triple`` are scratch.
+    """
+    h, w = image.shape[1], image.shape[2]
+    w1 = triple.shape[1]
+    h1 = (h - 1) // 2 + 1
+    for y in range(h):
+        for x in range(w):
+            lit[y + 1, x + 1] = 1 if image[r, y, x] != 0 else 0
+    for y in range(lit.shape[0]):
+        for j in range(w1):
+            triple[y, j] = lit[y, 2 * j] | (lit[y, 2 * j + 1] << 1) | (lit[y, 2 * j + 2] << 2)
+    for i in range(h1):
+        for j in range(w1):
+            codes[i + 1, j + 1] = triple[2 * i, j] | (triple[2 * i + 1, j] << 3) | (triple[2 * i + 2, j] << 6)
+
+
+@njit(cache=True)
+def _dark(codes, i, j):  # pragma: no cover - compiled
+    """Whether conv2's unit ``(i, j)`` sees no lit pixel (every pattern 0, or padding)."""
+    for t in range(9):
+        code = codes[2 * i + t // 3, 2 * j + t % 3]
+        if code != 0 and code != 512:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _conv12(image, table, dark_sums, slack, h3, w3):  # pragma: no cover - compiled
+    """conv1 and conv2 by lookup (:func:`conv12_table`), float32: conv2's ReLU ``x2`` (rows, h2, w2, c2)
+    and the per-channel maxima of ``x2`` and of its worst case ``e2`` over conv3's windows,
+    ``(2, rows, h3, w3, c2)``. ``e2`` is 0 where the side is certainly negative; its sum is inflated by
+    ``slack`` for its own float32 rounding."""
     rows, h, w = image.shape
     h1, w1 = (h - 1) // 2 + 1, (w - 1) // 2 + 1
     h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
@@ -360,22 +463,10 @@ def _conv12(image, table, dark_sums, slack, h3, w3):
     e2 = np.empty(c2, dtype=np.float32)
     zero = np.float32(0)
     for r in range(rows):
-        for y in range(h):
-            for x in range(w):
-                lit[y + 1, x + 1] = 1 if image[r, y, x] != 0 else 0
-        for y in range(2 * h1 + 1):
-            for j in range(w1):
-                triple[y, j] = lit[y, 2 * j] | (lit[y, 2 * j + 1] << 1) | (lit[y, 2 * j + 2] << 2)
-        for i in range(h1):
-            for j in range(w1):
-                codes[i + 1, j + 1] = triple[2 * i, j] | (triple[2 * i + 1, j] << 3) | (triple[2 * i + 2, j] << 6)
+        _patterns(image, r, lit, triple, codes)
         for i in range(h2):
             for j in range(w2):
-                dark = True
-                for t in range(9):
-                    code = codes[2 * i + t // 3, 2 * j + t % 3]
-                    dark = dark and (code == 0 or code == 512)
-                if dark:  # the sum is the same for every dark unit at (i, j): made once
+                if _dark(codes, i, j):  # the same sum for every dark unit at (i, j): made once
                     row = dark_sums[i, j]
                     for c in range(cc):
                         acc[c] = row[c]
@@ -397,9 +488,9 @@ def _conv12(image, table, dark_sums, slack, h3, w3):
                     for wj in range(j // 2, min(w3, (j + 1) // 2 + 1)):
                         px = pooled[0, r, wi, wj]
                         pe = pooled[1, r, wi, wj]
-                        for c in range(c2):  # (selects, not max(): they vectorize)
-                            px[c] = out[c] if out[c] > px[c] else px[c]
-                            pe[c] = e2[c] if e2[c] > pe[c] else pe[c]
+                        for c in range(c2):
+                            px[c] = max(px[c], out[c])
+                            pe[c] = max(pe[c], e2[c])
     return x2, pooled
 
 
@@ -409,7 +500,7 @@ def _dark_sums(table, h, w):  # pragma: no cover - compiled
     h1, w1 = (h - 1) // 2 + 1, (w - 1) // 2 + 1
     h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
     cc = table.shape[1]
-    sums = np.empty((h2, w2, cc), dtype=np.float32)
+    sums = np.empty((h2, w2, cc), dtype=table.dtype)
     for i in range(h2):
         for j in range(w2):
             acc = table[table.shape[0] - 1].copy()
@@ -420,6 +511,39 @@ def _dark_sums(table, h, w):  # pragma: no cover - compiled
                     acc[c] += table[513 * t + code, c]
             sums[i, j] = acc
     return sums
+
+
+@njit(cache=True)
+def _conv12_64(image, table, dark_sums):  # pragma: no cover - compiled
+    """conv1 and conv2 with its ReLU by float64 lookup (:class:`Float64Lookup`): ``(rows, h2, w2, c2)``."""
+    rows, h, w = image.shape
+    h1, w1 = (h - 1) // 2 + 1, (w - 1) // 2 + 1
+    h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
+    c2 = table.shape[1]
+    x2 = np.empty((rows, h2, w2, c2))
+    lit = np.zeros((2 * h1 + 1, 2 * w1 + 1), dtype=np.int64)
+    triple = np.empty((2 * h1 + 1, w1), dtype=np.int64)
+    codes = np.full((2 * h2 + 1, 2 * w2 + 1), 512, dtype=np.int64)
+    for r in range(rows):
+        _patterns(image, r, lit, triple, codes)
+        for i in range(h2):
+            for j in range(w2):
+                out = x2[r, i, j]
+                if _dark(codes, i, j):
+                    row = dark_sums[i, j]
+                    for c in range(c2):
+                        out[c] = row[c]
+                else:
+                    row = table[table.shape[0] - 1]
+                    for c in range(c2):
+                        out[c] = row[c]
+                    for t in range(9):
+                        row = table[513 * t + codes[2 * i + t // 3, 2 * j + t % 3]]
+                        for c in range(c2):
+                            out[c] += row[c]
+                for c in range(c2):
+                    out[c] = out[c] if out[c] > 0.0 else 0.0
+    return x2
 
 
 @njit(cache=True)
@@ -496,4 +620,14 @@ def _add_abs_dot(grad, e, total):  # pragma: no cover - compiled
         total[r] += s
 
 
-__all__ = ["MARGIN", "GapCertificate", "conv12_table", "gamma", "gamma64", "unsupported"]
+__all__ = [
+    "MARGIN",
+    "Float64Lookup",
+    "GapCertificate",
+    "binary",
+    "conv12_table",
+    "gamma",
+    "gamma64",
+    "unsupported",
+    "unsupported_image_branch",
+]

@@ -15,14 +15,17 @@ for the actions of every drone of every episode (the lockstep interface
     near-tie would then flip and the episode diverge; in float64 the
     differences are ~1e-16 relative and cannot flip an argmax in practice
     (reasoning in :class:`ModelPolicy`); it computes them only for the rows
-    whose action float32 arithmetic cannot prove (:mod:`experiments.certify`).
-    :meth:`ModelPolicy.q_values` runs the float64 network on batches of
-    exactly ``chunk_rows`` drones (the last batch padded), because a CPU
-    convolution or matrix product may round a row differently depending on
-    how many rows come with it: with a fixed batch shape every drone's
-    Q-values depend on its own observation only, so validating any subset of
-    the seeds reproduces the full run bit for bit. A recurrent model keeps one
-    LSTM state per drone (float64 too).
+    whose action float32 arithmetic cannot prove (:mod:`experiments.certify`),
+    with the first two convolutions looked up in float64 tables
+    (:class:`experiments.certify.Float64Lookup`). A recurrent model keeps one
+    LSTM state per drone, in float64 too, and runs every row in float64 the
+    same way. With ``certified=False`` (the reference the tests compare
+    against) :meth:`ModelPolicy.q_values` runs the float64 network's own
+    modules on batches of exactly ``chunk_rows`` drones (the last batch
+    padded), because a CPU convolution or matrix product may round a row
+    differently depending on how many rows come with it: with a fixed batch
+    shape every drone's Q-values depend on its own observation only, so
+    validating any subset of the seeds reproduces the full run bit for bit.
 :class:`RandomPolicy`
     Uniform random actions; each episode draws from its own generator,
     seeded by ``(policy seed, episode seed)``, so it too is independent of
@@ -215,12 +218,15 @@ class ModelPolicy:
     :class:`experiments.certify.GapCertificate` evaluates every row in float32
     with a rigorous bound on the error of the gap between the two actions'
     Q-values; where the gap is larger, its sign is exact arithmetic's, so the
-    action is float64's, and only the other rows (2-8 %) go through the float64
-    network, in batches of at most ``chunk_rows`` without padding (their
-    Q-values may then differ from the padded batches' in float64's last bits,
-    far below any gap an argmax could flip on; see above). The actions, and so
-    every episode, are those of ``certified=False``; a test compares them on
-    many steps and on constructed near-ties.
+    action is float64's, and only the other rows (well under 1 %) go through
+    the float64 network, in batches of at most ``chunk_rows`` without padding,
+    conv1 and conv2 looked up in float64 (:class:`experiments.certify.Float64Lookup`):
+    their Q-values may then differ from the padded batches' in float64's last
+    bits, far below any gap an argmax could flip on (see above). A recurrent
+    network, which nothing certifies, runs all its rows at once the same way.
+    The actions, and so every episode, are those of ``certified=False``; tests
+    compare them at every step of validation episodes and on constructed
+    near-ties.
 
     A model trained with ``precision="bf16"`` keeps fp32 weights, so it too
     is evaluated in float64, without the bf16 rounding of its hidden
@@ -244,8 +250,10 @@ class ModelPolicy:
     source : str, optional
         Where the model was read from (for the record).
     certified : bool
-        Prove most actions from float32 arithmetic (above); False computes every row in float64.
-        Recurrent networks and networks :func:`experiments.certify.unsupported` names always use float64.
+        Prove most actions from float32 arithmetic and compute the other rows, and a recurrent
+        network's, in float64 with conv1 and conv2 looked up (above); False runs every row through
+        the float64 network's own modules in padded batches (the reference). Networks
+        :func:`experiments.certify.unsupported_image_branch` names always take the reference path.
     """
 
     #: The arithmetic of the Q-values (recorded in the validation's ``config.json``).
@@ -259,7 +267,7 @@ class ModelPolicy:
         source: str | None = None,
         certified: bool = True,
     ) -> None:
-        from experiments.certify import GapCertificate, unsupported
+        from experiments.certify import Float64Lookup, GapCertificate, unsupported, unsupported_image_branch
 
         if chunk_rows < 1:
             raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
@@ -271,8 +279,11 @@ class ModelPolicy:
         self.recurrent = hasattr(self.net, "state_shape")
         self._state: tuple[np.ndarray, np.ndarray] | None = None
         self.certificate = None
-        if certified and not self.recurrent and unsupported(self.net, int(model.action_space.n)) is None:
-            self.certificate = GapCertificate(self.net)
+        self.lookup = None  # float64 features with conv1 and conv2 looked up (the rows nothing certifies)
+        if certified and unsupported_image_branch(self.net) is None:
+            self.lookup = Float64Lookup(self.net)
+            if not self.recurrent and unsupported(self.net, int(model.action_space.n)) is None:
+                self.certificate = GapCertificate(self.net)
 
     @property
     def n_drones(self) -> int:
@@ -306,11 +317,15 @@ class ModelPolicy:
         """float64 Q-values of a batch of rows as given (no padding)."""
         import torch as th
 
-        obs = {
-            "image": th.from_numpy(images.astype(np.float64)),
-            "features": th.from_numpy(features.astype(np.float64)),
-        }
+        from experiments.certify import binary
+
         with th.inference_mode():
+            if self.lookup is not None and binary(images):
+                return self.net.q_net(self.lookup(images, features)).numpy()
+            obs = {
+                "image": th.from_numpy(images.astype(np.float64)),
+                "features": th.from_numpy(features.astype(np.float64)),
+            }
             return _feedforward(self.net, obs).numpy()
 
     def q_values(self, observation: dict[str, np.ndarray]) -> np.ndarray:
@@ -320,6 +335,8 @@ class ModelPolicy:
         """
         import torch as th
 
+        from experiments.certify import binary
+
         self.model.check_observation(observation)
         images, features = np.asarray(observation["image"]), np.asarray(observation["features"])
         rows = len(images)
@@ -327,6 +344,14 @@ class ModelPolicy:
             assert self._state is not None, "start() first"
             if self._state[0].shape[1] != rows:
                 raise ValueError(f"start() was for {self._state[0].shape[1]} drone rows, the observation has {rows}")
+        if self.recurrent and self.lookup is not None and binary(images):  # every row at once: no row's state
+            # depends on another's
+            assert self._state is not None
+            with th.inference_mode():
+                x = self.net.pre_lstm(self.lookup(images, features)).unsqueeze(1)
+                out, (h_new, c_new) = self.net.lstm(x, (th.from_numpy(self._state[0]), th.from_numpy(self._state[1])))
+                self._state = (h_new.numpy(), c_new.numpy())
+                return self.net.q_out(out[:, 0]).numpy()
         c = self.chunk_rows
         q = np.empty((rows, int(self.model.action_space.n)))
         img = np.zeros((c, *images.shape[1:]))
@@ -368,7 +393,13 @@ class ModelPolicy:
             "chunk_rows": self.chunk_rows,
             "q_values": f"{self.Q_DTYPE}, cpu",
             # how the float64 actions were obtained (the same actions either way)
-            "actions": "float32 with a certified gap, float64 elsewhere" if self.certificate else "float64",
+            "actions": (
+                "float32 with a certified gap, float64 elsewhere"
+                if self.certificate
+                else "float64, conv1 and conv2 by lookup"
+                if self.lookup
+                else "float64"
+            ),
         }
 
 

@@ -145,3 +145,52 @@ def test_the_certificate_declines_what_it_cannot_prove():
     assert "actions" in unsupported(float64_q_network(model), 3)
     with pytest.raises(ValueError, match="cannot run"):
         GapCertificate(net)
+
+
+def test_the_recurrent_network_runs_float64_with_lookups_and_acts_as_the_reference_at_every_step():
+    from experiments.validate import VALIDATION_SEEDS, validate_policy
+
+    model = load_model(REPO / "results/training/wildfire_drqn/cpu_seed0/best.zip")
+    both = _Both(model)
+    assert both.certified.certificate is None  # nothing certifies the LSTM: float64 throughout
+    assert both.certified.lookup is not None and both.reference.lookup is None
+    validate_policy(both, "wildfire", list(VALIDATION_SEEDS[:3]), 2, {"episode_steps": 800}, progress=False)
+    assert both.rows == 3 * 2 * 800
+    assert "lookup" in both.certified.describe()["actions"]
+
+
+@pytest.mark.parametrize("shape", [(30, 40), (31, 41), (7, 10), (1, 1)])
+def test_conv1_and_conv2_by_lookup_are_the_convolutions_with_their_bounds(shape):
+    import torch as th
+    import torch.nn.functional as F
+
+    from experiments.certify import _conv12, _conv12_64, _dark_sums, _out, conv12_table
+
+    rng = np.random.default_rng(3)
+    c1, c2 = 16, 32
+    w1, b1 = rng.normal(size=(c1, 1, 3, 3)).astype(np.float32), rng.normal(size=c1).astype(np.float32)
+    w2, b2 = (rng.normal(size=(c2, c1, 3, 3)) / 12).astype(np.float32), rng.normal(size=c2).astype(np.float32)
+    images = (rng.random((12, *shape)) < 0.15).astype(np.uint8)
+    images[0] = 0  # all dark: every unit takes the precomputed sums
+    images[1] = 1
+    t = {k: th.from_numpy(v).double() for k, v in dict(w1=w1, b1=b1, w2=w2, b2=b2).items()}
+    x1 = F.conv2d(th.from_numpy(images[:, None]).double(), t["w1"], t["b1"], 2, 1).relu()
+    y2 = F.conv2d(x1, t["w2"], t["b2"], 2, 1)
+    exact = y2.relu().permute(0, 2, 3, 1).numpy()  # float64, as the reference path
+
+    table64 = conv12_table(w1, b1, w2, b2, float64=True)
+    looked_up = _conv12_64(images, table64, _dark_sums(table64, *shape))
+    np.testing.assert_allclose(looked_up, exact, rtol=0, atol=1e-12 * np.abs(exact).max())
+
+    table = conv12_table(w1, b1, w2, b2)
+    h3, w3 = _out(_out(_out(shape[0]))), _out(_out(_out(shape[1])))
+    x2, pooled = _conv12(images, table, _dark_sums(table, *shape), np.float32(1 + 1e-5), h3, w3)
+    assert x2.dtype == np.float32 and pooled.shape == (2, 12, h3, w3, c2)
+    # the float32 sums lie within their bound e2, and the bound is far from loose
+    error = np.abs(x2.astype(np.float64) - exact)
+    e2_max = F.max_pool2d(th.from_numpy(error).permute(0, 3, 1, 2), 3, 2, 1).permute(0, 2, 3, 1).numpy()
+    assert (e2_max <= pooled[1]).all()
+    assert 0 < error.max() and pooled[1].max() < 1e-4 * np.abs(exact).max()
+    # the pooled maxima are conv3's windows' maxima of x2
+    px = F.max_pool2d(th.from_numpy(x2).permute(0, 3, 1, 2), 3, 2, 1).permute(0, 2, 3, 1).numpy()
+    np.testing.assert_array_equal(pooled[0], px)
