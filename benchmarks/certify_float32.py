@@ -22,12 +22,13 @@ off by at most ``gamma_{n+2} (|W| |x| + |b|)``; ReLU is 1-Lipschitz):
     The same carried to the *gap* ``g = (w0 - w1) . h + (b0 - b1)``, computed in
     float64 from the last hidden layer: the common part of the two Q-values
     (their size is ~17 where the gap is ~0.02) no longer counts.
-``gradient``
+``certificate``
     :class:`experiments.certify.GapCertificate`, the bound validation uses
-    (its docstring has the argument): the gap's error as a sum over layers of
-    the gap's gradient times that layer's own rounding, through the ReLUs
-    whose side the float32 values prove, and a worst case for the others; a
-    row counts as certified when the gap exceeds
+    (its docstring has the argument): conv1 and conv2 looked up in a table
+    (float32 sums of 10 terms), conv3 in float32, the dense layers in
+    float64, and the gap's error as the gap's gradient times each layer's
+    error, through the ReLUs whose side the computed values prove, and a worst
+    case for the others; a row counts as certified when the gap exceeds
     :data:`experiments.certify.MARGIN` times the bound.
 
 Timings are per drone row, one thread, 200 rows a call (float64: 50, as
@@ -207,7 +208,7 @@ def measure(model_path: pathlib.Path, episodes: int, rows: int) -> list[str]:
     for name, ok, action, bound, size, cost in (
         ("per Q", np.abs(q[:, 0] - q[:, 1]) > eq.sum(1), plain, eq.sum(1), np.abs(q[:, 0] - q[:, 1]), t_worst),
         ("gap", np.abs(gap) > egap, np.where(gap > 0, 0, 1), egap, np.abs(gap), t_worst),
-        ("gradient", np.abs(ggap) > MARGIN * gbound, np.where(ggap > 0, 0, 1), gbound, np.abs(ggap), t_grad),
+        ("certificate", np.abs(ggap) > MARGIN * gbound, np.where(ggap > 0, 0, 1), gbound, np.abs(ggap), t_grad),
     ):
         lines.append(
             f"| {name} | {ok.mean():.2%} | {int((ok & (action != reference)).sum())} | {cost * 1e6:.1f} "
