@@ -86,9 +86,9 @@ from experiments.provenance import digests, figures_record, write_config
 from experiments.runs import BenchmarlRun, TrainedRun, parse_run, trained_runs
 from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
-#: Wall time of the default (sampled) ``reproduce``: measured 3.1 min on 2 idle cores of an AMD EPYC
-#: with AVX-512 (6.2 min of CPU time; 74 episodes of 37 folders), with the certified float32 actions.
-SAMPLED_TIME = "about 3 min on 2 idle CPU cores (3.1 min and 6.2 min of CPU time measured on an AMD EPYC)"
+#: Wall time of the default (sampled) ``reproduce``: measured 2.2 min on 2 idle cores of an AMD EPYC
+#: with AVX-512 (4.3 min of CPU time; 74 episodes of 37 folders), with the certified actions (lookups).
+SAMPLED_TIME = "about 2 min on 2 idle CPU cores (2.2 min and 4.3 min of CPU time measured on an AMD EPYC)"
 #: Wall time of ``reproduce --all`` with 2 jobs: the 26 committed validations recorded 146 min of
 #: one core each in float64 (a wildfire model 5-10 min, the flood model 14 min); it grows with the runs.
 #: Not measured since the actions are certified from float32 (1.5-1.8x faster on a full validation).
