@@ -18,14 +18,15 @@ for the actions of every drone of every episode (the lockstep interface
     whose action float32 arithmetic cannot prove (:mod:`experiments.certify`),
     with the first two convolutions looked up in float64 tables
     (:class:`experiments.certify.Float64Lookup`). A recurrent model keeps one
-    LSTM state per drone, in float64 too, and runs every row in float64 the
-    same way. With ``certified=False`` (the reference the tests compare
-    against) :meth:`ModelPolicy.q_values` runs the float64 network's own
-    modules on batches of exactly ``chunk_rows`` drones (the last batch
-    padded), because a CPU convolution or matrix product may round a row
-    differently depending on how many rows come with it: with a fixed batch
-    shape every drone's Q-values depend on its own observation only, so
-    validating any subset of the seeds reproduces the full run bit for bit.
+    LSTM state per drone, in float64 too, and runs every row in float64 with
+    the same lookups. :meth:`ModelPolicy.q_values` runs the float64 network
+    on batches of exactly ``chunk_rows`` drones (the last batch padded),
+    because a CPU convolution or matrix product may round a row differently
+    depending on how many rows come with it: with a fixed batch shape every
+    drone's Q-values depend on its own observation only, so validating any
+    subset of the seeds reproduces the full run bit for bit. With
+    ``certified=False`` (the reference the tests compare against) it runs the
+    float64 network's own modules throughout.
 :class:`RandomPolicy`
     Uniform random actions; each episode draws from its own generator,
     seeded by ``(policy seed, episode seed)``, so it too is independent of
@@ -223,8 +224,8 @@ class ModelPolicy:
     conv1 and conv2 looked up in float64 (:class:`experiments.certify.Float64Lookup`):
     their Q-values may then differ from the padded batches' in float64's last
     bits, far below any gap an argmax could flip on (see above). A recurrent
-    network, which nothing certifies, runs all its rows at once the same way.
-    The actions, and so every episode, are those of ``certified=False``; tests
+    network, which nothing certifies, runs every row in float64 with the same
+    lookups, in the padded batches below. The actions, and so every episode, are those of ``certified=False``; tests
     compare them at every step of validation episodes and on constructed
     near-ties.
 
@@ -344,17 +345,12 @@ class ModelPolicy:
             assert self._state is not None, "start() first"
             if self._state[0].shape[1] != rows:
                 raise ValueError(f"start() was for {self._state[0].shape[1]} drone rows, the observation has {rows}")
-        if self.recurrent and self.lookup is not None and binary(images):  # every row at once: no row's state
-            # depends on another's
-            assert self._state is not None
-            with th.inference_mode():
-                x = self.net.pre_lstm(self.lookup(images, features)).unsqueeze(1)
-                out, (h_new, c_new) = self.net.lstm(x, (th.from_numpy(self._state[0]), th.from_numpy(self._state[1])))
-                self._state = (h_new.numpy(), c_new.numpy())
-                return self.net.q_out(out[:, 0]).numpy()
+        # a recurrent network looks conv1 and conv2 up in float64 (binary images); the padded batches of
+        # fixed size keep every row's bits independent of the rows beside it, as on the modules' path
+        lookup = self.lookup if self.recurrent and self.lookup is not None and binary(images) else None
         c = self.chunk_rows
         q = np.empty((rows, int(self.model.action_space.n)))
-        img = np.zeros((c, *images.shape[1:]))
+        img = np.zeros((c, *images.shape[1:]), dtype=np.uint8 if lookup is not None else np.float64)
         feat = np.zeros((c, *features.shape[1:]))
         if self.recurrent:
             layers, hidden = self.net.state_shape
@@ -365,13 +361,19 @@ class ModelPolicy:
                 n = hi - lo
                 # float32 features and 0/1 uint8 images are cast to float64 exactly
                 img[:n], feat[:n] = images[lo:hi], features[lo:hi]
-                img[n:], feat[n:] = 0.0, 0.0
+                img[n:], feat[n:] = 0, 0.0
                 obs = {"image": th.from_numpy(img), "features": th.from_numpy(feat)}
                 if self.recurrent:
                     assert self._state is not None
                     h[:, :n], cell[:, :n] = self._state[0][:, lo:hi], self._state[1][:, lo:hi]
                     h[:, n:], cell[:, n:] = 0.0, 0.0
-                    out, (h_new, c_new) = _recurrent_step(self.net, obs, (th.from_numpy(h), th.from_numpy(cell)))
+                    state = (th.from_numpy(h), th.from_numpy(cell))
+                    if lookup is not None:
+                        x = self.net.pre_lstm(lookup(img, feat)).unsqueeze(1)
+                        out, (h_new, c_new) = self.net.lstm(x, state)
+                        out = self.net.q_out(out[:, 0])
+                    else:
+                        out, (h_new, c_new) = _recurrent_step(self.net, obs, state)
                     self._state[0][:, lo:hi] = h_new.numpy()[:, :n]
                     self._state[1][:, lo:hi] = c_new.numpy()[:, :n]
                 else:
