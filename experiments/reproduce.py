@@ -418,8 +418,9 @@ def reproduce(
         recorded = sum(_check_cost(f, None) for f in p.revalidations)
         log(
             f"validating every episode of the {len(p.revalidations)} committed validation folders again, "
-            f"{max(jobs, 1)} at a time: their records say {recorded / 60:.0f} min of one core, so about "
-            f"{recorded / 60 / max(min(jobs, len(p.revalidations)), 1):.0f} min"
+            f"{max(jobs, 1)} at a time: their records say {recorded / 60:.0f} min of one core (as they were first "
+            f"validated, most in float64), so at most about {recorded / 60 / max(min(jobs, len(p.revalidations)), 1):.0f}"
+            f" min; {FULL_TIME}"
         )
     if p.validations:
         log(f"validating {len(p.validations)} models and baselines in full on {len(seeds)} seeds")
