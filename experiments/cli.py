@@ -30,6 +30,7 @@ from experiments.commands import (  # noqa: E402
 )
 from experiments.config import COVERAGE_RANGE_M, EXPERIMENTS, PRESETS  # noqa: E402
 from experiments.options import add_config_options, seeds_argument  # noqa: E402
+from experiments.reproduce import FULL_TIME, SAMPLED_TIME  # noqa: E402
 
 DESCRIPTION = """\
 Reproduce the thesis's experiments: swarms of fixed-wing drones that learn (multi-agent DQN and
@@ -48,8 +49,9 @@ commands:
   figures     Figs 5.1-5.3 (wildfire, flood, observation sampling) and 7.1-7.4 (training curves,
               example episodes) as PNG into thesis_figures/
   reproduce   fly a stated sample of the committed validations again and check them bit for bit
-              against their CSVs, then every table and figure (~7 min on 2 idle CPU cores); --all
-              re-validates every episode (~75 min), --retrain trains from scratch first
+              against their CSVs, then every table and figure; --all re-validates every episode,
+              --retrain trains from scratch first. Time: {sampled};
+              --all: {full}
   beyond      the studies beyond the thesis (camera range, swarm size, QMIX, BenchMARL) over seeds:
               tables into results/tables/beyond/, figures thesis_figures/beyond_*.png
   benchmarl   train BenchMARL's MAPPO, IPPO, QMIX or VDN on the wildfire at a preset's budget
@@ -63,7 +65,7 @@ the committed quick runs took 13-16 min of CPU time each, 47-53 min on 2 shared 
 
 folders: results/ and thesis_figures/ of the repository by default, from any working directory
 (--results, --out, --figures for others); reading a folder or file that does not exist is an error
-""".format(experiments=", ".join(EXPERIMENTS))
+""".format(experiments=", ".join(EXPERIMENTS), sampled=SAMPLED_TIME, full=FULL_TIME)
 
 
 def _count_argument(text: str) -> int:
@@ -340,9 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
         "a stated sample of the committed validations again and compares the rows bit for bit with "
         "their episodes.csv: 2 episodes (--sample) of every single-run model's folder, of every "
         "baseline's, and of one training seed's folder of each experiment trained on several seeds "
-        "(folders and episodes picked by a SHA-256 of the folder name). About 7 min on 2 idle CPU cores: "
-        "13 min of CPU time, 20 min measured on 2 cores beside two training runs (a sampled wildfire model "
-        "takes about 1 min of one core, the flood model about 3). "
+        f"(folders and episodes picked by a SHA-256 of the folder name). Time: {SAMPLED_TIME}. "
         "Nothing committed changes when the rows are equal; if an episode differs it still writes "
         "the tables and figures, then names the folders and seeds and exits with status 1.",
     )
@@ -353,9 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument(
         "--all",
         action="store_true",
-        help="re-validate every episode of every committed validation folder, writing the CSVs (about 75 min "
-        "with 2 jobs: the 26 committed validations recorded 146 min of one core, a wildfire model 5-10 min, "
-        "the flood model 14; it prints its estimate from the records)",
+        help=f"re-validate every episode of every committed validation folder, writing the CSVs ({FULL_TIME}; "
+        "it prints its estimate from the records)",
     )
     p.add_argument(
         "--sample",

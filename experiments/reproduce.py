@@ -89,10 +89,10 @@ from experiments.validate import ValidationJob, run_job, task_available, validat
 #: Wall time of the default (sampled) ``reproduce``: measured 2.2 min on 2 idle cores of an AMD EPYC
 #: with AVX-512 (4.3 min of CPU time; 74 episodes of 37 folders), with the certified actions (lookups).
 SAMPLED_TIME = "about 2 min on 2 idle CPU cores (2.2 min and 4.3 min of CPU time measured on an AMD EPYC)"
-#: Wall time of ``reproduce --all`` with 2 jobs: the 26 committed validations recorded 146 min of
-#: one core each in float64 (a wildfire model 5-10 min, the flood model 14 min); it grows with the runs.
-#: Not measured since the actions are certified from float32 (1.5-1.8x faster on a full validation).
-FULL_TIME = "at most about 75 min with 2 jobs (the 26 float64 validations took 146 min of one core)"
+#: Wall time of ``reproduce --all`` with 2 jobs: 81 of the 124 folders re-validated in 56 min on 2 cores of an
+#: AMD EPYC with AVX-512 (a wildfire DQN 34-150 s, a flood DQN 91-150 s, a DRQN 59-102 s, two at a time); the
+#: other 43, mostly BenchMARL policies in float64 (about 150 s each), estimated from those times. Not measured whole.
+FULL_TIME = "about 95 min with 2 jobs (estimated: 81 of the 124 folders measured in 56 min)"
 #: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
 HEADLINE_PRESET = "cpu"
 #: The preset of the single runs (one training seed per method, its last network), tabulated after the headline.

@@ -204,20 +204,18 @@ def test_a_failing_job_is_reported_not_raised():
 
 # -- the command line --------------------------------------------------------------------------
 def test_the_help_states_the_sample_and_the_durations(capsys):
+    from experiments.reproduce import FULL_TIME, SAMPLED_TIME
+
     with pytest.raises(SystemExit) as exc:
         main(["reproduce", "--help"])
     assert exc.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
-    for words in (
-        "--all",
-        "--sample",
-        "--every-folder",
-        "bit for bit",
-        "75 min",
-        "7 min on 2 idle CPU cores",
-        "SHA-256",
-    ):
-        assert words in text
+    for words in ("--all", "--sample", "--every-folder", "bit for bit", FULL_TIME, SAMPLED_TIME, "SHA-256"):
+        assert " ".join(words.split()) in text
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    overview = " ".join(capsys.readouterr().out.split())
+    assert SAMPLED_TIME in overview and FULL_TIME in overview  # the times come from one place
 
 
 @pytest.mark.parametrize("argv", [["--bogus"], ["--retrain", "--all"], ["--sample", "0"], ["--sample", "two"]], ids=str)
