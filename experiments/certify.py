@@ -219,7 +219,9 @@ class GapCertificate:
         x2, pooled = _conv12(image, self.table, self._dark_units(image.shape[1:]), np.float32(1 + _SLACK), h3, w3)
         y3 = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), self.w3, self.b3, 2, 1).permute(0, 2, 3, 1).contiguous()
         sums = (th.from_numpy(pooled).reshape(-1, c2) @ self.s3t).numpy().reshape(2, rows, -1)  # |W3| x2, |W3| e2
-        x, e, xmax = _conv3_side(y3.numpy().reshape(rows, -1), sums, self.g3, self.b3abs_cl(h3, w3), 1 + _SLACK)
+        x, e, xmax = _conv3_side(
+            y3.numpy().reshape(rows, -1), sums, self.g3, self._b3abs_channels_last(h3, w3), 1 + _SLACK
+        )
 
         tape: list[tuple[_Dense, np.ndarray, np.ndarray]] = []
 
@@ -273,7 +275,7 @@ class GapCertificate:
             self._dark_sums[shape] = _dark_sums(self.table, *shape)
         return self._dark_sums[shape]
 
-    def b3abs_cl(self, h3: int, w3: int) -> np.ndarray:
+    def _b3abs_channels_last(self, h3: int, w3: int) -> np.ndarray:
         """``|b3|`` for each of conv3's units, flattened channels last."""
         if (h3, w3) not in self._b3abs:
             self._b3abs[(h3, w3)] = np.tile(self.b3.abs().numpy(), h3 * w3)
@@ -433,6 +435,17 @@ def _patterns(image, r, lit, triple, codes):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _pattern_buffers(h, w):  # pragma: no cover - compiled
+    """Scratch for :func:`_patterns` on an ``h`` x ``w`` image: ``lit``, ``triple`` and ``codes``."""
+    h1, w1 = (h - 1) // 2 + 1, (w - 1) // 2 + 1
+    h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
+    lit = np.zeros((2 * h1 + 1, 2 * w1 + 1), dtype=np.int64)  # the image with conv1's zero padding
+    triple = np.empty((2 * h1 + 1, w1), dtype=np.int64)  # 3 bits: a window's row of pixels
+    codes = np.full((2 * h2 + 1, 2 * w2 + 1), 512, dtype=np.int64)  # conv2's zero padding: 512
+    return lit, triple, codes
+
+
+@njit(cache=True)
 def _dark(codes, i, j):  # pragma: no cover - compiled
     """Whether conv2's unit ``(i, j)`` sees no lit pixel (every pattern 0, or padding)."""
     for t in range(9):
@@ -453,12 +466,9 @@ def _conv12(image, table, dark_sums, slack, h3, w3):  # pragma: no cover - compi
     h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
     cc = table.shape[1]
     c2 = cc // 2
-    bias = table.shape[0] - 1
     x2 = np.empty((rows, h2, w2, c2), dtype=np.float32)
     pooled = np.zeros((2, rows, h3, w3, c2), dtype=np.float32)
-    lit = np.zeros((2 * h1 + 1, 2 * w1 + 1), dtype=np.int64)
-    triple = np.empty((2 * h1 + 1, w1), dtype=np.int64)
-    codes = np.full((2 * h2 + 1, 2 * w2 + 1), 512, dtype=np.int64)
+    lit, triple, codes = _pattern_buffers(h, w)
     acc = np.empty(cc, dtype=np.float32)
     e2 = np.empty(c2, dtype=np.float32)
     zero = np.float32(0)
@@ -470,8 +480,8 @@ def _conv12(image, table, dark_sums, slack, h3, w3):  # pragma: no cover - compi
                     row = dark_sums[i, j]
                     for c in range(cc):
                         acc[c] = row[c]
-                else:
-                    row = table[bias]
+                else:  # the bias row, then the taps' rows in order (as _dark_sums; inline: a call costs 2x here)
+                    row = table[table.shape[0] - 1]
                     for c in range(cc):
                         acc[c] = row[c]
                     for t in range(9):
@@ -521,15 +531,13 @@ def _conv12_64(image, table, dark_sums):  # pragma: no cover - compiled
     h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
     c2 = table.shape[1]
     x2 = np.empty((rows, h2, w2, c2))
-    lit = np.zeros((2 * h1 + 1, 2 * w1 + 1), dtype=np.int64)
-    triple = np.empty((2 * h1 + 1, w1), dtype=np.int64)
-    codes = np.full((2 * h2 + 1, 2 * w2 + 1), 512, dtype=np.int64)
+    lit, triple, codes = _pattern_buffers(h, w)
     for r in range(rows):
         _patterns(image, r, lit, triple, codes)
         for i in range(h2):
             for j in range(w2):
                 out = x2[r, i, j]
-                if _dark(codes, i, j):
+                if _dark(codes, i, j):  # as in _conv12, in float64
                     row = dark_sums[i, j]
                     for c in range(c2):
                         out[c] = row[c]
