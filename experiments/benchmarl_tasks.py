@@ -154,6 +154,62 @@ def _to_weight_dtype(module: torch.nn.Module, args: tuple[Any, ...]) -> tuple[An
     return tuple(a.to(module.weight.dtype) if torch.is_tensor(a) and a.is_floating_point() else a for a in args)
 
 
+def benchmarl_layers(policy: Any) -> Any:
+    """The :class:`~experiments.certify.Layers` of a BenchMARL policy's CNN, or None where the certificate cannot run it.
+
+    It can run the network :func:`experiments.benchmarl_runs` trains: BenchMARL's
+    :class:`~benchmarl.models.Cnn` with its parameters shared between the drones and
+    decentralised, three 3x3 convolutions of stride 2 and padding 1 with ReLU on the one-channel
+    image, flattened, the features after them, then dense layers with ReLU and two outputs (the
+    logits of MAPPO / IPPO's categorical actor, or QMIX / VDN's two Q-values).
+    """
+    from benchmarl.models import Cnn
+
+    from experiments.certify import Layers, unsupported_layers
+
+    cnns = [m for m in policy.modules() if isinstance(m, Cnn)]
+    if len(cnns) != 1:
+        return None
+    cnn = cnns[0]
+    if not cnn.share_params or cnn.centralised or not (cnn.input_has_agent_dim and cnn.output_has_agent_dim):
+        return None
+    if len(cnn.image_in_keys) != 1 or len(cnn.tensor_in_keys) > 1:
+        return None
+    convs, dense = list(cnn.cnn._empty_net), list(cnn.mlp._empty_net)
+    conv_at = [k for k, m in enumerate(convs) if isinstance(m, torch.nn.Conv2d)]
+    dense_at = [k for k, m in enumerate(dense) if isinstance(m, torch.nn.Linear)]
+    kinds = [type(m).__name__ for m in convs], [type(m).__name__ for m in dense]
+    if kinds[0] != ["Conv2d", "ReLU"] * 3 + ["SquashDims"] or kinds[1] != ["Linear", "ReLU"] * (len(dense_at) - 1) + [
+        "Linear"
+    ]:
+        return None  # each layer followed by a ReLU, flattened after the last convolution, no activation at the end
+    if any(
+        (convs[k].kernel_size, convs[k].stride, convs[k].padding, convs[k].dilation, convs[k].groups)
+        != ((3, 3), (2, 2), (1, 1), (1, 1), 1)
+        for k in conv_at
+    ):
+        return None
+    state = cnn.state_dict()
+
+    def pair(prefix: str, k: int) -> tuple[Any, Any]:
+        return state[f"{prefix}.params.{k}.weight"], state[f"{prefix}.params.{k}.bias"]
+
+    if any(f"cnn.params.{k}.weight" not in state for k in conv_at) or any(
+        f"mlp.params.{k}.weight" not in state for k in dense_at
+    ):
+        return None
+    from torchrl.modules import QValueModule, SafeProbabilisticModule
+
+    acting = [m for m in policy.modules() if isinstance(m, (QValueModule, SafeProbabilisticModule))]
+    if len(acting) != 1 or not (
+        isinstance(acting[0], QValueModule) or acting[0].distribution_class is torch.distributions.Categorical
+    ):
+        return None  # the action is the argmax of the outputs (a categorical's mode, or the greedy Q-value) only then
+    *head, out = [pair("mlp", k) for k in dense_at]
+    layers = Layers(tuple(pair("cnn", k) for k in conv_at), (), (), tuple(head), out)
+    return layers if unsupported_layers(layers) is None else None
+
+
 class BenchmarlPolicy:
     """A BenchMARL policy flying this package's lockstep episodes (validation, figures): deterministic, float64.
 
@@ -169,6 +225,14 @@ class BenchmarlPolicy:
     zeros), so a drone's action depends on its own observation only, not on
     which episodes fly with it.
 
+    The float64 actions are computed only where they are needed (``certified=True``, the default, for
+    the CNN :func:`experiments.benchmarl_runs` trains, :func:`benchmarl_layers`): as for this package's
+    compact network, :class:`experiments.certify.GapCertificate` evaluates every drone in float32 with a
+    rigorous bound on the error of the gap between its two outputs (logits or Q-values), and only the
+    rows whose gap is not larger go through the float64 network, packed into swarms. Their float64
+    outputs may then differ from the padded batches' in float64's last bits, far below any gap an
+    argmax could flip on; the actions, and so every episode, are those of ``certified=False`` (tested).
+
     Parameters
     ----------
     policy : tensordict.nn.TensorDictModule
@@ -182,13 +246,25 @@ class BenchmarlPolicy:
         Swarms per network call.
     source : str, optional
         Where the policy came from (for the record).
+    certified : bool
+        Prove most actions from float32 arithmetic (above); False runs every row through the float64
+        network in padded batches (the reference). Networks :func:`benchmarl_layers` cannot describe
+        always take the reference path.
     """
 
     Q_DTYPE = "float64"
 
     def __init__(
-        self, policy: Any, n_drones: int, name: str = "benchmarl", chunk_swarms: int = 25, source: str | None = None
+        self,
+        policy: Any,
+        n_drones: int,
+        name: str = "benchmarl",
+        chunk_swarms: int = 25,
+        source: str | None = None,
+        certified: bool = True,
     ) -> None:
+        from experiments.certify import GapCertificate
+
         if chunk_swarms < 1:
             raise ValueError(f"chunk_swarms must be >= 1, got {chunk_swarms}")
         self.net = copy.deepcopy(policy).to(device="cpu", dtype=torch.float64).eval()
@@ -202,17 +278,37 @@ class BenchmarlPolicy:
         self.name = name
         self.chunk_swarms = int(chunk_swarms)
         self.source = source
+        layers = benchmarl_layers(self.net) if certified else None
+        self.certificate = GapCertificate(layers) if layers is not None else None
 
     def start(self, episode_seeds: Sequence[int | None], n_drones: int) -> None:
         if n_drones != self.n_drones:
             raise ValueError(f"{self.name} was trained for {self.n_drones} drones, not {n_drones}")
 
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
-        """Actions ``(E * N,)`` for the lockstep observation (rows ``e * N + i``)."""
+        """Actions ``(E * N,)`` for the lockstep observation (rows ``e * N + i``), proven from float32 where it can be."""
         images, features = np.asarray(observation["image"]), np.asarray(observation["features"])
+        if len(images) % self.n_drones:
+            raise ValueError(f"{len(images)} drone rows are not whole swarms of {self.n_drones}")
+        if self.certificate is None:
+            return self._float64_actions(images, features)
+        from experiments.certify import MARGIN
+
+        gap, bound = self.certificate(images, features)
+        actions = np.where(gap > 0, 0, 1).astype(np.int64)
+        doubt = np.flatnonzero(~(np.abs(gap) > MARGIN * bound))
+        if len(doubt):
+            # the doubtful rows, packed into swarms (padded with dark rows): the network acts on each row alone
+            n = self.n_drones
+            padded = -len(doubt) % n
+            img = np.concatenate((images[doubt], np.zeros((padded, *images.shape[1:]), dtype=images.dtype)))
+            feat = np.concatenate((features[doubt], np.zeros((padded, *features.shape[1:]), dtype=features.dtype)))
+            actions[doubt] = self._float64_actions(img, feat)[: len(doubt)]
+        return actions
+
+    def _float64_actions(self, images: np.ndarray, features: np.ndarray) -> np.ndarray:
+        """The float64 network's actions ``(rows,)``: whole swarms in padded batches of ``chunk_swarms`` (the reference)."""
         n, c = self.n_drones, self.chunk_swarms
-        if len(images) % n:
-            raise ValueError(f"{len(images)} drone rows are not whole swarms of {n}")
         swarms = len(images) // n
         # (E*N, 1, H, W) -> (E, N, H, W, 1): channels-last, as the task's environment gives it; 0/1 exact
         img = images.reshape(swarms, n, *images.shape[1:]).transpose(0, 1, 3, 4, 2)
@@ -248,7 +344,9 @@ class BenchmarlPolicy:
             "model": self.source,
             "chunk_swarms": self.chunk_swarms,
             "q_values": f"{self.Q_DTYPE}, cpu",
+            # how the float64 actions were obtained (the same actions either way)
+            "actions": "float32 with a certified gap, float64 elsewhere" if self.certificate else "float64",
         }
 
 
-__all__ = ["BenchmarlPolicy", "SurveillanceTask", "SurveillanceTaskClass", "get_task"]
+__all__ = ["BenchmarlPolicy", "SurveillanceTask", "SurveillanceTaskClass", "benchmarl_layers", "get_task"]

@@ -55,8 +55,9 @@ The gradient is computed in float32; its own error is second order: at most
 ``gamma_{K+1}`` over the products on its way back, which is added for every
 term, doubled. Bound quantities summed in float32 are inflated for their own
 rounding and rounded up where they are stored in float32, the final sum gets
-a factor 1 + 1e-3, 1e-12 of the gap's size covers its float64 last layer and
-1e-20 underflow. A row is certified when ``|g| > MARGIN * bound``;
+a factor 1 + 1e-3, 1e-12 of the outputs' size (``|Q0| + |Q1|`` at most) covers
+float64's own rounding of them (the reference compares them, or a softmax of
+them) and 1e-20 underflow. A row is certified when ``|g| > MARGIN * bound``;
 :data:`MARGIN` = 2 leaves room for what the argument does not see. (On the
 committed models the bound is 600-1000 times the error actually made.)
 
@@ -71,6 +72,7 @@ Winograd or FFT kernels are not.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -152,29 +154,85 @@ def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any, float64: bool = False) -> n
     return np.ascontiguousarray(np.concatenate((table.reshape(-1, 2 * c2), bias[None])), dtype=np.float32)
 
 
+@dataclass(frozen=True)
+class Layers:
+    """The weights of a network :class:`GapCertificate` can run, whatever package built it.
+
+    ``convs``: three 3x3 convolutions of stride 2 and padding 1 over a one-channel 0/1 image, each
+    followed by a ReLU, their output flattened channel by channel (torch's order); ``image_fc``:
+    dense layers with ReLU on that flattened output (may be empty); ``feature_fc``: the same on the
+    features (may be empty); ``head``: dense layers with ReLU on ``[image branch, feature branch]``;
+    ``out``: the last dense layer, two outputs (Q-values or logits: the action is the larger one's
+    index, 0 at a tie). Every entry is a ``(weight, bias)`` pair of tensors.
+    """
+
+    convs: tuple[tuple[Any, Any], ...]
+    image_fc: tuple[tuple[Any, Any], ...]
+    feature_fc: tuple[tuple[Any, Any], ...]
+    head: tuple[tuple[Any, Any], ...]
+    out: tuple[Any, Any]
+
+
+def compact_layers(net64: Any) -> Layers:
+    """The :class:`Layers` of this package's compact Q-network (:func:`unsupported` must return None for it)."""
+    import torch.nn as nn
+
+    reason = unsupported(net64, int(net64.q_net[-1].out_features))
+    if reason is not None:
+        raise ValueError(f"GapCertificate cannot run {reason}")
+    fe = net64.features_extractor
+
+    def pairs(seq: Any, kind: type) -> tuple[tuple[Any, Any], ...]:
+        return tuple((m.weight, m.bias) for m in seq if isinstance(m, kind))
+
+    *head, out = pairs(net64.q_net, nn.Linear)
+    return Layers(
+        pairs(fe.image_net, nn.Conv2d),
+        pairs(fe.image_net, nn.Linear),
+        pairs(fe.feature_net, nn.Linear),
+        tuple(head),
+        out,
+    )
+
+
+def unsupported_layers(layers: Layers) -> str | None:
+    """Why :class:`GapCertificate` cannot run ``layers``, or None if it can (shapes only: the kinds are the caller's)."""
+    if len(layers.convs) != 3 or any(tuple(w.shape[2:]) != (3, 3) for w, _ in layers.convs):
+        return "an image branch other than three 3x3 convolutions"
+    if layers.convs[0][0].shape[1] != 1:
+        return "an image of more than one channel"
+    if layers.out[0].shape[0] != 2:
+        return f"{layers.out[0].shape[0]} actions (the certificate is for two)"
+    if not layers.head:
+        return "no hidden layer after the two branches"
+    return None
+
+
 class GapCertificate:
     """The gap ``Q0 - Q1`` of every row and a rigorous bound on its error (module docstring).
 
     Parameters
     ----------
-    net64 : SwarmQNetwork
+    network : SwarmQNetwork or Layers
         The float64 copy :func:`experiments.lockstep.float64_q_network` makes (its weights are the
-        model's float32 ones, exactly); :func:`unsupported` must return None for it.
+        model's float32 ones, exactly; :func:`unsupported` must return None for it), or the
+        :class:`Layers` of another network of the same shape (a BenchMARL policy's CNN,
+        :func:`experiments.benchmarl_tasks.benchmarl_layers`). Two outputs: their difference is
+        the gap, whether they are Q-values or logits.
     """
 
-    def __init__(self, net64: Any) -> None:
+    def __init__(self, network: Any) -> None:
         import torch as th
-        import torch.nn as nn
 
-        reason = unsupported(net64, int(net64.q_net[-1].out_features))
+        layers = network if isinstance(network, Layers) else compact_layers(network)
+        reason = unsupported_layers(layers)
         if reason is not None:
             raise ValueError(f"GapCertificate cannot run {reason}")
 
         def f32(t: Any) -> Any:
-            return t.detach().to(th.float32).contiguous()
+            return t.detach().to(device="cpu", dtype=th.float32).contiguous()
 
-        fe = net64.features_extractor
-        (w1, b1), (w2, b2), (w3, b3) = [(f32(m.weight), f32(m.bias)) for m in fe.image_net if isinstance(m, nn.Conv2d)]
+        (w1, b1), (w2, b2), (w3, b3) = [(f32(w), f32(b)) for w, b in layers.convs]
         self.table = conv12_table(w1.numpy(), b1.numpy(), w2.numpy(), b2.numpy())
         self.w3, self.b3 = w3, b3
         self.g3 = gamma(w3[0].numel() + 1) * (1 + _SLACK)  # r3 and e3 are summed in float32 from window maxima
@@ -182,13 +240,15 @@ class GapCertificate:
         self._b3abs: dict[tuple[int, int], np.ndarray] = {}
         self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
 
-        self.image_fc = [_Dense(m.weight, m.bias) for m in fe.image_net if isinstance(m, nn.Linear)]
-        self.feature_fc = [_Dense(m.weight, m.bias) for m in fe.feature_net if isinstance(m, nn.Linear)]
-        *hidden, out = [m for m in net64.q_net if isinstance(m, nn.Linear)]
-        self.head = [_Dense(m.weight, m.bias) for m in hidden]
-        self.wd = (out.weight[0] - out.weight[1]).detach().to(th.float64).numpy()  # exact: two float32 apart
-        self.bd = float(out.bias[0] - out.bias[1])
+        self.image_fc = [_Dense(w, b) for w, b in layers.image_fc]
+        self.feature_fc = [_Dense(w, b) for w, b in layers.feature_fc]
+        self.head = [_Dense(w, b) for w, b in layers.head]
+        out_w, out_b = f32(layers.out[0]).double(), f32(layers.out[1]).double()
+        self.wd = (out_w[0] - out_w[1]).numpy()  # exact: two float32 apart
+        self.bd = float(out_b[0] - out_b[1])
         self.wd32 = self.wd.astype(np.float32)
+        # the outputs' size, for float64's own rounding of them (module docstring)
+        self.wsize, self.bsize = (out_w.abs().sum(0)).numpy(), float(out_b.abs().sum())
         # the gradient's float32 rounding, per term: c times the worst case (module docstring)
         head = sum(gamma(d.w.shape[0] + 1) for d in self.head)
         below = max(sum(gamma(d.w.shape[0] + 1) for d in branch) for branch in (self.image_fc, self.feature_fc))
@@ -196,7 +256,7 @@ class GapCertificate:
         self.second_order = 2 * terms * (_U + head + below)
 
         self._backends: dict[tuple[int, ...], bool] = {}  # per image batch shape: is conv3 a plain sum?
-        self._fc_for: dict[tuple[int, int], _Dense] = {}  # the image FC's first layer, channels last, per (h3, w3)
+        self._fc_for: dict[tuple[int, int, int], _Dense] = {}  # the first dense layer, channels last (_first_dense)
         self.rows_seen = 0
         self.rows_certified = 0
 
@@ -233,19 +293,22 @@ class GapCertificate:
             return x, xmax, e
 
         x3_error = e
+        first = self._first_dense(c3, h3, w3, features.shape[1])  # takes conv3's output (channels last)
         for k, layer in enumerate(self.image_fc):
-            x, xmax, e = dense(self._image_fc_first(c3, h3, w3) if k == 0 else layer, x, xmax, e)
+            x, xmax, e = dense(first if k == 0 else layer, x, xmax, e)
         n_image = x.shape[1]
         f = np.ascontiguousarray(features, dtype=np.float64)
-        f, fmax, ef = dense(self.feature_fc[0], f, np.abs(f).max(1, initial=0.0), None)
-        for layer in self.feature_fc[1:]:
+        fmax, ef = np.abs(f).max(1, initial=0.0), None  # the features are exact
+        for layer in self.feature_fc:
             f, fmax, ef = dense(layer, f, fmax, ef)
+        if ef is None:
+            ef = np.zeros(f.shape, dtype=np.float32)
         x, e, xmax = np.concatenate((x, f), 1), np.concatenate((e, ef), 1), np.maximum(xmax, fmax)
-        for layer in self.head:
-            x, xmax, e = dense(layer, x, xmax, e)
+        for k, layer in enumerate(self.head):
+            x, xmax, e = dense(first if k == 0 and not self.image_fc else layer, x, xmax, e)
         gap = x @ self.wd + self.bd
         worst = e.astype(np.float64) @ np.abs(self.wd)
-        size = x @ np.abs(self.wd) + abs(self.bd)
+        size = x @ self.wsize + self.bsize  # |Q0| + |Q1| at most
 
         total = np.zeros(rows)
 
@@ -299,15 +362,24 @@ class GapCertificate:
             self._backends[key] = plain
         return self._backends[key]
 
-    def _image_fc_first(self, c3: int, h3: int, w3: int) -> _Dense:
-        """The image FC's first layer with its weight's columns channels last (torch flattens channel, row, column)."""
-        key = (h3, w3)
+    def _first_dense(self, c3: int, h3: int, w3: int, n_features: int) -> _Dense:
+        """The dense layer that takes conv3's output (the image FC's first, else the head's first, after which
+        the feature branch's ``n_features`` columns come), its columns of conv3's output channels last (torch
+        flattens channel, row, column)."""
+        import torch as th
+
+        key = (h3, w3, n_features)
         if key not in self._fc_for:
-            first = self.image_fc[0]
-            if first.w.shape[1] != c3 * h3 * w3:
-                raise ValueError(f"the image FC takes {first.w.shape[1]} inputs, conv3 gives {c3} x {h3} x {w3}")
-            w = first.w.reshape(-1, c3, h3, w3).permute(0, 2, 3, 1).reshape(first.w.shape[0], -1)
-            self._fc_for[key] = _Dense(w, first.b64)
+            layer = self.image_fc[0] if self.image_fc else self.head[0]
+            n3 = c3 * h3 * w3
+            expected = n3 if self.image_fc else n3 + (self.feature_fc[-1].w.shape[0] if self.feature_fc else n_features)
+            if layer.w.shape[1] != expected:
+                raise ValueError(
+                    f"the first dense layer takes {layer.w.shape[1]} inputs; conv3 gives {c3} x {h3} x {w3}"
+                    + ("" if self.image_fc else f" and the feature branch {expected - n3}")
+                )
+            image = layer.w[:, :n3].reshape(-1, c3, h3, w3).permute(0, 2, 3, 1).reshape(layer.w.shape[0], n3)
+            self._fc_for[key] = _Dense(th.cat((image, layer.w[:, n3:]), 1), layer.b64)
         return self._fc_for[key]
 
 

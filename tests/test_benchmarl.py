@@ -104,7 +104,7 @@ def test_benchmarl_trains_mappo_and_qmix_on_the_task_for_a_few_hundred_frames(ta
     }  # fmt: skip
     for key, value in settings.items():
         setattr(cfg, key, value)
-    cnn = CnnConfig(cnn_num_cells=[8, 8], cnn_kernel_sizes=3, cnn_strides=2, cnn_paddings=1,
+    cnn = CnnConfig(cnn_num_cells=[8, 8, 8], cnn_kernel_sizes=3, cnn_strides=2, cnn_paddings=1,
                     cnn_activation_class=torch.nn.ReLU, mlp_num_cells=[16], mlp_layer_class=torch.nn.Linear,
                     mlp_activation_class=torch.nn.ReLU)  # fmt: skip
     for algorithm in (MappoConfig, QmixConfig):  # on-policy with a centralized critic; off-policy with a mixer
@@ -148,6 +148,14 @@ def flies_our_validation(policy, task):
     together = validate_policy(Recorder(), task, [5, 6, 7], 2, {"episode_steps": 50}, progress=False)
     alone = validate_policy(ours, task, [6], 2, {"episode_steps": 50}, progress=False)
     assert together.set_index("seed").loc[6].equals(alone.set_index("seed").loc[6])  # bit for bit
+    # most actions were proven from float32 (three convolutions: the certificate runs), the episodes are
+    # those of the float64 reference, and so are the actions at every step
+    assert ours.certificate is not None and ours.certificate.rows_certified > 0.5 * ours.certificate.rows_seen
+    reference = BenchmarlPolicy(policy, n_drones=2, chunk_swarms=2, certified=False)
+    assert reference.certificate is None and reference.describe()["actions"] == "float64"
+    assert validate_policy(reference, task, [5, 6, 7], 2, {"episode_steps": 50}, progress=False).equals(together)
+    for observation, actions in seen:
+        np.testing.assert_array_equal(reference.act(observation), actions)
     # the same policy as BenchMARL's own module: unchunked in float64 exactly, in float32 but at near-ties
     f64, f32 = [], []
     with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):

@@ -194,3 +194,59 @@ def test_conv1_and_conv2_by_lookup_are_the_convolutions_with_their_bounds(shape)
     # the pooled maxima are conv3's windows' maxima of x2
     px = F.max_pool2d(th.from_numpy(x2).permute(0, 3, 1, 2), 3, 2, 1).permute(0, 2, 3, 1).numpy()
     np.testing.assert_array_equal(pooled[0], px)
+
+
+def test_a_network_without_dense_branches_is_certified_as_its_float64_forward_says():
+    """BenchMARL's CNN layout: conv3's output flattened, the raw features after it, then the head."""
+    import torch as th
+    import torch.nn.functional as F
+
+    from experiments.certify import GapCertificate, Layers, unsupported_layers
+
+    rng = np.random.default_rng(5)
+
+    def dense(n_out, n_in):
+        w = rng.normal(size=(n_out, n_in)) / np.sqrt(n_in)
+        return th.tensor(w, dtype=th.float32), th.tensor(rng.normal(size=n_out) / 10, dtype=th.float32)
+
+    def conv(c_out, c_in):
+        w = rng.normal(size=(c_out, c_in, 3, 3)) / np.sqrt(9 * c_in)
+        return th.tensor(w, dtype=th.float32), th.tensor(rng.normal(size=c_out) / 10, dtype=th.float32)
+
+    convs = (conv(16, 1), conv(32, 16), conv(32, 32))
+    head, out = (dense(64, 32 * 4 * 5 + 5), dense(64, 64)), dense(2, 64)
+    layers = Layers(convs, (), (), head, out)
+    assert unsupported_layers(layers) is None
+    assert "actions" in unsupported_layers(Layers(convs, (), (), head, dense(3, 64)))
+    images = (rng.random((400, 1, 30, 40)) < 0.05).astype(np.uint8)
+    features = rng.normal(size=(400, 5)).astype(np.float32)
+
+    def float64_gap(out_bias):
+        x = th.from_numpy(images).double()
+        for w, b in convs:
+            x = F.conv2d(x, w.double(), b.double(), 2, 1).relu()
+        x = th.cat((x.flatten(1), th.from_numpy(features).double()), 1)
+        for w, b in head:
+            x = F.linear(x, w.double(), b.double()).relu()
+        q = F.linear(x, out[0].double(), out_bias.double()).numpy()
+        return q[:, 0] - q[:, 1]
+
+    exact = float64_gap(out[1])
+    gap, bound = GapCertificate(layers)(images, features)
+    assert (np.abs(gap - exact) <= bound).all()  # the bound holds on every row
+    certified = np.abs(gap) > MARGIN * bound
+    assert certified.mean() > 0.9
+    np.testing.assert_array_equal(gap[certified] > 0, exact[certified] > 0)
+    # near-ties: shift the second output's bias so that rows' gaps become about 1e-9 of their size
+    ties = 0
+    for k in rng.choice(len(exact), size=5, replace=False):
+        bias = out[1].clone()
+        bias[1] += float(exact[k]) - 1e-9 * abs(float(exact[k]))
+        tied = float64_gap(bias)
+        gap, bound = GapCertificate(Layers(convs, (), (), head, (out[0], bias)))(images, features)
+        if abs(tied[k]) < 0.1 * bound[k]:
+            ties += 1
+            assert not abs(gap[k]) > MARGIN * bound[k], f"row {k}: a gap of {tied[k]:.2e} was certified"
+        certified = np.abs(gap) > MARGIN * bound
+        np.testing.assert_array_equal(gap[certified] > 0, tied[certified] > 0)
+    assert ties == 5
