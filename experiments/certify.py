@@ -22,17 +22,24 @@ product of n products (rounded, or fused in FMAs) plus a bias within
 
 * **conv1 and conv2 by lookup.** The image holds only 0 and 1, so each of
   conv1's windows is one of 512 patterns, and conv2 is a sum over its 9 taps
-  of ``P[tap, pattern] = W2[tap] relu(conv1(pattern))``. This table is
-  computed in float64 and rounded to float32 once, beside a table ``E`` of
-  each entry's error bound (its rounding, float64's own ~1e-13, and
-  ``gamma_10 |P|`` for the sum it enters) (:func:`conv12_table`). conv2's
-  pre-activation is then ``b2 + sum_taps P`` summed in float32, within
-  ``e2 = gamma_10 |b2| + sum_taps E`` of exact: a float32 convolution's
-  146-term dot products become sums of 10 terms, a bound about 15x tighter
-  for 16x fewer operations. A unit whose window holds no lit pixel sums the
-  same rows wherever the image is dark there: that sum is made once per image
-  size. After the ReLU ``e2`` is 0 where the side is certainly negative
-  (``y < -e2``: the exact output is 0 too).
+  of ``P[tap, pattern] = W2[tap] relu(conv1(pattern))``. Where the image is
+  dark a unit of conv2 sums the rows of pattern 0 (and of the padding), so
+  its value ``D0`` depends on its place only; a unit that sees lit pixels is
+  ``D0`` plus, for each tap whose pattern ``k`` is not 0, the difference
+  ``D[tap, k] = P[tap, k] - P[tap, 0]``. Both are computed in float64 and
+  rounded to float32 once (:class:`Conv12Lookup`): ``D`` within
+  ``r |D| + s`` of exact (``r`` the largest relative rounding of its
+  entries, ``s`` float64's own ~1e-13 of the sums behind them), ``D0``
+  within its own rounding and float64's. The float32 sum of at most 10 terms
+  is within ``gamma_10`` of the sum of their magnitudes, so conv2's
+  pre-activation is within
+  ``e2 = (r + gamma_10) sum_lit |D| + (gamma_10 |D0| + err(D0) + sum_taps s)``
+  of exact, the kernel summing the rows it adds and their magnitudes: a
+  float32 convolution's 146-term dot products become sums of a few terms (a
+  bound about 15x tighter), and a dark unit, or a window of conv3 whose
+  units are all dark, takes values made once per image size. After the ReLU
+  ``e2`` is 0 where the side is certainly negative (``y < -e2``: the exact
+  output is 0 too).
 * **conv3** runs in float32 (oneDNN or im2col: sums of products); its
   pre-activation is within ``e3 = |W3| e2 + gamma_{289} (|W3| x2 + |b3|)`` of
   exact, both products bounded from the per-channel maxima of ``x2`` and
@@ -119,18 +126,82 @@ def unsupported_image_branch(net64: Any) -> str | None:
     return None
 
 
-def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any, float64: bool = False) -> np.ndarray:
-    """conv2 as sums of table rows: ``(9 * 513 + 1, 2 c2)`` float32 (module docstring).
+def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any) -> np.ndarray:
+    """conv2 as sums of table rows, float64: ``(9 * 513 + 1, c2)`` (:class:`Float64Lookup`).
 
     ``w1`` (c1, 1, 3, 3), ``b1`` (c1,), ``w2`` (c2, c1, 3, 3), ``b2`` (c2,): float32 arrays. Row
-    ``513 t + k`` holds ``P[t, k] = W2[tap t] relu(conv1(pattern k))`` and, in its second half, the
-    bound ``E[t, k]`` on that entry's error (its rounding to float32, float64's own ~1e-13 and
-    ``gamma_10 |P|`` for the sum it enters). A pattern's bit ``3 dy + dx`` says whether conv1's
-    window has its pixel ``(dy, dx)`` lit; taps are in the order ``3 dy + dx`` of conv2's window;
-    pattern 512 is a zero row (outside conv1's output: conv2's zero padding). The last row is
-    ``b2`` and its bound ``gamma_10 |b2|``. With ``float64``: ``(9 * 513 + 1, c2)``, the rows of
-    ``P`` unrounded, float64 (:class:`Float64Lookup`).
+    ``513 t + k`` holds ``P[t, k] = W2[tap t] relu(conv1(pattern k))``. A pattern's bit
+    ``3 dy + dx`` says whether conv1's window has its pixel ``(dy, dx)`` lit; taps are in the order
+    ``3 dy + dx`` of conv2's window; pattern 512 is a zero row (outside conv1's output: conv2's zero
+    padding). The last row is ``b2``.
     """
+    p64, _, b2 = _conv12_parts(w1, b1, w2, b2)
+    c2 = p64.shape[2]
+    table = np.zeros((9, 513, c2))
+    table[:, :512] = p64
+    return np.ascontiguousarray(np.concatenate((table.reshape(-1, c2), b2[None])))
+
+
+class Conv12Lookup:
+    """conv1 and conv2 of a 0/1 image by float32 lookup, with their bounds (module docstring).
+
+    ``w1`` (c1, 1, 3, 3), ``b1`` (c1,), ``w2`` (c2, c1, 3, 3), ``b2`` (c2,): float32 arrays. The table
+    ``(9 * 513, c2)`` holds ``D[t, k] = P[t, k] - P[t, 0]`` rounded to float32 (taps and patterns as
+    in :func:`conv12_table`; the rows of patterns 0 and 512 are never read); what a dark image gives
+    is made once per image size (:meth:`dark`).
+    """
+
+    def __init__(self, w1: Any, b1: Any, w2: Any, b2: Any) -> None:
+        p64, size, b2 = _conv12_parts(w1, b1, w2, b2)
+        self.p64, self.size, self.b2 = p64, size, b2
+        d64 = p64 - p64[:, :1]
+        dsize = size + size[:, :1]  # the sums of magnitudes behind a difference
+        d32 = d64.astype(np.float32)
+        rounding = np.abs(d32.astype(np.float64) - d64)
+        nonzero = d32 != 0
+        r = float((rounding[nonzero] / np.abs(d32[nonzero].astype(np.float64))).max(initial=0.0))
+        # float64's own error, generously 1e-13 of the sums of magnitudes behind an entry, and what rounds to 0
+        self.s = (1e-13 * dsize + np.where(nonzero, 0.0, rounding)).max(axis=1).sum(axis=0)  # (c2,): every tap's worst
+        up = np.float32(np.inf)  # rounded up to float32: still bounds
+        self.scale = np.nextafter(np.float32((r + gamma(10)) * (1 + 1e-6)), up)
+        table = np.zeros((9, 513, d32.shape[2]), dtype=np.float32)
+        table[:, :512] = d32
+        self.table = np.ascontiguousarray(table.reshape(-1, d32.shape[2]))
+        self._dark: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+
+    def dark(self, h: int, w: int) -> tuple[np.ndarray, ...]:
+        """For an ``h`` x ``w`` image: ``D0`` and each unit's base bound ``(h2, w2, c2)`` float32, a dark
+        unit's ``x2`` and ``e2`` ``(2, h2, w2, c2)`` and a dark window's maxima ``(2, h3, w3, c2)``."""
+        if (h, w) not in self._dark:
+            h1, w1 = _out(h), _out(w)
+            h2, w2, h3, w3 = _out(h1), _out(w1), _out(_out(h1)), _out(_out(w1))
+            c2 = len(self.b2)
+            d0, size0 = np.tile(self.b2, (h2, w2, 1)), np.zeros((h2, w2, c2))
+            for i in range(h2):
+                for j in range(w2):
+                    for t in range(9):
+                        y, x = 2 * i - 1 + t // 3, 2 * j - 1 + t % 3
+                        if 0 <= y < h1 and 0 <= x < w1:  # inside conv1's output: pattern 0 (else padding: 0)
+                            d0[i, j] += self.p64[t, 0]
+                            size0[i, j] += self.size[t, 0]
+            d0_32 = d0.astype(np.float32)
+            err0 = np.abs(d0_32.astype(np.float64) - d0) + 1e-13 * (size0 + np.abs(self.b2))
+            base = (gamma(10) * np.abs(d0_32.astype(np.float64)) + err0 + self.s) * (1 + 1e-6)
+            base = np.nextafter(base.astype(np.float32), np.float32(np.inf))
+            units, pooled = _dark_constants(d0_32, base, self.scale, np.float32(1 + _SLACK), h, w, h3, w3)
+            self._dark[(h, w)] = (d0_32, base, units, pooled)
+        return self._dark[(h, w)]
+
+    def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """conv2's ReLU ``x2`` ``(rows, h2, w2, c2)`` of ``image`` ``(rows, H, W)`` (uint8, 0/1) and the
+        per-channel maxima of ``x2`` and its bound ``e2`` over conv3's windows ``(2, rows, h3, w3, c2)``."""
+        d0, base, units, pooled = self.dark(image.shape[1], image.shape[2])
+        x2, pooled, _ = _conv12(image, self.table, self.scale, d0, base, units, pooled, np.float32(1 + _SLACK), True)
+        return x2, pooled
+
+
+def _conv12_parts(w1: Any, b1: Any, w2: Any, b2: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``P`` in float64 ``(9, 512, c2)``, the sums of magnitudes behind its entries, and ``b2`` (float64)."""
     w1 = np.asarray(w1, dtype=np.float64).reshape(-1, 9)
     b1 = np.asarray(b1, dtype=np.float64)
     w2 = np.asarray(w2, dtype=np.float64)
@@ -140,18 +211,8 @@ def conv12_table(w1: Any, b1: Any, w2: Any, b2: Any, float64: bool = False) -> n
     x1 = np.maximum(codes @ w1.T + b1, 0.0)  # (512, c1): conv1's output for each pattern, float64
     taps = w2.reshape(c2, c1, 9).transpose(2, 1, 0)  # (9, c1, c2)
     p64 = np.einsum("kc,tco->tko", x1, taps)
-    if float64:
-        table64 = np.zeros((9, 513, c2))
-        table64[:, :512] = p64
-        return np.ascontiguousarray(np.concatenate((table64.reshape(-1, c2), b2[None])))
-    p32 = p64.astype(np.float32).astype(np.float64)
-    # what float64 got wrong in x1 and p64, generously: 1e-13 of the sums of magnitudes behind them
     size = np.einsum("kc,tco->tko", codes @ np.abs(w1.T) + np.abs(b1), np.abs(taps))
-    err = (np.abs(p32 - p64) + 1e-13 * size + gamma(10) * np.abs(p32)) * (1 + 1e-6)  # stays >= once rounded
-    table = np.zeros((9, 513, 2 * c2))
-    table[:, :512, :c2], table[:, :512, c2:] = p32, err
-    bias = np.concatenate((b2, gamma(10) * np.abs(b2) * (1 + 1e-6)))
-    return np.ascontiguousarray(np.concatenate((table.reshape(-1, 2 * c2), bias[None])), dtype=np.float32)
+    return p64, size, b2
 
 
 @dataclass(frozen=True)
@@ -233,12 +294,11 @@ class GapCertificate:
             return t.detach().to(device="cpu", dtype=th.float32).contiguous()
 
         (w1, b1), (w2, b2), (w3, b3) = [(f32(w), f32(b)) for w, b in layers.convs]
-        self.table = conv12_table(w1.numpy(), b1.numpy(), w2.numpy(), b2.numpy())
+        self.conv12 = Conv12Lookup(w1.numpy(), b1.numpy(), w2.numpy(), b2.numpy())
         self.w3, self.b3 = w3, b3
         self.g3 = gamma(w3[0].numel() + 1) * (1 + _SLACK)  # r3 and e3 are summed in float32 from window maxima
         self.s3t = w3.abs().sum((2, 3)).T.contiguous()  # (in, out)
         self._b3abs: dict[tuple[int, int], np.ndarray] = {}
-        self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
 
         self.image_fc = [_Dense(w, b) for w, b in layers.image_fc]
         self.feature_fc = [_Dense(w, b) for w, b in layers.feature_fc]
@@ -276,7 +336,7 @@ class GapCertificate:
         c2, c3 = self.w3.shape[1], self.w3.shape[0]
 
         # channels last throughout: (rows, row, column, channel)
-        x2, pooled = _conv12(image, self.table, self._dark_units(image.shape[1:]), np.float32(1 + _SLACK), h3, w3)
+        x2, pooled = self.conv12(image)
         y3 = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), self.w3, self.b3, 2, 1).permute(0, 2, 3, 1).contiguous()
         sums = (th.from_numpy(pooled).reshape(-1, c2) @ self.s3t).numpy().reshape(2, rows, -1)  # |W3| x2, |W3| e2
         x, e, xmax = _conv3_side(
@@ -331,12 +391,6 @@ class GapCertificate:
         self.rows_seen += rows
         self.rows_certified += int(np.count_nonzero(np.abs(gap) > MARGIN * bound))
         return gap, bound
-
-    def _dark_units(self, shape: tuple[int, int]) -> np.ndarray:
-        """conv2's sums (and their bounds) at every unit of an image of ``shape`` with no lit pixel in its window."""
-        if shape not in self._dark_sums:
-            self._dark_sums[shape] = _dark_sums(self.table, *shape)
-        return self._dark_sums[shape]
 
     def _b3abs_channels_last(self, h3: int, w3: int) -> np.ndarray:
         """``|b3|`` for each of conv3's units, flattened channels last."""
@@ -416,7 +470,7 @@ class Float64Lookup:
             if isinstance(m, nn.Conv2d)
             for t in (m.weight, m.bias)
         )
-        self.table = conv12_table(w1, b1, w2, b2, float64=True)
+        self.table = conv12_table(w1, b1, w2, b2)
         self.tail = fe.image_net[convs[2] :]  # conv3, its ReLU, the image FC (float64 modules)
         self.feature_net = fe.feature_net
         self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
@@ -528,57 +582,97 @@ def _dark(codes, i, j):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _conv12(image, table, dark_sums, slack, h3, w3):  # pragma: no cover - compiled
-    """conv1 and conv2 by lookup (:func:`conv12_table`), float32: conv2's ReLU ``x2`` (rows, h2, w2, c2)
-    and the per-channel maxima of ``x2`` and of its worst case ``e2`` over conv3's windows,
-    ``(2, rows, h3, w3, c2)``. ``e2`` is 0 where the side is certainly negative; its sum is inflated by
-    ``slack`` for its own float32 rounding."""
+def _conv12(image, table, scale, d0, base, dark, dark_pooled, slack, use_dark):  # pragma: no cover - compiled
+    """:class:`Conv12Lookup` of ``image``: ``x2`` (rows, h2, w2, c2), the per-channel maxima of ``x2`` and
+    ``e2`` over conv3's windows ``(2, rows, h3, w3, c2)``, and the last image's ``e2`` (h2, w2, c2).
+
+    A unit adds to ``D0`` the differences of its taps whose pattern is neither 0 nor padding, in
+    float32 (module docstring); ``e2`` is 0 where the side is certainly negative. With ``use_dark``
+    a dark unit takes ``dark[:, i, j]`` (its ``x2`` and ``e2``) and a window of dark units
+    ``dark_pooled[:, wi, wj]``, made once per image size (:func:`_dark_constants`). Everything is
+    inline: helpers called per unit, or the 9 taps' rows summed at once, were slower (measured).
+    """
     rows, h, w = image.shape
-    h1, w1 = (h - 1) // 2 + 1, (w - 1) // 2 + 1
-    h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
-    cc = table.shape[1]
-    c2 = cc // 2
+    h2, w2, c2 = d0.shape
+    h3, w3 = dark_pooled.shape[1], dark_pooled.shape[2]
     x2 = np.empty((rows, h2, w2, c2), dtype=np.float32)
-    pooled = np.zeros((2, rows, h3, w3, c2), dtype=np.float32)
+    pooled = np.empty((2, rows, h3, w3, c2), dtype=np.float32)
     lit, triple, codes = _pattern_buffers(h, w)
-    acc = np.empty(cc, dtype=np.float32)
-    e2 = np.empty(c2, dtype=np.float32)
-    zero = np.float32(0)
+    e2 = np.empty((h2, w2, c2), dtype=np.float32)
+    isdark = np.empty((h2, w2), dtype=np.bool_)
     for r in range(rows):
         _patterns(image, r, lit, triple, codes)
         for i in range(h2):
             for j in range(w2):
-                if _dark(codes, i, j):  # the same sum for every dark unit at (i, j): made once
-                    row = dark_sums[i, j]
-                    for c in range(cc):
-                        acc[c] = row[c]
-                else:  # the bias row, then the taps' rows in order (as _dark_sums; inline: a call costs 2x here)
-                    row = table[table.shape[0] - 1]
-                    for c in range(cc):
-                        acc[c] = row[c]
-                    for t in range(9):
-                        row = table[513 * t + codes[2 * i + t // 3, 2 * j + t % 3]]
-                        for c in range(cc):
-                            acc[c] += row[c]
+                dk = use_dark and _dark(codes, i, j)
+                isdark[i, j] = dk
                 out = x2[r, i, j]
-                for c in range(c2):
-                    v = acc[c]
-                    e = acc[c2 + c] * slack
-                    out[c] = v if v > zero else zero
-                    e2[c] = zero if v < -e else e
-                for wi in range(i // 2, min(h3, (i + 1) // 2 + 1)):
-                    for wj in range(j // 2, min(w3, (j + 1) // 2 + 1)):
-                        px = pooled[0, r, wi, wj]
-                        pe = pooled[1, r, wi, wj]
-                        for c in range(c2):
-                            px[c] = max(px[c], out[c])
-                            pe[c] = max(pe[c], e2[c])
-    return x2, pooled
+                eo = e2[i, j]
+                if dk:
+                    for c in range(c2):
+                        out[c] = dark[0, i, j, c]
+                        eo[c] = dark[1, i, j, c]
+                else:
+                    for c in range(c2):
+                        out[c] = d0[i, j, c]
+                        eo[c] = 0
+                    for t in range(9):
+                        code = codes[2 * i + t // 3, 2 * j + t % 3]
+                        if code != 0 and code != 512:
+                            row = table[513 * t + code]
+                            for c in range(c2):
+                                out[c] += row[c]
+                                eo[c] += abs(row[c])
+                    for c in range(c2):
+                        v = out[c]
+                        e = (scale * eo[c] + base[i, j, c]) * slack
+                        out[c] = v if v > 0 else 0
+                        eo[c] = 0 if v < -e else e
+        for wi in range(h3):
+            for wj in range(w3):
+                i0, i1, j0, j1 = max(2 * wi - 1, 0), min(2 * wi + 2, h2), max(2 * wj - 1, 0), min(2 * wj + 2, w2)
+                alld = True
+                for i in range(i0, i1):
+                    for j in range(j0, j1):
+                        alld = alld and isdark[i, j]
+                px = pooled[0, r, wi, wj]
+                pe = pooled[1, r, wi, wj]
+                if alld:
+                    for c in range(c2):
+                        px[c] = dark_pooled[0, wi, wj, c]
+                        pe[c] = dark_pooled[1, wi, wj, c]
+                else:
+                    for c in range(c2):
+                        px[c] = 0
+                        pe[c] = 0
+                    for i in range(i0, i1):
+                        for j in range(j0, j1):
+                            xs = x2[r, i, j]
+                            es = e2[i, j]
+                            for c in range(c2):
+                                px[c] = max(px[c], xs[c])
+                                pe[c] = max(pe[c], es[c])
+    return x2, pooled, e2
+
+
+@njit(cache=True)
+def _dark_constants(d0, base, scale, slack, h, w, h3, w3):  # pragma: no cover - compiled
+    """What :func:`_conv12` computes at the units and windows of a dark ``h`` x ``w`` image: ``x2`` and
+    ``e2`` ``(2, h2, w2, c2)`` and the windows' maxima ``(2, h3, w3, c2)``."""
+    h2, w2, c2 = d0.shape
+    unused = np.zeros((9 * 513, c2), dtype=np.float32)  # a dark image adds no difference
+    x2, pooled, e2 = _conv12(
+        np.zeros((1, h, w), dtype=np.uint8), unused, scale, d0, base, np.zeros((2, h2, w2, c2), dtype=np.float32),
+        np.zeros((2, h3, w3, c2), dtype=np.float32), slack, False,
+    )  # fmt: skip
+    dark = np.empty((2, h2, w2, c2), dtype=np.float32)
+    dark[0], dark[1] = x2[0], e2
+    return dark, pooled[:, 0].copy()
 
 
 @njit(cache=True)
 def _dark_sums(table, h, w):  # pragma: no cover - compiled
-    """What :func:`_conv12` sums, in its order, at each conv2 unit whose window holds no lit pixel."""
+    """What :func:`_conv12_64` sums, in its order, at each conv2 unit whose window holds no lit pixel."""
     h1, w1 = (h - 1) // 2 + 1, (w - 1) // 2 + 1
     h2, w2 = (h1 - 1) // 2 + 1, (w1 - 1) // 2 + 1
     cc = table.shape[1]
@@ -705,6 +799,7 @@ __all__ = [
     "Float64Lookup",
     "GapCertificate",
     "binary",
+    "Conv12Lookup",
     "conv12_table",
     "gamma",
     "gamma64",

@@ -239,11 +239,17 @@ class SurveillanceEnv(ParallelEnv):
         self._last = obs
         return obs
 
-    def step_swarm(self, actions: np.ndarray) -> tuple[SwarmObservation, np.ndarray, bool]:
-        """Array form of :meth:`step`: (observation, rewards (N,), truncated)."""
+    def step_swarm(
+        self, actions: np.ndarray, out: SwarmObservation | None = None
+    ) -> tuple[SwarmObservation, np.ndarray, bool]:
+        """Array form of :meth:`step`: (observation, rewards (N,), truncated).
+
+        ``out``: arrays to write the observation into (C-contiguous, of the shapes and dtypes of
+        :class:`~surveillance_env.world.SwarmObservation`), returned as it; by default new ones.
+        """
         if not self.agents:
             raise RuntimeError("the episode has ended: call reset() before step()")
-        obs = self.world.step(actions)
+        obs = self.world.step(actions, out)
         world = self.world
         self._track[world.steps % self.track_steps] = world.state[:, :2]
         self._last = obs

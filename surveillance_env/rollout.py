@@ -43,6 +43,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from surveillance_env.world import SwarmObservation
+
 if TYPE_CHECKING:
     from surveillance_env.env import SurveillanceEnv
 
@@ -205,7 +207,15 @@ def rollout(
     first = [env.reset_swarm(seed) for env, seed in zip(envs, seeds)]
     images = np.concatenate([o.images for o in first])
     features = np.concatenate([o.features for o in first])
-    terms = np.zeros((len(envs), first[0].reward_terms.shape[1]))
+    step_terms = np.empty((len(envs) * n, first[0].reward_terms.shape[1]))
+    step_sums = np.empty(len(envs) * n)
+    # every environment observes straight into its rows of the batch
+    outs = [
+        SwarmObservation(images[e * n : (e + 1) * n], features[e * n : (e + 1) * n], step_terms[e * n : (e + 1) * n],
+                         step_sums[e * n : (e + 1) * n])
+        for e in range(len(envs))
+    ]  # fmt: skip
+    terms = np.zeros((len(envs), step_terms.shape[1]))
     policy.start(seeds, n)
     for hook in hooks:
         hook(0, envs, steps == 0)
@@ -214,11 +224,9 @@ def rollout(
         actions = np.asarray(policy.act({"image": images, "features": features}))
         done = False
         for e, env in enumerate(envs):
-            rows = slice(e * n, (e + 1) * n)
-            o, _, done = env.step_swarm(actions[rows])
-            images[rows] = o.images
-            features[rows] = o.features
-            terms[e] += o.reward_terms.sum(axis=0)
+            _, _, done = env.step_swarm(actions[e * n : (e + 1) * n], outs[e])
+        # each episode's sums over its drones, in the drones' order (as o.reward_terms.sum(axis=0))
+        terms += step_terms.reshape(len(envs), n, -1).sum(axis=1)
         flown = t
         for hook in hooks:
             hook(t, envs, done or t == steps)

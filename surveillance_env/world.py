@@ -250,19 +250,20 @@ class ActiveCellWorld(World):
         self.reset_drones(drones_rng)
         return self.observe()
 
-    def step(self, actions: np.ndarray) -> SwarmObservation:
-        """Advance the drones, update the cells when due, then observe."""
+    def step(self, actions: np.ndarray, out: SwarmObservation | None = None) -> SwarmObservation:
+        """Advance the drones, update the cells when due, then observe (into ``out``'s arrays if given:
+        C-contiguous, of the shapes and dtypes of :class:`SwarmObservation`; they are returned)."""
         if (self.steps + 1) % self.update_every == 0:
             self.advance(actions)
             self.steps += 1
             self.update_cells()
             self.n_updates += 1
             self.maps.update(self.active)
-            return self.observe()
+            return self.observe(out)
         # the common case: one compiled call moves and observes the swarm
         if type(actions) is not np.ndarray or actions.dtype.kind not in "iub" or actions.shape != (self.n_drones,):
             actions = self._actions(actions)
-        obs = self._empty_observation()
+        obs = self._empty_observation() if out is None else out
         threaded, timed = (self.parallel, False) if self.parallel is not None else self._chooser.next()
         if timed:
             t0 = time.perf_counter()
@@ -279,9 +280,9 @@ class ActiveCellWorld(World):
         """True once the episode's time limit is reached."""
         return self.steps >= self.episode_steps
 
-    def observe(self) -> SwarmObservation:
-        """Images, features and reward terms of every drone in the current state."""
-        obs = self._empty_observation()
+    def observe(self, out: SwarmObservation | None = None) -> SwarmObservation:
+        """Images, features and reward terms of every drone in the current state (into ``out`` if given)."""
+        obs = self._empty_observation() if out is None else out
         threaded = self.parallel if self.parallel is not None else self._chooser.threaded
         (_kernels.observe_parallel if threaded else _kernels.observe)(self.state, *self._kernel_args(obs))
         return obs

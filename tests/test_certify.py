@@ -164,27 +164,28 @@ def test_conv1_and_conv2_by_lookup_are_the_convolutions_with_their_bounds(shape)
     import torch as th
     import torch.nn.functional as F
 
-    from experiments.certify import _conv12, _conv12_64, _dark_sums, _out, conv12_table
+    from experiments.certify import Conv12Lookup, _conv12_64, _dark_sums, _out, conv12_table
 
     rng = np.random.default_rng(3)
     c1, c2 = 16, 32
     w1, b1 = rng.normal(size=(c1, 1, 3, 3)).astype(np.float32), rng.normal(size=c1).astype(np.float32)
     w2, b2 = (rng.normal(size=(c2, c1, 3, 3)) / 12).astype(np.float32), rng.normal(size=c2).astype(np.float32)
     images = (rng.random((12, *shape)) < 0.15).astype(np.uint8)
-    images[0] = 0  # all dark: every unit takes the precomputed sums
+    images[0] = 0  # all dark: every unit and window takes the values made once
     images[1] = 1
+    images[2] = 0
+    images[2, shape[0] // 2, shape[1] // 2] = 1  # one lit pixel: dark units and windows beside lit ones
     t = {k: th.from_numpy(v).double() for k, v in dict(w1=w1, b1=b1, w2=w2, b2=b2).items()}
     x1 = F.conv2d(th.from_numpy(images[:, None]).double(), t["w1"], t["b1"], 2, 1).relu()
     y2 = F.conv2d(x1, t["w2"], t["b2"], 2, 1)
     exact = y2.relu().permute(0, 2, 3, 1).numpy()  # float64, as the reference path
 
-    table64 = conv12_table(w1, b1, w2, b2, float64=True)
+    table64 = conv12_table(w1, b1, w2, b2)
     looked_up = _conv12_64(images, table64, _dark_sums(table64, *shape))
     np.testing.assert_allclose(looked_up, exact, rtol=0, atol=1e-12 * np.abs(exact).max())
 
-    table = conv12_table(w1, b1, w2, b2)
     h3, w3 = _out(_out(_out(shape[0]))), _out(_out(_out(shape[1])))
-    x2, pooled = _conv12(images, table, _dark_sums(table, *shape), np.float32(1 + 1e-5), h3, w3)
+    x2, pooled = Conv12Lookup(w1, b1, w2, b2)(images)
     assert x2.dtype == np.float32 and pooled.shape == (2, 12, h3, w3, c2)
     # the float32 sums lie within their bound e2, and the bound is far from loose
     error = np.abs(x2.astype(np.float64) - exact)

@@ -15,8 +15,9 @@ def _envs(k: int, task: str = "wildfire", n: int = 2, steps: int = STEPS) -> lis
     return [SurveillanceEnv(task, n_drones=n, episode_steps=steps) for _ in range(k)]
 
 
-def test_rollout_sums_the_reward_terms_of_a_plain_step_loop():
-    env = SurveillanceEnv("wildfire", n_drones=2, episode_steps=STEPS)
+@pytest.mark.parametrize("task", ["wildfire", "flood"])
+def test_rollout_sums_the_reward_terms_of_a_plain_step_loop_bit_for_bit(task):
+    env = SurveillanceEnv(task, n_drones=2, episode_steps=STEPS)
     pol = HeuristicPolicy()
     obs = env.reset_swarm(7)
     terms = np.zeros(4)
@@ -24,11 +25,30 @@ def test_rollout_sums_the_reward_terms_of_a_plain_step_loop():
         a, _ = pol.predict({"image": obs.images, "features": obs.features})
         obs, _, done = env.step_swarm(a)
         terms += obs.reward_terms.sum(axis=0)
-    result = rollout(_envs(1), HeuristicPolicy(), [7])
+    result = rollout(_envs(1, task), HeuristicPolicy(), [7])
     assert result.steps == STEPS and done
-    np.testing.assert_allclose(result.reward_terms[0], terms, rtol=1e-12)
+    np.testing.assert_array_equal(result.reward_terms[0], terms)  # the rollout observes into its batch
+    np.testing.assert_array_equal(result.observation["image"], obs.images)
+    np.testing.assert_array_equal(result.observation["features"], obs.features)
     assert result.metrics[0] == float(result.reward_terms[0].sum())
     assert (result.reward_terms[0, :3] < 0).all()  # r1..r3 are penalties that every step pays
+
+
+def test_a_step_observes_into_the_arrays_it_is_given():
+    from surveillance_env.world import SwarmObservation
+
+    fresh, into = (SurveillanceEnv("wildfire", n_drones=3, episode_steps=STEPS) for _ in range(2))
+    first = fresh.reset_swarm(11)
+    into.reset_swarm(11)
+    out = SwarmObservation(*(np.full_like(a, 7) for a in first))
+    for t in range(STEPS):  # the cell updates (every update_every steps) observe into them too
+        actions = np.array([t % 2, 1, 0])
+        expected, rewards, _ = fresh.step_swarm(actions)
+        got, rewards_into, _ = into.step_swarm(actions, out)
+        assert all(g is o for g, o in zip(got, out))
+        for g, e in zip(got, expected):
+            np.testing.assert_array_equal(g, e)
+        np.testing.assert_array_equal(rewards_into, rewards)
 
 
 def test_episodes_in_lockstep_equal_the_same_episodes_alone():
