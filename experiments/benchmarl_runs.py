@@ -12,8 +12,9 @@ place of the DQN::
         config.json           the protocol, BenchMARL's settings, the digests of the files above
 
 :func:`validate_benchmarl` flies a snapshot on the 100 validation seeds
-through :class:`~experiments.benchmarl_tasks.BenchmarlPolicy` (float64,
-fixed batches of swarms: the CSV is the same on any x86-64 CPU) into
+through :class:`~experiments.benchmarl_tasks.BenchmarlPolicy` (the float64
+network's actions, most of them proven from float32: the CSV is the same on
+any x86-64 CPU) into
 ``results/validation/<task>/benchmarl-<algorithm>__<preset>__seed<s>_<snapshot>/``
 (:class:`experiments.runs.BenchmarlRun`). ``python -m experiments benchmarl``
 does both for a grid of algorithms and seeds, skipping what is done.

@@ -282,6 +282,10 @@ class GapCertificate:
         the gap, whether they are Q-values or logits.
     """
 
+    #: Rows taken through conv1 to conv3 at a time, so that their conv2 output (1 MB of float32) stays in the cache
+    #: (200 rows at once: 1.15x slower, measured).
+    BLOCK_ROWS = 100
+
     def __init__(self, network: Any) -> None:
         import torch as th
 
@@ -335,13 +339,20 @@ class GapCertificate:
         h3, w3 = _out(_out(_out(image.shape[1]))), _out(_out(_out(image.shape[2])))
         c2, c3 = self.w3.shape[1], self.w3.shape[0]
 
-        # channels last throughout: (rows, row, column, channel)
-        x2, pooled = self.conv12(image)
-        y3 = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), self.w3, self.b3, 2, 1).permute(0, 2, 3, 1).contiguous()
-        sums = (th.from_numpy(pooled).reshape(-1, c2) @ self.s3t).numpy().reshape(2, rows, -1)  # |W3| x2, |W3| e2
-        x, e, xmax = _conv3_side(
-            y3.numpy().reshape(rows, -1), sums, self.g3, self._b3abs_channels_last(h3, w3), 1 + _SLACK
-        )
+        # channels last throughout: (rows, row, column, channel); conv1 to conv3 in blocks of rows whose
+        # conv2 output stays in the cache between the lookup and conv3
+        y3 = np.empty((rows, h3, w3, c3), dtype=np.float32)
+        sums = np.empty((2, rows, h3 * w3 * c3), dtype=np.float32)  # |W3| x2 and |W3| e2 from the window maxima
+        for lo in range(0, rows, self.BLOCK_ROWS):
+            hi = min(lo + self.BLOCK_ROWS, rows)
+            x2, pooled = self.conv12(image[lo:hi])
+            y = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), self.w3, self.b3, 2, 1)
+            th.from_numpy(y3[lo:hi]).copy_(y.permute(0, 2, 3, 1))
+            for k in range(2):
+                th.matmul(
+                    th.from_numpy(pooled[k]).view(-1, c2), self.s3t, out=th.from_numpy(sums[k, lo:hi]).view(-1, c3)
+                )
+        x, e, xmax = _conv3_side(y3.reshape(rows, -1), sums, self.g3, self._b3abs_channels_last(h3, w3), 1 + _SLACK)
 
         tape: list[tuple[_Dense, np.ndarray, np.ndarray]] = []
 
@@ -729,12 +740,15 @@ def _conv3_side(y, sums, g3, b3abs, slack):  # pragma: no cover - compiled
     em = np.empty((rows, n), dtype=np.float32)
     xmax = np.zeros(rows)
     for r in range(rows):
+        top = 0.0
+        yr, xr, er, s0, s1 = y[r], x[r], em[r], sums[0, r], sums[1, r]
         for k in range(n):
-            v = np.float64(y[r, k])
-            e = np.float64(sums[1, r, k]) * slack + g3 * (np.float64(sums[0, r, k]) + b3abs[k])
-            x[r, k] = v if v > 0.0 else 0.0
-            xmax[r] = max(xmax[r], x[r, k])
-            em[r, k] = 0.0 if v < -e else np.float32(e * (1 + 2.0**-22))  # rounded up, so still a bound
+            v = np.float64(yr[k])
+            e = np.float64(s1[k]) * slack + g3 * (np.float64(s0[k]) + b3abs[k])
+            xr[k] = v if v > 0.0 else 0.0
+            top = xr[k] if xr[k] > top else top
+            er[k] = 0.0 if v < -e else np.float32(e * (1 + 2.0**-22))  # rounded up, so still a bound
+        xmax[r] = top
     return x, em, xmax
 
 
@@ -752,6 +766,7 @@ def _dense_side(y, ep, xmax, rho_w, rho_b, inflate):  # pragma: no cover - compi
     cost = np.empty((rows, n))
     outmax = np.zeros(rows)
     for r in range(rows):
+        top = 0.0
         for j in range(n):
             rho = xmax[r] * rho_w[j] + rho_b[j]
             pre = rho
@@ -765,7 +780,8 @@ def _dense_side(y, ep, xmax, rho_w, rho_b, inflate):  # pragma: no cover - compi
             else:
                 x[r, j], pos[r, j], cost[r, j] = 0.0, 0.0, 0.0
             e[r, j] = np.float32(pre * (1 + 2.0**-22)) if v >= -pre else np.float32(0)
-            outmax[r] = max(outmax[r], x[r, j])
+            top = x[r, j] if x[r, j] > top else top
+        outmax[r] = top
     return x, e, outmax, pos, cost
 
 
