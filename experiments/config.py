@@ -408,7 +408,8 @@ def _cpu(name: str, **settings: Any) -> ExperimentConfig:
         # the quick runs' greedy scores swung by ~1000 between snapshots 40k steps apart: a step
         # size falling to a fifth damps the late swings
         final_learning_rate=1e-4,
-        # 10 greedy evaluations on 10 held-out seeds (~36 s each on one core, float64 Q-values)
+        # 10 greedy evaluations on 10 held-out seeds (~36 s each on one core in float64; they fly the
+        # certified actions, the same ones, faster: results/benchmarks.md, validation)
         eval_every=48_000,
         eval_episodes=10,
     )

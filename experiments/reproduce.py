@@ -86,13 +86,14 @@ from experiments.provenance import digests, figures_record, write_config
 from experiments.runs import BenchmarlRun, TrainedRun, parse_run, trained_runs
 from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
-#: Wall time of the default (sampled) ``reproduce``: measured 2.2 min on 2 idle cores of an AMD EPYC
-#: with AVX-512 (4.3 min of CPU time; 74 episodes of 37 folders), with the certified actions (lookups).
-SAMPLED_TIME = "about 2 min on 2 idle CPU cores (2.2 min and 4.3 min of CPU time measured on an AMD EPYC)"
-#: Wall time of ``reproduce --all`` with 2 jobs: 81 of the 124 folders re-validated in 56 min on 2 cores of an
-#: AMD EPYC with AVX-512 (a wildfire DQN 34-150 s, a flood DQN 91-150 s, a DRQN 59-102 s, two at a time); the
-#: other 43, mostly BenchMARL policies in float64 (about 150 s each), estimated from those times. Not measured whole.
-FULL_TIME = "about 95 min with 2 jobs (estimated: 81 of the 124 folders measured in 56 min)"
+#: Wall time of the default (sampled) ``reproduce``: measured 2.2 min (4.3 min of CPU time) on 2 idle cores of an
+#: AMD EPYC with AVX-512 at a1ac029, and 2.1 min (4.0 min of CPU time) on another at 96651a6; 74 episodes of 37 folders.
+SAMPLED_TIME = "about 2 min on 2 idle CPU cores (2.1 and 2.2 min measured on two AMD EPYC machines with AVX-512)"
+#: Wall time of ``reproduce --all`` with 2 jobs: measured 72.4 min on 2 cores of an AMD EPYC with AVX-512 at 96651a6
+#: (141.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table, figure and the report). That
+#: machine was slow: there ``benchmarks/bench_validation.py`` took 47.1 s for the certified wildfire model (24.0 s in
+#: results/benchmarks.md) and 127.2 s in float64 (76.1 s), and its first 12 folders 10 min, against 5 min before.
+FULL_TIME = "about 75 min with 2 jobs (72.4 min measured on 2 cores of an AMD EPYC with AVX-512)"
 #: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
 HEADLINE_PRESET = "cpu"
 #: The preset of the single runs (one training seed per method, its last network), tabulated after the headline.
@@ -415,12 +416,9 @@ def reproduce(
     if p.checks:
         log(sample_text(p, sample, every_folder) + f"; expected time of the whole: {SAMPLED_TIME}")
     if p.revalidations:
-        recorded = sum(_check_cost(f, None) for f in p.revalidations)
         log(
             f"validating every episode of the {len(p.revalidations)} committed validation folders again, "
-            f"{max(jobs, 1)} at a time: their records say {recorded / 60:.0f} min of one core (as they were first "
-            f"validated, most in float64), so at most about {recorded / 60 / max(min(jobs, len(p.revalidations)), 1):.0f}"
-            f" min; {FULL_TIME}"
+            f"{max(jobs, 1)} at a time; the whole of reproduce --all: {FULL_TIME}"
         )
     if p.validations:
         log(f"validating {len(p.validations)} models and baselines in full on {len(seeds)} seeds")

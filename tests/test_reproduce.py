@@ -218,6 +218,18 @@ def test_the_help_states_the_sample_and_the_durations(capsys):
     assert SAMPLED_TIME in overview and FULL_TIME in overview  # the times come from one place
 
 
+def test_the_readme_and_the_docs_quote_the_measured_times():
+    from experiments.reproduce import FULL_TIME, SAMPLED_TIME
+
+    def text(name: str) -> str:
+        return " ".join((REPO / name).read_text().split())
+
+    for name in ("README.md", "docs/getting-started.md"):
+        assert SAMPLED_TIME in text(name), f"{name} does not quote SAMPLED_TIME: {SAMPLED_TIME!r}"
+    for name in ("README.md", "docs/reproducing.md"):
+        assert FULL_TIME in text(name), f"{name} does not quote FULL_TIME: {FULL_TIME!r}"
+
+
 @pytest.mark.parametrize("argv", [["--bogus"], ["--retrain", "--all"], ["--sample", "0"], ["--sample", "two"]], ids=str)
 def test_bad_options_are_argparse_errors(argv, capsys):
     with pytest.raises(SystemExit) as exc:
