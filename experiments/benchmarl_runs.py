@@ -360,7 +360,7 @@ def train_benchmarl(
         raise storage.ResultError(f"{storage.shown(folder)} is a finished run: remove it to train it again")
     work = paths.partial_dir(folder)
     torch.set_num_threads(1)
-    with storage.RunLock(folder, "run"):
+    with storage.RunLock(folder, "BenchMARL run"):
         if work.exists():
             shutil.rmtree(work)
         work.mkdir(parents=True)

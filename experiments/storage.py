@@ -255,14 +255,24 @@ class RunLock:
     system releases it when the process ends, even by ``kill -9``; a clean
     release also removes the file.
 
+    Parameters
+    ----------
+    folder : str or Path
+        The run folder.
+    what : str
+        What writes it, as the error names it ("training run", "validation").
+    resumable : bool
+        Whether the holder leaves a checkpoint that a later run resumes from
+        (a training run): the error's hint says so only then.
+
     Raises
     ------
     RunLockedError
         On entry, when another process holds the lock.
     """
 
-    def __init__(self, folder: str | Path, what: str = "run") -> None:
-        self.folder, self.what = Path(folder), what
+    def __init__(self, folder: str | Path, what: str = "run", resumable: bool = False) -> None:
+        self.folder, self.what, self.resumable = Path(folder), what, resumable
         self.path = lock_path(self.folder)
         self._fd: int | None = None
 
@@ -287,9 +297,14 @@ class RunLock:
                 os.close(fd)
                 h = self.holder()
                 who = f"PID {h.get('pid')} on {h.get('host')} since {h.get('started')}" if h else "another process"
+                after = (
+                    f" (its checkpoint lets the {self.what} resume)"
+                    if self.resumable
+                    else f" (the {self.what} then starts again from the beginning)"
+                )
                 raise RunLockedError(
                     f"{shown(self.folder)} is being written by {who} ({h.get('command', 'a run')}): wait for it "
-                    f"to finish, or stop that process first (its checkpoint lets the {self.what} resume)"
+                    f"to finish, or stop that process first{after}"
                 ) from None
             # the file may have been removed by a holder releasing it between our open and our lock
             try:

@@ -275,7 +275,7 @@ def train(
     if out is None:
         paths.existing_results(results)
     final = Path(out) if out is not None else paths.run_dir(cfg.name, cfg.preset, seed, results, changes)
-    with storage.RunLock(final, "training run"):  # one writer: a second train of this run stops here
+    with storage.RunLock(final, "training run", resumable=True):  # one writer: a second train of this run stops here
         return _train_locked(
             cfg,
             seed,

@@ -108,6 +108,16 @@ def test_a_lock_is_released_by_the_system_when_its_holder_is_killed(tmp_path):
     assert not storage.lock_path(folder).exists()
 
 
+def test_a_locked_folders_hint_offers_a_resume_only_where_a_checkpoint_exists(tmp_path):
+    with storage.RunLock(tmp_path / "train", "training run", resumable=True):
+        with pytest.raises(storage.RunLockedError, match="its checkpoint lets the training run resume"):
+            storage.RunLock(tmp_path / "train", "training run", resumable=True).acquire()
+    with storage.RunLock(tmp_path / "benchmarl", "BenchMARL run"):
+        with pytest.raises(storage.RunLockedError) as exc:
+            storage.RunLock(tmp_path / "benchmarl", "BenchMARL run").acquire()
+    assert "checkpoint" not in str(exc.value) and "the BenchMARL run then starts again" in str(exc.value)
+
+
 @pytest.mark.slow
 def test_a_sweep_killed_outright_takes_its_run_down_with_a_checkpoint_and_a_rerun_finishes_it(tmp_path):
     results = tmp_path / "results"
