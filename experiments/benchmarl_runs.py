@@ -55,6 +55,7 @@ import functools
 import os
 import tempfile
 import time
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -423,7 +424,10 @@ def load_policy(folder: str | Path, snapshot: str = "best") -> tuple[Any, dict[s
     path = storage.verify_file(folder / f"{snapshot}.pt")
     fields = {f.name for f in dataclasses.fields(Protocol)}
     p = Protocol(**{k: v for k, v in record["protocol"].items() if k in fields})
-    with tempfile.TemporaryDirectory() as scratch:
+    with tempfile.TemporaryDirectory() as scratch, warnings.catch_warnings():
+        # the experiment is built only for its policy: its collector, never run, need not warn about itself
+        warnings.filterwarnings("ignore", "SyncDataCollector has been deprecated", DeprecationWarning)
+        warnings.filterwarnings("ignore", "init_random_frames", UserWarning)
         experiment = make_experiment(record["algorithm"], record["seed"], dataclasses.replace(p, n_envs=1), scratch)
         policy = experiment.policy
         policy.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))

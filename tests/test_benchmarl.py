@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -229,6 +231,21 @@ def test_a_benchmarl_sweep_trains_selects_and_validates_runs_that_fly_again_bit_
     mtime = (BenchmarlRun("vdn", "cpu", 1, "last").episodes_csv(tmp_path)).stat().st_mtime_ns
     br.sweep_benchmarl(["vdn"], [1], "cpu", tmp_path, p=p, validation_seeds=seeds, progress=False)
     assert BenchmarlRun("vdn", "cpu", 1, "last").episodes_csv(tmp_path).stat().st_mtime_ns == mtime
+
+
+def test_loading_a_committed_policy_is_quiet_about_the_collector_it_never_runs():
+    pytest.importorskip("benchmarl", reason='the benchmarl extra is not installed: pip install -e ".[benchmarl]"')
+    import warnings
+
+    from experiments import benchmarl_runs as br
+
+    folder = Path(__file__).resolve().parents[1] / "results" / "training" / "benchmarl_qmix" / "cpu_seed0"
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        policy, record = br.load_policy(folder, "best")
+    assert record["algorithm"] == "qmix" and sum(t.numel() for t in policy.parameters()) > 0
+    noisy = [str(w.message) for w in seen if "SyncDataCollector" in str(w.message) or "init_random" in str(w.message)]
+    assert noisy == []
 
 
 def test_a_partial_reset_keeps_the_observation_of_the_swarms_that_fly_on():
