@@ -23,18 +23,33 @@ def git_commit() -> str:
         return "unknown"
 
 
-def cpu_name() -> str:
-    """The CPU's model name and its widest vector instructions (``/proc/cpuinfo``), e.g. ``AMD EPYC (AVX-512, BF16)``."""
-    try:
-        info = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor() or platform.machine()
-    name = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "")
-    flags = set(next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), []))
+def cpu_name(info: str | None = None) -> str:
+    """The CPU's model name, family and model, and its widest vector instructions, from ``/proc/cpuinfo``.
+
+    E.g. ``AMD EPYC (family 26, model 2; AVX-512, BF16)``: the family and model tell apart CPUs
+    that share a model name (two AMD EPYC generations time these kernels differently). ``info``
+    is the text of ``/proc/cpuinfo`` (read when None).
+    """
+    if info is None:
+        try:
+            info = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return platform.processor() or platform.machine()
+    fields: dict[str, str] = {}
+    for line in info.splitlines():
+        key, sep, value = line.partition(":")
+        if not sep:
+            if fields:
+                break  # the first processor's block is enough
+            continue
+        fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name", "")
+    flags = set(fields.get("flags", "").split())
     vector = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
     if "avx512_bf16" in flags:
         vector += ", BF16"
-    return f"{name or platform.machine()} ({vector})"
+    family = f"family {fields['cpu family']}, model {fields.get('model', '?')}; " if "cpu family" in fields else ""
+    return f"{name or platform.machine()} ({family}{vector})"
 
 
 def machine() -> str:
