@@ -27,7 +27,6 @@ import contextlib
 import datetime
 import os
 import pathlib
-import platform
 import statistics
 import sys
 import tempfile
@@ -47,7 +46,7 @@ from algorithms.export import OnboardPolicy, export_onnx  # noqa: E402
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
 from algorithms.policies import NET_NAMES, PRECISIONS, count_parameters  # noqa: E402
 from algorithms.testing.envs import CorridorSwarmVecEnv  # noqa: E402
-from benchmarks._report import write_section  # noqa: E402
+from benchmarks._report import OtherProcesses, cpu_name, write_section  # noqa: E402
 
 SECTION = "algorithms"  # markers <!-- algorithms:start --> / <!-- algorithms:end -->
 THESIS_UPDATES = 30_000  # 3e6 swarm steps / train every 100
@@ -224,19 +223,8 @@ BENCHMARKS: list[Callable[[argparse.Namespace], Table]] = [bench_dqn_updates, be
 
 
 def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    text = f"{cpu}, {os.cpu_count()} cores; torch {th.__version__}"
-    if hasattr(os, "getloadavg"):
-        load = os.getloadavg()
-        text += f"; load average {load[0]:.1f} at start"
-        if load[0] > (os.cpu_count() or 1):
-            text += " (the machine was shared with other jobs: read the times as upper bounds)"
-    return text
+    """The CPU (:func:`benchmarks._report.cpu_name`), its cores and torch's version."""
+    return f"{cpu_name()}, {os.cpu_count()} cores; torch {th.__version__}"
 
 
 def update_arguments(doc: str, batch_help: str) -> argparse.ArgumentParser:
@@ -262,10 +250,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    with torch_threads(args.threads):
+    with torch_threads(args.threads), OtherProcesses() as others:
         machine = _machine()
         tables = [bench(args) for bench in BENCHMARKS]
-    finish(SECTION, "Algorithms", "bench_algorithms.py", machine, tables, write=not args.no_write)
+    extra = (
+        f" While it ran, {others.text()}; where that is more than a few tenths of a core, the times are upper bounds."
+    )
+    finish(SECTION, "Algorithms", "bench_algorithms.py", machine, tables, write=not args.no_write, extra=extra)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ Measured:
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import sys
 from collections.abc import Callable
@@ -39,6 +38,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
 from algorithms.drqn import DRQN  # noqa: E402
 from algorithms.policies import count_parameters  # noqa: E402
 from algorithms.testing.envs import CueMemorySwarmVecEnv  # noqa: E402
+from benchmarks._report import OtherProcesses  # noqa: E402
 from benchmarks.bench_algorithms import (  # noqa: E402
     THESIS_UPDATES,
     Table,
@@ -180,15 +180,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    with torch_threads(args.threads):
+    with torch_threads(args.threads), OtherProcesses() as others:
         machine = _machine()
         tables = [bench_updates(args)]
         if not args.no_latency:
             tables.append(bench_decision_latency(args))
-    load_end = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
     extra = (
-        f" Load average {load_end} at the end. A load above the core count means other processes "
-        "shared the CPU: the times are then upper bounds."
+        f" While it ran, {others.text()}; where that is more than a few tenths of a core, the times are upper bounds."
     )
     finish(SECTION, "DRQN", "bench_drqn.py", machine, tables, write=not args.no_write, extra=extra)
 
