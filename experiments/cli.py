@@ -353,8 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument(
         "--all",
         action="store_true",
-        help=f"re-validate every episode of every committed validation folder, writing the CSVs ({FULL_TIME}; "
-        "it prints its estimate from the records)",
+        help=f"re-validate every episode of every committed validation folder, writing the CSVs ({FULL_TIME})",
     )
     p.add_argument(
         "--sample",

@@ -93,7 +93,9 @@ SAMPLED_TIME = "about 2 min on 2 idle CPU cores (2.1 and 2.2 min measured on two
 #: (141.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table, figure and the report). That
 #: machine was slow: there ``benchmarks/bench_validation.py`` took 47.1 s for the certified wildfire model (24.0 s in
 #: results/benchmarks.md) and 127.2 s in float64 (76.1 s), and its first 12 folders 10 min, against 5 min before.
-FULL_TIME = "about 75 min with 2 jobs (72.4 min measured on 2 cores of an AMD EPYC with AVX-512)"
+FULL_TIME = (
+    "about 75 min with 2 jobs (72.4 min measured for the 124 folders of 96651a6 on 2 cores of an AMD EPYC with AVX-512)"
+)
 #: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
 HEADLINE_PRESET = "cpu"
 #: The preset of the single runs (one training seed per method, its last network), tabulated after the headline.
