@@ -342,6 +342,60 @@ def step(state, actions, threaded, consts, active, ranges, azimuths, maps, image
 
 
 @njit(cache=True)
+def step_many(
+    states,
+    actions,
+    consts,
+    actives,
+    ranges,
+    azimuths,
+    maps,
+    tracks,
+    track_rows,
+    image_out,
+    feat_out,
+    terms_out,
+    sums_out,
+):
+    """:func:`step` (unthreaded) for the E swarms of a lockstep batch in one call.
+
+    Every per-swarm argument of :func:`step` is a typed list with one entry per
+    swarm; ``actions`` and the outputs hold the swarms' rows one after another
+    (swarm e's N rows from ``e * N``). Each swarm's drone positions are also
+    written to row ``track_rows[e]`` of ``tracks[e]`` (T, N, 2). The same calls
+    as :func:`step` on the same arrays: the same values, bit for bit.
+
+    Returns -1, or the row ``e * N + i`` of the first invalid action (the swarms
+    before e have stepped, swarm e and the ones after it have not).
+    """
+    for e in range(len(states)):
+        state = states[e]
+        n = state.shape[0]
+        lo = e * n
+        c = consts[e]
+        bad = advance(state, actions[lo : lo + n], c)
+        if bad >= 0:
+            return lo + bad
+        observe(
+            state,
+            c,
+            actives[e],
+            ranges[e],
+            azimuths[e],
+            maps[e],
+            image_out[lo : lo + n],
+            feat_out[lo : lo + n],
+            terms_out[lo : lo + n],
+            sums_out[lo : lo + n],
+        )
+        track, row = tracks[e], track_rows[e]
+        for i in range(n):
+            track[row, i, 0] = state[i, 0]
+            track[row, i, 1] = state[i, 1]
+    return -1
+
+
+@njit(cache=True)
 def _envelope_pass(f, n, out, v, zn, zd):
     """Exact 1-D squared distance transform (Felzenszwalb & Huttenlocher 2012) in integers.
 

@@ -43,6 +43,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 
 from surveillance_env.world import ActiveCellWorld
 
@@ -138,6 +139,91 @@ def coverage(world: ActiveCellWorld, range_m: float | None = None) -> float:
     return int(np.count_nonzero(seen.any(axis=0))) / n_active
 
 
+class _Batch:
+    """The active cells' centres of E worlds in one array, and one compiled count of the seen ones per step.
+
+    A world's centres are found again when its map is replaced or its cells were
+    updated (``n_updates``): :class:`CoverageMeter` follows worlds that a
+    rollout steps, whose tasks replace the map at every update.
+    """
+
+    def __init__(self, worlds: Sequence[ActiveCellWorld], range_m: float | None) -> None:
+        from numba.typed import List
+
+        for w in worlds:
+            if not isinstance(w, ActiveCellWorld):
+                raise TypeError(f"coverage needs an ActiveCellWorld (env.world), got {type(w).__name__}")
+        self.worlds = list(worlds)
+        self._keys: list[tuple[np.ndarray, int] | None] = [None] * len(worlds)
+        self._centres: list[_ActiveCentres | None] = [None] * len(worlds)
+        self._states = List([w.state for w in worlds])
+        self._x = self._y = np.zeros(0)
+        self._offsets = np.zeros(len(worlds) + 1, dtype=np.int64)
+        self._seen = np.zeros(len(worlds), dtype=np.int64)
+        radius, self._cos_half = [], []
+        for w in worlds:
+            p = w.aircraft.params
+            r = p.camera_max_range_m if range_m is None else range_m
+            radius.append(r * r)
+            # the sector test of coverage(), or none for a full circle
+            self._cos_half.append(
+                math.cos(math.radians(0.5 * p.camera_fov_deg)) if p.camera_fov_deg < 360.0 else math.nan
+            )
+        self._radius2 = np.array(radius)
+        self._sector = not all(math.isnan(c) for c in self._cos_half)
+        self._cos_half_arr = np.array(self._cos_half)
+        n = max((w.n_drones for w in worlds), default=0)
+        self._cos_h = np.zeros((len(worlds), n))
+        self._sin_h = np.zeros((len(worlds), n))
+
+    def count(self, worlds: Sequence[ActiveCellWorld]) -> tuple[np.ndarray, np.ndarray]:
+        """The seen active cells and the active cells of every world now, (E,) int each."""
+        if len(worlds) != len(self.worlds) or any(a is not b for a, b in zip(worlds, self.worlds)):
+            raise ValueError("CoverageMeter follows the environments it saw at step 0")
+        stale = False
+        for e, w in enumerate(worlds):
+            key = self._keys[e]
+            if key is None or key[0] is not w.active or key[1] != w.n_updates:
+                self._keys[e] = (w.active, w.n_updates)
+                self._centres[e] = _ActiveCentres(w.active, w.cell_size_m)
+                stale = True
+        if stale:
+            centres = self._centres
+            self._x = np.concatenate([c.x for c in centres])  # type: ignore[union-attr]
+            self._y = np.concatenate([c.y for c in centres])  # type: ignore[union-attr]
+            self._offsets[1:] = np.cumsum([c.x.size for c in centres])  # type: ignore[union-attr]
+        if self._sector:  # cos and sin of the headings from the C library, as coverage() takes them
+            for e, w in enumerate(worlds):
+                for i, h in enumerate(w.state[:, 2].tolist()):
+                    self._cos_h[e, i], self._sin_h[e, i] = math.cos(h), math.sin(h)
+        _count_seen(
+            self._x, self._y, self._offsets, self._states, self._radius2, self._cos_half_arr, self._cos_h, self._sin_h,
+            self._seen,
+        )  # fmt: skip
+        return self._seen, np.diff(self._offsets)
+
+
+@njit(cache=True)
+def _count_seen(x, y, offsets, states, radius2, cos_half, cos_h, sin_h, out):
+    """For each world e, how many of its active cells' centres (``x``, ``y`` from ``offsets[e]`` to
+    ``offsets[e + 1]``) some drone of ``states[e]`` sees: :func:`coverage`'s tests, in its arithmetic."""
+    for e in range(len(states)):
+        state = states[e]
+        sector = not math.isnan(cos_half[e])
+        count = 0
+        for m in range(offsets[e], offsets[e + 1]):
+            for i in range(state.shape[0]):
+                dx = x[m] - state[i, 0]
+                dy = y[m] - state[i, 1]
+                d2 = dx * dx + dy * dy
+                if d2 <= radius2[e] and (
+                    not sector or dx * cos_h[e, i] + dy * sin_h[e, i] >= cos_half[e] * math.sqrt(d2)
+                ):
+                    count += 1
+                    break
+        out[e] = count
+
+
 def _check_range(range_m: float) -> float:
     if isinstance(range_m, bool) or not isinstance(range_m, (int, float, np.integer, np.floating)):
         raise ValueError(f"range_m must be a positive number or None, got {range_m!r}")
@@ -177,22 +263,23 @@ class CoverageMeter:
         self.range_m = None if range_m is None else _check_range(range_m)
         self._sums = np.zeros(0)
         self._counts = np.zeros(0, dtype=np.int64)
+        self._batch: _Batch | None = None
 
     def __call__(self, step: int, envs: Sequence[SurveillanceEnv], last: bool) -> None:
         if step == 0:
             self._sums = np.zeros(len(envs))
             self._counts = np.zeros(len(envs), dtype=np.int64)
+            self._batch = _Batch([env.world for env in envs], self.range_m)
             return
         if len(envs) != len(self._sums):
             raise ValueError(
                 f"CoverageMeter got {len(envs)} environments at step {step} but {len(self._sums)} at step 0 "
                 "(pass it to rollout's hooks, which call it after the reset)"
             )
-        for e, env in enumerate(envs):
-            c = coverage(env.world, self.range_m)
-            if not math.isnan(c):
-                self._sums[e] += c
-                self._counts[e] += 1
+        seen, n_active = self._batch.count([env.world for env in envs])
+        for e in np.flatnonzero(n_active):  # coverage(env.world, range_m) of each, where it is defined
+            self._sums[e] += int(seen[e]) / int(n_active[e])
+            self._counts[e] += 1
 
     @property
     def counts(self) -> np.ndarray:

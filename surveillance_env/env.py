@@ -340,3 +340,113 @@ class SurveillanceEnv(ParallelEnv):
 
             plt.close(self._fig)
             self._fig = None
+
+
+class LockstepSwarms:
+    """Environments flown in lockstep, stepped together by one compiled call where they can be.
+
+    :func:`~surveillance_env.rollout.rollout` steps its E environments through
+    this. At a step with no cell update due anywhere, every swarm moves and
+    observes in one call of :func:`~surveillance_env._kernels.step_many` (the
+    compiled calls of :meth:`SurveillanceEnv.step_swarm`, on the same arrays:
+    the same values bit for bit, without E rounds of Python around them);
+    every other step, and environments whose worlds split their drones over
+    threads, go through :meth:`SurveillanceEnv.step_swarm` one by one.
+
+    Parameters
+    ----------
+    envs : sequence of SurveillanceEnv
+        E environments with N drones each, reset.
+    batch : SwarmObservation
+        Where the swarms observe: C-contiguous arrays of E * N rows, swarm e's
+        drones in rows ``[e * N, (e + 1) * N)`` (:attr:`outs` holds each
+        swarm's row views).
+    """
+
+    def __init__(self, envs: Sequence[SurveillanceEnv], batch: SwarmObservation) -> None:
+        from numba.typed import List
+
+        self.envs = list(envs)
+        self.n = n = self.envs[0].n_drones
+        e_count = len(self.envs)
+        for a in batch:
+            if not (a.flags.c_contiguous and a.shape[0] == e_count * n):
+                raise ValueError(f"the batch arrays need {e_count * n} rows, C-contiguous")
+        self.batch = batch
+        #: Each swarm's rows of the batch arrays, where :meth:`SurveillanceEnv.step_swarm` observes.
+        self.outs = [SwarmObservation(*(a[e * n : (e + 1) * n] for a in batch)) for e in range(e_count)]
+        worlds = [env.world for env in self.envs]
+        # the common path only: the step of these classes, drones stepped on one thread
+        self.fast = all(
+            type(env).step_swarm is SurveillanceEnv.step_swarm
+            and type(w).step is ActiveCellWorld.step
+            and w.parallel is False
+            and w.n_drones == self.n
+            for env, w in zip(self.envs, worlds)
+        )
+        if not self.fast:
+            return
+        self._actives = [w._active_u8 for w in worlds]  # what the typed list holds: a map replaced at an update
+        lists = (
+            [w.state for w in worlds],
+            [w.consts for w in worlds],
+            self._actives,
+            [w.aircraft.ranges_m for w in worlds],
+            [w._azimuths for w in worlds],
+            [w.maps.stacked for w in worlds],
+            [env._track for env in self.envs],
+        )
+        self._lists = tuple(List(arrays) for arrays in lists)
+        self._rows = np.zeros(e_count, dtype=np.int64)
+
+    def step(self, actions: np.ndarray) -> bool:
+        """Apply ``actions`` (E * N,: 0 or 1, swarm after swarm); True when the episodes have ended."""
+        envs, n = self.envs, self.n
+        fast = (
+            self.fast
+            and type(actions) is np.ndarray
+            and actions.dtype.kind in "iub"
+            and actions.shape == (len(envs) * n,)
+        )
+        if fast:
+            actives, rows = self._lists[2], self._rows
+            for e, env in enumerate(envs):
+                w = env.world
+                if not env.agents or (w.steps + 1) % w.update_every == 0:
+                    fast = False
+                    break
+                if w._active_u8 is not self._actives[e]:  # a map replaced (at an update)
+                    self._actives[e] = actives[e] = w._active_u8
+                rows[e] = (w.steps + 1) % env.track_steps
+        if not fast:
+            done = False
+            for e, env in enumerate(envs):
+                _, _, done = env.step_swarm(actions[e * n : (e + 1) * n], self.outs[e])
+            return done
+        states, consts, actives, ranges, azimuths, maps, tracks = self._lists
+        bad = _kernels.step_many(
+            states,
+            actions if actions.dtype == np.int64 else actions.astype(np.int64),
+            consts,
+            actives,
+            ranges,
+            azimuths,
+            maps,
+            tracks,
+            self._rows,
+            *self.batch,
+        )
+        done = False
+        for e in range(len(envs) if bad < 0 else bad // n):  # what step_swarm does after the compiled call
+            env = envs[e]
+            w = env.world
+            w.steps += 1
+            env._last = self.outs[e]
+            if w.steps >= w.episode_steps:
+                env.agents = []
+                done = True
+        if bad >= 0:
+            raise ValueError(
+                f"action of drone {bad % n} of swarm {bad // n} is {actions[bad].item()!r}; actions must be 0 or 1"
+            )
+        return done

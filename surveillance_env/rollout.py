@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from surveillance_env.env import LockstepSwarms
 from surveillance_env.world import SwarmObservation
 
 if TYPE_CHECKING:
@@ -210,11 +211,7 @@ def rollout(
     step_terms = np.empty((len(envs) * n, first[0].reward_terms.shape[1]))
     step_sums = np.empty(len(envs) * n)
     # every environment observes straight into its rows of the batch
-    outs = [
-        SwarmObservation(images[e * n : (e + 1) * n], features[e * n : (e + 1) * n], step_terms[e * n : (e + 1) * n],
-                         step_sums[e * n : (e + 1) * n])
-        for e in range(len(envs))
-    ]  # fmt: skip
+    swarms = LockstepSwarms(envs, SwarmObservation(images, features, step_terms, step_sums))
     terms = np.zeros((len(envs), step_terms.shape[1]))
     policy.start(seeds, n)
     for hook in hooks:
@@ -222,9 +219,7 @@ def rollout(
     flown = 0
     for t in range(1, steps + 1):
         actions = np.asarray(policy.act({"image": images, "features": features}))
-        done = False
-        for e, env in enumerate(envs):
-            _, _, done = env.step_swarm(actions[e * n : (e + 1) * n], outs[e])
+        done = swarms.step(actions)
         # each episode's sums over its drones, in the drones' order (as o.reward_terms.sum(axis=0))
         terms += step_terms.reshape(len(envs), n, -1).sum(axis=1)
         flown = t

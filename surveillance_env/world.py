@@ -144,7 +144,7 @@ class World:
         actions = self._actions(actions)
         bad = _kernels.advance(self.state, actions, self.consts)
         if bad >= 0:
-            raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
+            raise ValueError(f"action of drone {bad} is {actions[bad].item()!r}; actions must be 0 or 1")
 
 
 class ActiveCellWorld(World):
@@ -271,7 +271,7 @@ class ActiveCellWorld(World):
         if timed:
             self._chooser.record(threaded, time.perf_counter() - t0)
         if bad >= 0:
-            raise ValueError(f"action of drone {bad} is {actions[bad]!r}; actions must be 0 or 1")
+            raise ValueError(f"action of drone {bad} is {actions[bad].item()!r}; actions must be 0 or 1")
         self.steps += 1
         return obs
 

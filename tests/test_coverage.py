@@ -178,9 +178,11 @@ def test_agrees_with_a_brute_force_double_loop_along_an_episode():
     assert len(np.unique(got)) > 5
 
 
-def test_the_meter_averages_the_steps_after_the_reset():
-    # a narrow short-range camera, so that the coverage varies (the 500 m one sees the young fire whole)
-    camera = {"camera_fov_deg": 90.0, "camera_max_range_m": 150.0}
+@pytest.mark.parametrize("fov", [90.0, 360.0])
+def test_the_meter_averages_the_steps_after_the_reset(fov):
+    # a short-range camera, so that the coverage varies (the 500 m one sees the young fire whole); 80 steps
+    # cross three cell updates, after which the meter finds the burning cells again
+    camera = {"camera_fov_deg": fov, "camera_max_range_m": 150.0}
     envs = [SurveillanceEnv("wildfire", n_drones=2, episode_steps=80, **camera) for _ in range(3)]
     per_step = {e: [] for e in range(3)}
     steps_seen = []
@@ -194,8 +196,8 @@ def test_the_meter_averages_the_steps_after_the_reset():
     meter = CoverageMeter()
     rollout(envs, HeuristicPolicy(), [0, 1, 2], hooks=[meter, collect])
     assert steps_seen == list(range(81))
-    expected = [np.mean(per_step[e]) for e in range(3)]
-    np.testing.assert_allclose(meter.values(), expected, rtol=1e-12)
+    expected = [sum(per_step[e], 0.0) / len(per_step[e]) for e in range(3)]
+    assert meter.values().tolist() == expected  # coverage() of every step, summed in step order: bit for bit
     assert meter.counts.tolist() == [80, 80, 80]  # step 0 left out
     assert len(set(np.round(np.concatenate(list(per_step.values())), 12))) > 3  # not a constant
 

@@ -176,3 +176,51 @@ def test_demo_prints_the_episode_metric(tmp_path, capsys):
     gif, png = written
     assert gif.suffix == ".gif" and png.is_file()
     assert set(_gif_durations(gif)) == {200}
+
+
+@pytest.mark.parametrize("task", ["wildfire", "flood"])
+def test_swarms_stepped_together_equal_the_same_swarms_stepped_one_by_one(task, monkeypatch):
+    from surveillance_env import _kernels
+    from surveillance_env.env import LockstepSwarms
+    from surveillance_env.world import SwarmObservation
+
+    calls = []
+    step_many = _kernels.step_many
+    monkeypatch.setattr(_kernels, "step_many", lambda *a: calls.append(1) or step_many(*a))
+    k, n, steps = 3, 3, 60
+    params = dict(episode_steps=steps, update_every=20, track_steps=25)
+    alone = [SurveillanceEnv(task, n_drones=n, **params) for _ in range(k)]
+    together = [SurveillanceEnv(task, n_drones=n, **params) for _ in range(k)]
+    firsts = [env.reset_swarm(seed) for env, seed in zip(alone + together, [1, 2, 3] * 2)]
+    batch = SwarmObservation(*(np.concatenate(parts) for parts in zip(*firsts[k:])))
+    swarms = LockstepSwarms(together, batch)
+    assert swarms.fast
+    rng = np.random.default_rng(0)
+    for t in range(steps):
+        actions = rng.integers(0, 2, k * n)
+        done = swarms.step(actions)
+        for e, env in enumerate(alone):
+            obs, _, done_alone = env.step_swarm(actions[e * n : (e + 1) * n])
+            for got, expected in zip(swarms.outs[e], obs):
+                np.testing.assert_array_equal(got, expected)
+            np.testing.assert_array_equal(together[e].world.state, env.world.state)
+            np.testing.assert_array_equal(together[e].tracks(), env.tracks())
+            assert together[e].world.steps == env.world.steps and together[e].agents == env.agents
+        assert done == done_alone == (t == steps - 1)
+    assert len(calls) == steps - steps // 20  # one compiled call per step without a cell update
+
+
+def test_an_invalid_action_in_lockstep_stops_at_its_swarm():
+    from surveillance_env.env import LockstepSwarms
+    from surveillance_env.world import SwarmObservation
+
+    envs = _envs(3)
+    batch = SwarmObservation(
+        *(np.concatenate(parts) for parts in zip(*[env.reset_swarm(s) for env, s in zip(envs, [1, 2, 3])]))
+    )
+    swarms = LockstepSwarms(envs, batch)
+    with pytest.raises(ValueError, match=r"action of drone 1 of swarm 1 is 2; actions must be 0 or 1"):
+        swarms.step(np.array([0, 1, 1, 2, 0, 0]))
+    assert [env.world.steps for env in envs] == [1, 0, 0]  # the swarms before it moved, as one by one
+    with pytest.raises(ValueError, match="the batch arrays need 6 rows"):
+        LockstepSwarms(envs, SwarmObservation(*(a[:4] for a in batch)))
