@@ -303,12 +303,15 @@ class BenchmarlPolicy:
             padded = -len(doubt) % n
             img = np.concatenate((images[doubt], np.zeros((padded, *images.shape[1:]), dtype=images.dtype)))
             feat = np.concatenate((features[doubt], np.zeros((padded, *features.shape[1:]), dtype=features.dtype)))
-            actions[doubt] = self._float64_actions(img, feat)[: len(doubt)]
+            # in one batch of just these swarms: a padded batch of chunk_swarms would run the whole
+            # network on 25 swarms for the one or two rows in doubt at a step
+            actions[doubt] = self._float64_actions(img, feat, chunk_swarms=len(img) // n)[: len(doubt)]
         return actions
 
-    def _float64_actions(self, images: np.ndarray, features: np.ndarray) -> np.ndarray:
-        """The float64 network's actions ``(rows,)``: whole swarms in padded batches of ``chunk_swarms`` (the reference)."""
-        n, c = self.n_drones, self.chunk_swarms
+    def _float64_actions(self, images: np.ndarray, features: np.ndarray, chunk_swarms: int | None = None) -> np.ndarray:
+        """The float64 network's actions ``(rows,)``: whole swarms in padded batches of ``chunk_swarms``
+        (default :attr:`chunk_swarms`: the reference)."""
+        n, c = self.n_drones, self.chunk_swarms if chunk_swarms is None else chunk_swarms
         swarms = len(images) // n
         # (E*N, 1, H, W) -> (E, N, H, W, 1): channels-last, as the task's environment gives it; 0/1 exact
         img = images.reshape(swarms, n, *images.shape[1:]).transpose(0, 1, 3, 4, 2)

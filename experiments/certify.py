@@ -455,7 +455,10 @@ class Float64Lookup:
     image, so they are sums of rows of a float64 table (:func:`conv12_table`'s ``P``, unrounded):
     the same float64 arithmetic as torch's float64 convolutions in another order (differences of
     ~1e-16 relative, which the float64 path's premise already admits), at a small fraction of their
-    cost. conv3 and the layers after it are the network's own float64 modules. The recurrent
+    cost. conv3 is a compiled float64 loop of the same kind (:func:`_conv3_64`: its zero inputs,
+    about half of them, skipped; 1.5x faster than torch's float64 convolution on a committed DRQN's
+    inputs, measured); the layers
+    after it are the network's own float64 modules. The recurrent
     network's validation uses it (its LSTM state is float64, nothing in it is certified), and so do
     the rows :class:`GapCertificate` leaves to float64.
 
@@ -482,7 +485,10 @@ class Float64Lookup:
             for t in (m.weight, m.bias)
         )
         self.table = conv12_table(w1, b1, w2, b2)
-        self.tail = fe.image_net[convs[2] :]  # conv3, its ReLU, the image FC (float64 modules)
+        conv3 = fe.image_net[convs[2]]
+        self.w3t = np.ascontiguousarray(conv3.weight.detach().to(th.float64).numpy().transpose(2, 3, 1, 0))
+        self.b3 = np.ascontiguousarray(conv3.bias.detach().to(th.float64).numpy())
+        self.tail = fe.image_net[convs[2] + 1 :]  # conv3's ReLU and the image FC (float64 modules)
         self.feature_net = fe.feature_net
         self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
 
@@ -500,9 +506,9 @@ class Float64Lookup:
         shape = image.shape[1:]
         if shape not in self._dark_sums:
             self._dark_sums[shape] = _dark_sums(self.table, *shape)
-        x2 = th.from_numpy(_conv12_64(image, self.table, self._dark_sums[shape])).permute(0, 3, 1, 2)
+        y3 = th.from_numpy(_conv3_64(_conv12_64(image, self.table, self._dark_sums[shape]), self.w3t, self.b3))
         f = th.from_numpy(np.asarray(features, dtype=np.float64))
-        return th.cat((self.tail(x2), self.feature_net(f)), dim=1)
+        return th.cat((self.tail(y3), self.feature_net(f)), dim=1)
 
 
 class _Dense:
@@ -729,6 +735,51 @@ def _conv12_64(image, table, dark_sums):  # pragma: no cover - compiled
                 for c in range(c2):
                     out[c] = out[c] if out[c] > 0.0 else 0.0
     return x2
+
+
+@njit(cache=True)
+def _conv3_64(x2, w3t, b3):  # pragma: no cover - compiled
+    """conv3 (3x3, stride 2, padding 1) of ``x2`` ``(rows, h2, w2, c2)`` in float64, before its ReLU:
+    ``(rows, c3, h3, w3)``. ``w3t`` ``(3, 3, c2, c3)``: the weights tap by tap. Each output is its bias
+    plus its products in tap and channel order, one row at a time (whatever rows fly beside it); the
+    zero inputs (about half of them, after conv2's ReLU) add nothing and are skipped: each unit of
+    ``x2`` lists its nonzero channels first, without a branch per channel."""
+    rows, h2, w2, c2 = x2.shape
+    c3 = b3.shape[0]
+    h3, w3 = (h2 - 1) // 2 + 1, (w2 - 1) // 2 + 1
+    out = np.empty((rows, c3, h3, w3))
+    acc = np.empty(c3)
+    nonzero = np.empty((h2, w2, c2), dtype=np.int64)
+    count = np.empty((h2, w2), dtype=np.int64)
+    for r in range(rows):
+        for y in range(h2):
+            for x in range(w2):
+                k = 0
+                for c in range(c2):
+                    nonzero[y, x, k] = c
+                    k += x2[r, y, x, c] != 0.0
+                count[y, x] = k
+        for i in range(h3):
+            for j in range(w3):
+                for o in range(c3):
+                    acc[o] = b3[o]
+                for dy in range(3):
+                    y = 2 * i - 1 + dy
+                    if y < 0 or y >= h2:
+                        continue
+                    for dx in range(3):
+                        x = 2 * j - 1 + dx
+                        if x < 0 or x >= w2:
+                            continue
+                        xv, wt, channels = x2[r, y, x], w3t[dy, dx], nonzero[y, x]
+                        for k in range(count[y, x]):
+                            c = channels[k]
+                            v, wc = xv[c], wt[c]
+                            for o in range(c3):
+                                acc[o] += v * wc[o]
+                for o in range(c3):
+                    out[r, o, i, j] = acc[o]
+    return out
 
 
 @njit(cache=True)

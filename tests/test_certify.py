@@ -251,3 +251,45 @@ def test_a_network_without_dense_branches_is_certified_as_its_float64_forward_sa
         certified = np.abs(gap) > MARGIN * bound
         np.testing.assert_array_equal(gap[certified] > 0, tied[certified] > 0)
     assert ties == 5
+
+
+def test_the_float64_lookup_is_the_networks_float64_features_and_each_row_its_own():
+    import torch as th
+
+    from experiments.certify import Float64Lookup
+    from experiments.lockstep import float64_q_network
+
+    net = float64_q_network(load_model(REPO / "results/training/wildfire_drqn/cpu_seed0/best.zip"))
+    fe = net.features_extractor
+    rng = np.random.default_rng(5)
+    images = (rng.random((24, 1, 30, 40)) < np.linspace(0.0, 0.6, 24)[:, None, None, None]).astype(np.uint8)
+    features = rng.standard_normal((24, fe.feature_net[0].in_features)).astype(np.float32)
+    lookup = Float64Lookup(net)
+    with th.inference_mode():
+        got = lookup(images, features).numpy()
+        image_net = fe.image_net(th.from_numpy(images.astype(np.float64)))
+        expected = th.cat((image_net, fe.feature_net(th.from_numpy(features.astype(np.float64)))), 1).numpy()
+    # float64 in another order: within float64's rounding of 640-term sums (gamma64(640) < 1e-13)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    assert np.count_nonzero(got != expected) > 0  # another order: not torch's bits (the check is not vacuous)
+
+
+@pytest.mark.parametrize("shape", [(8, 10), (4, 5), (1, 1), (3, 2)])
+def test_conv3_in_float64_is_torchs_convolution_in_another_order(shape):
+    import torch as th
+    import torch.nn.functional as F
+
+    from experiments.certify import _conv3_64
+
+    rng = np.random.default_rng(len(shape) + shape[0])
+    x2 = np.maximum(rng.standard_normal((6, *shape, 32)), 0.0)  # about half zeros, as after a ReLU
+    w3, b3 = rng.standard_normal((16, 32, 3, 3)), rng.standard_normal(16)
+    got = _conv3_64(x2, np.ascontiguousarray(w3.transpose(2, 3, 1, 0)), b3)
+    expected = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), th.from_numpy(w3), th.from_numpy(b3), 2, 1).numpy()
+    assert got.shape == expected.shape
+    size = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), th.from_numpy(np.abs(w3)), th.from_numpy(np.abs(b3)), 2, 1)
+    assert (np.abs(got - expected) <= 1e-13 * size.numpy()).all()
+    alone = np.concatenate(
+        [_conv3_64(x2[k : k + 1], np.ascontiguousarray(w3.transpose(2, 3, 1, 0)), b3) for k in range(6)]
+    )
+    np.testing.assert_array_equal(alone, got)  # a row's bits do not depend on the rows beside it
