@@ -89,12 +89,13 @@ from experiments.validate import ValidationJob, run_job, task_available, validat
 #: Wall time of the default (sampled) ``reproduce``: measured 2.2 min (4.3 min of CPU time) on 2 idle cores of an
 #: AMD EPYC with AVX-512 at a1ac029, and 2.1 min (4.0 min of CPU time) on another at 96651a6; 74 episodes of 37 folders.
 SAMPLED_TIME = "about 2 min on 2 idle CPU cores (2.1 and 2.2 min measured on two AMD EPYC machines with AVX-512)"
-#: Wall time of ``reproduce --all`` with 2 jobs: measured 72.4 min on 2 cores of an AMD EPYC with AVX-512 at 96651a6
-#: (141.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table, figure and the report). That
-#: machine was slow: there ``benchmarks/bench_validation.py`` took 47.1 s for the certified wildfire model (24.0 s in
-#: results/benchmarks.md) and 127.2 s in float64 (76.1 s), and its first 12 folders 10 min, against 5 min before.
+#: Wall time of ``reproduce --all`` with 2 jobs: measured 40.9 min on 2 cores of an AMD EPYC (family 26, model 2;
+#: AVX-512, BF16) at 7c05660 (80.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table,
+#: figure and the report). At 96651a6 it took 72.4 min (141.6 min of CPU time) on a machine of the same name that
+#: ran the validation benchmark's certified wildfire model 1.5-2x slower than this one: the two do not measure the
+#: code alone.
 FULL_TIME = (
-    "about 75 min with 2 jobs (72.4 min measured for the 124 folders of 96651a6 on 2 cores of an AMD EPYC with AVX-512)"
+    "about 40 min with 2 jobs (40.9 min measured for the 124 folders of 7c05660 on 2 cores of an AMD EPYC with AVX-512)"
 )
 #: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
 HEADLINE_PRESET = "cpu"
