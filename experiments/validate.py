@@ -108,8 +108,9 @@ def validate_policy(
     coverage : bool
         Add the column ``coverage`` (:data:`COVERAGE_COLUMNS`): per episode, the
         mean share of the active cells in view of the cameras over steps 1..T
-        (:class:`~surveillance_env.coverage.CoverageMeter`). Costs some tens of
-        microseconds per step and episode; the other columns do not change.
+        (:class:`~surveillance_env.coverage.CoverageMeter`). Costs about 2
+        microseconds of CPU per step and episode (measured with 2 drones and 100
+        episodes in lockstep); the other columns do not change.
     coverage_range_m : float, optional
         Footprint radius of the coverage (:func:`surveillance_env.coverage.coverage`'s
         ``range_m``; None: the camera's range).

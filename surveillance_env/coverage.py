@@ -243,7 +243,11 @@ class CoverageMeter:
 
     ``range_m`` is passed to :func:`coverage` (None: the camera's range).
     One meter follows one rollout at a time: the call with step 0 (after the
-    reset) starts it afresh for the rollout's environments.
+    reset) starts it afresh for the rollout's environments. It counts the seen
+    cells of every environment in one compiled call per step, in the
+    arithmetic of :func:`coverage` (the same values bit for bit): about 2
+    microseconds of CPU per step and episode with 2 drones and 100 episodes in
+    lockstep (measured).
 
     Examples
     --------
