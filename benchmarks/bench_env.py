@@ -5,7 +5,10 @@ writes the ``env`` and ``env_drones`` sections of results/benchmarks.md
 (``--part speed`` or ``--part drones`` for one of them). Steps/s count swarm
 steps (one decision of every drone) including the cell updates, through the
 PettingZoo ``step`` (dict API) and through ``step_swarm`` (the array path the
-VecEnv adapter uses), one environment, one process.
+VecEnv adapter uses), one environment, one process; and per swarm of a
+:func:`~surveillance_env.rollout.rollout` of 100 swarms in lockstep (what
+validation flies: :class:`~surveillance_env.env.LockstepSwarms` steps them in
+one compiled call between cell updates).
 
 The cost per drone: ``step_swarm`` timed for N = 2, 5, 10, 50, 200 drones and
 fitted as ``a + b N + c N (N - 1) / 2`` (a fixed cost per swarm step, a cost
@@ -27,9 +30,12 @@ import numpy as np  # noqa: E402
 from surveillance_env import SurveillanceEnv, _kernels  # noqa: E402
 
 try:
-    from benchmarks._report import git_commit, machine, write_section
+    from benchmarks._report import OtherProcesses, git_commit, machine, write_section
 except ImportError:  # run as a script from the benchmarks folder
-    from _report import git_commit, machine, write_section  # type: ignore[no-redef]
+    from _report import OtherProcesses, git_commit, machine, write_section  # type: ignore[no-redef]
+
+#: Swarms of the lockstep column (a validation's 100 episodes).
+LOCKSTEP_SWARMS = 100
 
 
 def steps_per_second(task: str, n: int, steps: int, api: str, repeats: int = 3) -> float:
@@ -50,6 +56,33 @@ def steps_per_second(task: str, n: int, steps: int, api: str, repeats: int = 3) 
             for a in actions:
                 env.step_swarm(a)
         best = max(best, steps / (time.perf_counter() - t0))
+    return best
+
+
+def lockstep_steps_per_second(task: str, n: int, steps: int, swarms: int = LOCKSTEP_SWARMS, repeats: int = 2) -> float:
+    """Swarm steps per second of a rollout of ``swarms`` swarms in lockstep (random actions made before), counted
+    per swarm, from the end of the resets to the end of the episodes."""
+    from surveillance_env.rollout import rollout
+
+    class Replay:
+        name = "random"
+
+        def start(self, episode_seeds: object, n_drones: int) -> None:
+            self.left = iter(np.random.default_rng(0).integers(0, 2, size=(steps, swarms * n)))
+
+        def act(self, observation: object) -> np.ndarray:
+            return next(self.left)
+
+    marks: dict[str, float] = {}
+
+    def mark(step: int, envs: object, last: bool) -> None:
+        marks["start" if step == 0 else "end"] = time.perf_counter()
+
+    envs = [SurveillanceEnv(task, n_drones=n, episode_steps=steps) for _ in range(swarms)]
+    best = 0.0
+    for r in range(repeats):
+        rollout(envs, Replay(), list(range(r * swarms, (r + 1) * swarms)), hooks=[mark])
+        best = max(best, steps * swarms / (marks["end"] - marks["start"]))
     return best
 
 
@@ -104,32 +137,29 @@ def _fit_text(fit: tuple[float, float, float]) -> str:
 
 
 def per_drone_section(steps: int) -> str:
-    load_start = os.getloadavg()
-    threads = numba.get_num_threads()
-    big = [n for n in DRONE_COUNTS if n >= _kernels.PARALLEL_MIN_DRONES]
-    rows, threaded = [], {}
-    for task in ("wildfire", "flood"):
-        typical, fastest = [], []
-        for n in DRONE_COUNTS:
-            k = steps if n <= 10 else (2000 if n <= 50 else 500)  # fewer steps for the large swarms
-            med, low = swarm_step_us(task, n, k)
-            typical.append(med)
-            fastest.append(low)
-            print(f"{task:8s} N={n:3d}: {med:8.1f} us per swarm step (median), {low:8.1f} (fastest)", flush=True)
-            if n in big:
-                threaded[task, n] = swarm_step_us(task, n, k, threaded=True)
-                print(f"{task:8s} N={n:3d}, {threads} threads: {threaded[task, n][0]:8.1f} us (median)", flush=True)
-        fits = fit_scaling(list(DRONE_COUNTS), typical), fit_scaling(list(DRONE_COUNTS), fastest)
-        rows.append((task, typical, fastest, fits))
-        print(f"{task:8s} ~ {_fit_text(fits[0])} (median); {_fit_text(fits[1])} (fastest)", flush=True)
-    load_end = os.getloadavg()
+    with OtherProcesses() as others:
+        threads = numba.get_num_threads()
+        big = [n for n in DRONE_COUNTS if n >= _kernels.PARALLEL_MIN_DRONES]
+        rows, threaded = [], {}
+        for task in ("wildfire", "flood"):
+            typical, fastest = [], []
+            for n in DRONE_COUNTS:
+                k = steps if n <= 10 else (2000 if n <= 50 else 500)  # fewer steps for the large swarms
+                med, low = swarm_step_us(task, n, k)
+                typical.append(med)
+                fastest.append(low)
+                print(f"{task:8s} N={n:3d}: {med:8.1f} us per swarm step (median), {low:8.1f} (fastest)", flush=True)
+                if n in big:
+                    threaded[task, n] = swarm_step_us(task, n, k, threaded=True)
+                    print(f"{task:8s} N={n:3d}, {threads} threads: {threaded[task, n][0]:8.1f} us (median)", flush=True)
+            fits = fit_scaling(list(DRONE_COUNTS), typical), fit_scaling(list(DRONE_COUNTS), fastest)
+            rows.append((task, typical, fastest, fits))
+            print(f"{task:8s} ~ {_fit_text(fits[0])} (median); {_fit_text(fits[1])} (fastest)", flush=True)
     lines = [
         "## Environments: cost per drone (`benchmarks/bench_env.py --part drones`)",
         "",
         f"Commit `{git_commit()}`, {machine()}, one environment in one process, OMP_NUM_THREADS=1; "
-        f"load average {', '.join(f'{x:.1f}' for x in load_start)} at the start, "
-        f"{', '.join(f'{x:.1f}' for x in load_end)} at the end (a load above 0 means other jobs "
-        "shared the cores: the medians are then upper bounds).",
+        f"{others.text()} (where they did, the medians are upper bounds).",
         "Microseconds per swarm step through `step_swarm` (the VecEnv path), random actions, every "
         "step timed on its own over 3 runs of 5000 steps (2000 for N = 50, 500 for N = 200): the "
         "median plain step plus 1/25 (wildfire) or 1/100 (flood) of the median step with a cell "
@@ -204,42 +234,47 @@ def main() -> None:
             print("wrote", write_section("env_drones", section))
     if args.part == "drones":
         return
-    load_start = os.getloadavg()[0]
     rows = []
-    for task in ("wildfire", "flood"):
-        steps = args.steps if task == "wildfire" else 2 * args.steps
-        per_n = {}
-        for n in (2, 5, 10):
-            d = steps_per_second(task, n, steps, "dict")
-            a = steps_per_second(task, n, steps, "array")
-            per_n[n] = (d, a)
-            rows.append((task, n, d, a))
-            print(
-                f"{task:8s} N={n:2d}: {d:9.0f} steps/s (PettingZoo dict API), {a:9.0f} steps/s (array path)", flush=True
-            )
-        extra_us = (1 / per_n[10][0] - 1 / per_n[2][0]) / 8 * 1e6
-        rows.append((task, "extra", extra_us, (1 / per_n[10][1] - 1 / per_n[2][1]) / 8 * 1e6))
-        print(f"{task:8s} cost per extra drone: {extra_us:.1f} us/step (dict API)", flush=True)
-    resets = {t: reset_seconds(t, 20 if t == "wildfire" else 10) for t in ("wildfire", "flood")}
+    with OtherProcesses() as others:
+        for task in ("wildfire", "flood"):
+            steps = args.steps if task == "wildfire" else 2 * args.steps
+            per_n = {}
+            for n in (2, 5, 10):
+                d = steps_per_second(task, n, steps, "dict")
+                a = steps_per_second(task, n, steps, "array")
+                lk = lockstep_steps_per_second(task, n, steps // 5)
+                per_n[n] = (d, a, lk)
+                rows.append((task, n, d, a, lk))
+                print(
+                    f"{task:8s} N={n:2d}: {d:9.0f} steps/s (PettingZoo dict API), {a:9.0f} steps/s (array path), "
+                    f"{lk:9.0f} per swarm of {LOCKSTEP_SWARMS} in lockstep",
+                    flush=True,
+                )
+            extra = [(1 / per_n[10][k] - 1 / per_n[2][k]) / 8 * 1e6 for k in range(3)]
+            rows.append((task, "extra", *extra))
+            print(f"{task:8s} cost per extra drone: {extra[0]:.1f} us/step (dict API)", flush=True)
+        resets = {t: reset_seconds(t, 20 if t == "wildfire" else 10) for t in ("wildfire", "flood")}
     for t, s in resets.items():
         print(f"{t:8s} reset: {s * 1e3:.1f} ms (median)")
     lines = [
         "## Environments (`benchmarks/bench_env.py`)",
         "",
-        f"Commit `{git_commit()}`, {machine()}, one environment in one process, OMP_NUM_THREADS=1; "
-        f"load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
-        "(above 0 means other jobs shared the cores: read the speeds as lower bounds).",
-        "Swarm steps per second including cell updates (best of 3 runs of "
-        f"{args.steps} wildfire / {2 * args.steps} flood steps, random actions).",
+        f"Commit `{git_commit()}`, {machine()}, one process, OMP_NUM_THREADS=1; {others.text()} "
+        "(read the speeds as lower bounds where they did).",
+        "Swarm steps per second including cell updates: one environment (best of 3 runs of "
+        f"{args.steps} wildfire / {2 * args.steps} flood steps, random actions), and per swarm of a rollout of "
+        f"{LOCKSTEP_SWARMS} swarms in lockstep (best of 2 runs of a fifth of those steps; the policy hands out "
+        "random actions made before; the resets not timed).",
         "",
-        "| task | drones | steps/s, PettingZoo `step` | steps/s, `step_swarm` (VecEnv path) |",
-        "|---|---|---|---|",
+        "| task | drones | steps/s, PettingZoo `step` | steps/s, `step_swarm` (VecEnv path) "
+        f"| steps/s per swarm, {LOCKSTEP_SWARMS} in lockstep (validation's path) |",
+        "|---|---|---|---|---|",
     ]
-    for task, n, d, a in rows:
+    for task, n, d, a, lk in rows:
         if n == "extra":
-            lines.append(f"| {task} | each extra drone | {d:.1f} us/step | {a:.1f} us/step |")
+            lines.append(f"| {task} | each extra drone | {d:.1f} us/step | {a:.1f} us/step | {lk:.1f} us/step |")
         else:
-            lines.append(f"| {task} | {n} | {d:,.0f} | {a:,.0f} |")
+            lines.append(f"| {task} | {n} | {d:,.0f} | {a:,.0f} | {lk:,.0f} |")
     lines += [
         "",
         "| task | reset (median) |",
