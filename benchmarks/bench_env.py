@@ -136,7 +136,7 @@ def _fit_text(fit: tuple[float, float, float]) -> str:
     return f"{a:.0f} us + {b:.2f} us N + {c * 1e3:.0f} ns N(N-1)/2"
 
 
-def per_drone_section(steps: int) -> str:
+def per_drone_section(steps: int, commit: str) -> str:
     with OtherProcesses() as others:
         threads = numba.get_num_threads()
         big = [n for n in DRONE_COUNTS if n >= _kernels.PARALLEL_MIN_DRONES]
@@ -158,7 +158,7 @@ def per_drone_section(steps: int) -> str:
     lines = [
         "## Environments: cost per drone (`benchmarks/bench_env.py --part drones`)",
         "",
-        f"Commit `{git_commit()}`, {machine()}, one environment in one process, OMP_NUM_THREADS=1; "
+        f"Commit `{commit}`, {machine()}, one environment in one process, OMP_NUM_THREADS=1; "
         f"{others.text()} (where they did, the medians are upper bounds).",
         "Microseconds per swarm step through `step_swarm` (the VecEnv path), random actions, every "
         "step timed on its own over 3 runs of 5000 steps (2000 for N = 50, 500 for N = 200): the "
@@ -228,8 +228,9 @@ def main() -> None:
         help="speed: the steps/s and reset table; drones: the cost per drone",
     )
     args = ap.parse_args()
+    commit = git_commit()  # before the first section is written: the tree is then no longer the commit's
     if args.part in ("all", "drones"):
-        section = per_drone_section(args.steps)
+        section = per_drone_section(args.steps, commit)
         if not args.no_write:
             print("wrote", write_section("env_drones", section))
     if args.part == "drones":
@@ -259,7 +260,7 @@ def main() -> None:
     lines = [
         "## Environments (`benchmarks/bench_env.py`)",
         "",
-        f"Commit `{git_commit()}`, {machine()}, one process, OMP_NUM_THREADS=1; {others.text()} "
+        f"Commit `{commit}`, {machine()}, one process, OMP_NUM_THREADS=1; {others.text()} "
         "(read the speeds as lower bounds where they did).",
         "Swarm steps per second including cell updates: one environment (best of 3 runs of "
         f"{args.steps} wildfire / {2 * args.steps} flood steps, random actions), and per swarm of a rollout of "
