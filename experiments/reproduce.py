@@ -86,9 +86,10 @@ from experiments.provenance import digests, figures_record, write_config
 from experiments.runs import BenchmarlRun, TrainedRun, parse_run, trained_runs
 from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
-#: Wall time of the default (sampled) ``reproduce``: measured 2.2 min (4.3 min of CPU time) on 2 idle cores of an
-#: AMD EPYC with AVX-512 at a1ac029, and 2.1 min (4.0 min of CPU time) on another at 96651a6; 74 episodes of 37 folders.
-SAMPLED_TIME = "about 2 min on 2 idle CPU cores (2.1 and 2.2 min measured on two AMD EPYC machines with AVX-512)"
+#: Wall time of the default (sampled) ``reproduce``: measured 1.1 min (2.0 min of CPU time) on 2 idle cores of an
+#: AMD EPYC (family 26, model 2; AVX-512) at 0c430ea; 2.2 and 2.1 min at a1ac029 and 96651a6, before the swarms of a
+#: rollout stepped in one compiled call; 74 episodes of 37 folders.
+SAMPLED_TIME = "about 1 min on 2 idle CPU cores (1.1 min measured at 0c430ea on an AMD EPYC with AVX-512)"
 #: Wall time of ``reproduce --all`` with 2 jobs: measured 40.9 min on 2 cores of an AMD EPYC (family 26, model 2;
 #: AVX-512, BF16) at 7c05660 (80.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table,
 #: figure and the report). At 96651a6 it took 72.4 min (141.6 min of CPU time) on a machine of the same name that
