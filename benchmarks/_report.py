@@ -58,13 +58,6 @@ def machine() -> str:
     return f"{cpu_name()}, {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def load_average() -> str:
-    """The 1, 5 and 15 minute load averages, as text."""
-    import os
-
-    return ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
-
-
 class OtherProcesses:
     """The CPU that other processes used while a benchmark ran, from ``/proc/stat`` (Linux).
 

@@ -44,7 +44,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
-from benchmarks._report import load_average, machine, publish  # noqa: E402
+from benchmarks._report import OtherProcesses, machine, publish  # noqa: E402
 from surveillance_env import SwarmVecEnv  # noqa: E402
 
 SECTION = "collection"  # markers <!-- collection:start --> / <!-- collection:end -->
@@ -120,25 +120,24 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
 
-    load_start = load_average()
-    headers = ["E x N", "env only", "learn, random actions"] + [f"learn, {net} net acting" for net in args.nets]
-    rows = []
-    for n_envs in args.n_envs:
-        cells = [
-            env_only(args.task, n_envs, args.swarm_steps, args.repeats),
-            learn_only(args.task, n_envs, args.swarm_steps, args.repeats, None),
-        ]
-        cells += [learn_only(args.task, n_envs, args.swarm_steps, args.repeats, net) for net in args.nets]
-        rows.append([f"{n_envs} x {N_DRONES}"] + [f"{c:,.0f}" for c in cells])
-        print("  " + " | ".join(rows[-1]), flush=True)
-    load_end = load_average()
+    with OtherProcesses() as others:
+        headers = ["E x N", "env only", "learn, random actions"] + [f"learn, {net} net acting" for net in args.nets]
+        rows = []
+        for n_envs in args.n_envs:
+            cells = [
+                env_only(args.task, n_envs, args.swarm_steps, args.repeats),
+                learn_only(args.task, n_envs, args.swarm_steps, args.repeats, None),
+            ]
+            cells += [learn_only(args.task, n_envs, args.swarm_steps, args.repeats, net) for net in args.nets]
+            rows.append([f"{n_envs} x {N_DRONES}"] + [f"{c:,.0f}" for c in cells])
+            print("  " + " | ".join(rows[-1]), flush=True)
 
     lines = [
         "## Collection throughput",
         "",
         f"`python benchmarks/bench_collection.py`, {datetime.date.today().isoformat()}; {machine()}; "
-        f"torch {th.__version__}, {th.get_num_threads()} thread(s); load average {load_start} at start, {load_end} at the end. "
-        "A load above the core count means other processes shared the CPU: the rates are then lower bounds.",
+        f"torch {th.__version__}, {th.get_num_threads()} thread(s); {others.text()} "
+        "(where they did, the rates are lower bounds).",
         "",
         f"### Swarm steps per second, {args.task}, N = {N_DRONES} drones, no gradient updates",
         "",

@@ -43,7 +43,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
-from benchmarks._report import OtherProcesses, git_commit, load_average, machine, publish  # noqa: E402
+from benchmarks._report import OtherProcesses, git_commit, machine, publish  # noqa: E402
 from surveillance_env import SurveillanceEnv, SwarmVecEnv  # noqa: E402
 from surveillance_env.torchrl_env import GROUP, SwarmTorchEnv  # noqa: E402
 
@@ -104,7 +104,6 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
 
-    load_start = load_average()
     rows = []
     with OtherProcesses() as other:
         for task in args.tasks:
@@ -121,8 +120,7 @@ def main(argv: list[str] | None = None) -> None:
         "## TorchRL environment (BenchMARL's collection)",
         "",
         f"`python benchmarks/bench_torchrl_env.py`, {datetime.date.today()}; {machine()}; commit {git_commit()}; "
-        f"torch {torch.__version__}; load average {load_start} at start, {load_average()} at the end; "
-        f"{other.text()}.",
+        f"torch {torch.__version__}; {other.text()}.",
         "",
         "| task | E x N | global state | SwarmVecEnv (swarm steps/s) | SwarmTorchEnv (swarm steps/s) | ratio | "
         "PettingZooWrapper |",

@@ -44,7 +44,7 @@ if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
 from algorithms.madqn import MultiAgentDQN  # noqa: E402
-from benchmarks._report import load_average, machine, publish  # noqa: E402
+from benchmarks._report import OtherProcesses, machine, publish  # noqa: E402
 from experiments.lockstep import RandomPolicy  # noqa: E402
 from surveillance_env import HeuristicPolicy, SurveillanceEnv, SwarmVecEnv  # noqa: E402
 from surveillance_env.rollout import rollout  # noqa: E402
@@ -145,17 +145,17 @@ def main(argv: list[str] | None = None) -> None:
     th.set_num_threads(1)
     budget = {**BUDGET, "total_swarm_steps": args.swarm_steps}
 
-    load_start = load_average()
     ref = baselines()
     runs: dict[tuple[int, str], dict[str, Any]] = {}
-    for seed in args.seeds:
-        for precision in PRECISIONS:  # alternate, so that a change of machine load hits both alike
-            run = runs[seed, precision] = train_once(seed, precision, budget)
-            print(
-                f"  seed {seed} {precision}: final {run['final']:.1f}, {run['seconds']:.0f} s, "
-                f"{run['updates']} updates",
-                flush=True,
-            )
+    with OtherProcesses() as others:
+        for seed in args.seeds:
+            for precision in PRECISIONS:  # alternate, so that a change of machine load hits both alike
+                run = runs[seed, precision] = train_once(seed, precision, budget)
+                print(
+                    f"  seed {seed} {precision}: final {run['final']:.1f}, {run['seconds']:.0f} s, "
+                    f"{run['updates']} updates",
+                    flush=True,
+                )
 
     gap = ref["heuristic"] - ref["random"]
     same_as_test = " (the learning test's budget)" if budget == BUDGET else ""
@@ -163,8 +163,7 @@ def main(argv: list[str] | None = None) -> None:
         "## bf16 autocast vs fp32: learning",
         "",
         f"`python benchmarks/bf16_learning.py`, {datetime.date.today().isoformat()}; {machine()}; "
-        f"{bf16_hardware()}; torch {th.__version__}, 1 thread; load average {load_start} at start, "
-        f"{load_average()} at the end.",
+        f"{bf16_hardware()}; torch {th.__version__}, 1 thread; {others.text()}.",
         "",
         f"MultiAgentDQN, compact net, {TASK} episodes of {EPISODE_STEPS} steps, {N_ENVS} swarms x {N_DRONES} "
         f"drones, {args.swarm_steps:,} swarm steps, batch {budget['batch_size']} every {budget['train_every']} "
