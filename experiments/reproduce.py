@@ -92,7 +92,8 @@ from experiments.validate import ValidationJob, run_job, task_available, validat
 SAMPLED_TIME = "about 1 min on 2 idle CPU cores (1.1 min measured at 0c430ea on an AMD EPYC with AVX-512)"
 #: Wall time of ``reproduce --all`` with 2 jobs: measured 40.9 min on 2 cores of an AMD EPYC (family 26, model 2;
 #: AVX-512, BF16) at 7c05660 (80.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table,
-#: figure and the report). At 96651a6 it took 72.4 min (141.6 min of CPU time) on a machine of the same name that
+#: figure and the report), and 41.9 min (82.7 min of CPU time, all equal again) at 800a2f7, whose validation path is
+#: 7c05660's. At 96651a6 it took 72.4 min (141.6 min of CPU time) on a machine of the same name that
 #: ran the validation benchmark's certified wildfire model 1.5-2x slower than this one: the two do not measure the
 #: code alone.
 FULL_TIME = (
