@@ -343,8 +343,8 @@ def step(state, actions, threaded, consts, active, ranges, azimuths, maps, image
 
 @njit(cache=True)
 def step_many(
-    states,
     actions,
+    states,
     consts,
     actives,
     ranges,

@@ -160,18 +160,16 @@ class _Batch:
         self._x = self._y = np.zeros(0)
         self._offsets = np.zeros(len(worlds) + 1, dtype=np.int64)
         self._seen = np.zeros(len(worlds), dtype=np.int64)
-        radius, self._cos_half = [], []
+        radius, cos_half = [], []
         for w in worlds:
             p = w.aircraft.params
             r = p.camera_max_range_m if range_m is None else range_m
             radius.append(r * r)
             # the sector test of coverage(), or none for a full circle
-            self._cos_half.append(
-                math.cos(math.radians(0.5 * p.camera_fov_deg)) if p.camera_fov_deg < 360.0 else math.nan
-            )
+            cos_half.append(math.cos(math.radians(0.5 * p.camera_fov_deg)) if p.camera_fov_deg < 360.0 else math.nan)
         self._radius2 = np.array(radius)
-        self._sector = not all(math.isnan(c) for c in self._cos_half)
-        self._cos_half_arr = np.array(self._cos_half)
+        self._sector = not all(math.isnan(c) for c in cos_half)
+        self._cos_half_arr = np.array(cos_half)
         n = max((w.n_drones for w in worlds), default=0)
         self._cos_h = np.zeros((len(worlds), n))
         self._sin_h = np.zeros((len(worlds), n))

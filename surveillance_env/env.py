@@ -423,19 +423,8 @@ class LockstepSwarms:
             for e, env in enumerate(envs):
                 _, _, done = env.step_swarm(actions[e * n : (e + 1) * n], self.outs[e])
             return done
-        states, consts, actives, ranges, azimuths, maps, tracks = self._lists
-        bad = _kernels.step_many(
-            states,
-            actions if actions.dtype == np.int64 else actions.astype(np.int64),
-            consts,
-            actives,
-            ranges,
-            azimuths,
-            maps,
-            tracks,
-            self._rows,
-            *self.batch,
-        )
+        ints = actions if actions.dtype == np.int64 else actions.astype(np.int64)
+        bad = _kernels.step_many(ints, *self._lists, self._rows, *self.batch)  # the lists in step_many's order
         done = False
         for e in range(len(envs) if bad < 0 else bad // n):  # what step_swarm does after the compiled call
             env = envs[e]
