@@ -282,14 +282,15 @@ def test_conv3_in_float64_is_torchs_convolution_in_another_order(shape):
     from experiments.certify import _conv3_64
 
     rng = np.random.default_rng(len(shape) + shape[0])
-    x2 = np.maximum(rng.standard_normal((6, *shape, 32)), 0.0)  # about half zeros, as after a ReLU
-    w3, b3 = rng.standard_normal((16, 32, 3, 3)), rng.standard_normal(16)
-    got = _conv3_64(x2, np.ascontiguousarray(w3.transpose(2, 3, 1, 0)), b3)
+    x2 = np.maximum(rng.standard_normal((6, *shape, 24)), 0.0)  # about half zeros, as after a ReLU
+    w3, b3 = rng.standard_normal((64, 24, 3, 3)), rng.standard_normal(64)
+    w3t = np.ascontiguousarray(w3.transpose(2, 3, 1, 0))
+    got = _conv3_64(x2, w3t, b3).transpose(0, 3, 1, 2)  # channels last
     expected = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), th.from_numpy(w3), th.from_numpy(b3), 2, 1).numpy()
     assert got.shape == expected.shape
     size = F.conv2d(th.from_numpy(x2).permute(0, 3, 1, 2), th.from_numpy(np.abs(w3)), th.from_numpy(np.abs(b3)), 2, 1)
     assert (np.abs(got - expected) <= 1e-13 * size.numpy()).all()
-    alone = np.concatenate(
-        [_conv3_64(x2[k : k + 1], np.ascontiguousarray(w3.transpose(2, 3, 1, 0)), b3) for k in range(6)]
-    )
-    np.testing.assert_array_equal(alone, got)  # a row's bits do not depend on the rows beside it
+    alone = np.concatenate([_conv3_64(x2[k : k + 1], w3t, b3) for k in range(6)])
+    np.testing.assert_array_equal(alone.transpose(0, 3, 1, 2), got)  # a row's bits do not depend on the rows beside it
+    with pytest.raises(ValueError, match="multiple of 32"):  # the kernel's vectors would run past the arrays
+        _conv3_64(x2, np.ascontiguousarray(w3t[..., :16]), b3[:16])

@@ -1,0 +1,167 @@
+"""Vectors of 16 float32 or 8 float64 lanes for numba kernels, each lane IEEE arithmetic as in scalar code.
+
+numba's loop vectorizer leaves the lookup and convolution kernels of :mod:`experiments.certify` scalar:
+their accumulators are arrays it cannot prove apart from the weights (and numba leaves LLVM's SLP
+vectorizer off). These intrinsics hand LLVM the vectors explicitly: a value of type :data:`F32x16` or
+:data:`F64x8` is an LLVM vector, kept in registers across loop iterations. Every operation is
+lane by lane and rounds as the scalar operation does (``add`` and ``mul`` are separate, never fused
+into an FMA; ``vmax`` and ``relu`` are comparisons and selects), so a kernel written with them gives
+the bits of its scalar version on any x86-64 CPU: LLVM splits a vector wider than the CPU's
+registers into several (two AVX2 registers, four SSE ones).
+
+``load`` and ``store`` take a 1-D C-contiguous array and the index of a vector's first lane; they do
+not check bounds (numba does not either, by default): the caller keeps ``i + lanes <= len(a)``.
+"""
+
+from __future__ import annotations
+
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic, models, register_model
+
+__all__ = ["F32x16", "F64x8", "add", "load", "mul", "relu", "splat", "store", "vabs", "vmax", "zero_below"]
+
+_LLVM = {types.float32: ir.FloatType(), types.float64: ir.DoubleType()}
+_LANES = {types.float32: 16, types.float64: 8}
+
+
+class _VectorType(types.Type):
+    def __init__(self, dtype: types.Float) -> None:
+        self.dtype, self.lanes = dtype, _LANES[dtype]
+        super().__init__(name=f"{dtype}x{self.lanes}")
+
+
+#: 16 float32 lanes (one AVX-512 register).
+F32x16 = _VectorType(types.float32)
+#: 8 float64 lanes (one AVX-512 register).
+F64x8 = _VectorType(types.float64)
+_OF = {types.float32: F32x16, types.float64: F64x8}
+
+
+def _llvm(vt: _VectorType) -> ir.VectorType:
+    return ir.VectorType(_LLVM[vt.dtype], vt.lanes)
+
+
+@register_model(_VectorType)
+class _VectorModel(models.PrimitiveModel):
+    def __init__(self, dmm, fe_type):  # type: ignore[no-untyped-def]
+        super().__init__(dmm, fe_type, _llvm(fe_type))
+
+
+def _array(a: types.Type) -> _VectorType | None:
+    ok = isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and a.dtype in _OF
+    return _OF[a.dtype] if ok else None
+
+
+def _pointer(context, builder, aryty, ary, index, vt):  # type: ignore[no-untyped-def]
+    data = context.make_array(aryty)(context, builder, ary).data
+    return builder.bitcast(builder.gep(data, [index]), _llvm(vt).as_pointer())
+
+
+@intrinsic
+def load(typingctx, a, i):  # type: ignore[no-untyped-def]
+    """The vector ``a[i : i + lanes]``."""
+    vt = _array(a)
+    if vt is None or not isinstance(i, types.Integer):
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        index = context.cast(builder, args[1], sig.args[1], types.intp)
+        align = context.get_abi_sizeof(_LLVM[vt.dtype])
+        return builder.load(_pointer(context, builder, sig.args[0], args[0], index, vt), align=align)
+
+    return vt(a, i), codegen
+
+
+@intrinsic
+def store(typingctx, a, i, v):  # type: ignore[no-untyped-def]
+    """``a[i : i + lanes] = v``."""
+    vt = _array(a)
+    if vt is None or v != vt or not isinstance(i, types.Integer):
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        index = context.cast(builder, args[1], sig.args[1], types.intp)
+        align = context.get_abi_sizeof(_LLVM[vt.dtype])
+        builder.store(args[2], _pointer(context, builder, sig.args[0], args[0], index, vt), align=align)
+        return context.get_dummy_value()
+
+    return types.none(a, i, v), codegen
+
+
+def _broadcast(builder, vt, x):  # type: ignore[no-untyped-def]
+    i32 = ir.IntType(32)
+    one = builder.insert_element(ir.Constant(_llvm(vt), ir.Undefined), x, ir.Constant(i32, 0))
+    return builder.shuffle_vector(
+        one, ir.Constant(_llvm(vt), ir.Undefined), ir.Constant(ir.VectorType(i32, vt.lanes), [0] * vt.lanes)
+    )
+
+
+@intrinsic
+def splat(typingctx, x):  # type: ignore[no-untyped-def]
+    """``x`` (float32 or float64) in every lane."""
+    if x not in _OF:
+        return None
+    vt = _OF[x]
+    return vt(x), lambda context, builder, sig, args: _broadcast(builder, vt, args[0])
+
+
+def _binary(name: str, make):  # type: ignore[no-untyped-def]
+    def typer(typingctx, a, b):  # type: ignore[no-untyped-def]
+        if not isinstance(a, _VectorType) or a != b:
+            return None
+        return a(a, b), lambda context, builder, sig, args: make(builder, *args)
+
+    typer.__name__ = name
+    return intrinsic(typer)
+
+
+add = _binary("add", lambda builder, a, b: builder.fadd(a, b))
+add.__doc__ = "``a + b`` lane by lane."
+mul = _binary("mul", lambda builder, a, b: builder.fmul(a, b))
+mul.__doc__ = "``a * b`` lane by lane (rounded on its own: never fused with an addition)."
+vmax = _binary("vmax", lambda builder, a, b: builder.select(builder.fcmp_ordered(">", a, b), a, b))
+vmax.__doc__ = "``a if a > b else b`` lane by lane (numba's ``max`` of two floats)."
+
+
+@intrinsic
+def relu(typingctx, v):  # type: ignore[no-untyped-def]
+    """``v if v > 0 else 0`` lane by lane (+0 where ``v`` is not positive)."""
+    if not isinstance(v, _VectorType):
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        zero = ir.Constant(_llvm(v), None)
+        return builder.select(builder.fcmp_ordered(">", args[0], zero), args[0], zero)
+
+    return v(v), codegen
+
+
+@intrinsic
+def zero_below(typingctx, v, e):  # type: ignore[no-untyped-def]
+    """``0 if v < -e else e`` lane by lane: a bound ``e`` that vanishes where ``v`` is certainly negative."""
+    if not isinstance(v, _VectorType) or v != e:
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        zero = ir.Constant(_llvm(v), None)
+        below = builder.fcmp_ordered("<", args[0], builder.fneg(args[1]))
+        return builder.select(below, zero, args[1])
+
+    return v(v, e), codegen
+
+
+@intrinsic
+def vabs(typingctx, v):  # type: ignore[no-untyped-def]
+    """``|v|`` lane by lane."""
+    if not isinstance(v, _VectorType):
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        vty = _llvm(v)
+        name = f"llvm.fabs.v{v.lanes}f{32 if v.dtype == types.float32 else 64}"
+        fabs = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vty, [vty]), name)
+        return builder.call(fabs, [args[0]])
+
+    return v(v), codegen
