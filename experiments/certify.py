@@ -367,8 +367,12 @@ class GapCertificate:
         tape: list[tuple[_Dense, np.ndarray, np.ndarray]] = []
 
         def dense(layer: _Dense, x: np.ndarray, xmax: np.ndarray, e: np.ndarray | None) -> tuple[np.ndarray, ...]:
-            y = F.linear(th.from_numpy(x), layer.w64, layer.b64).numpy()
-            ep = None if e is None else F.linear(th.from_numpy(e), layer.wabs).numpy()
+            if e is None:  # exact inputs (the features): no worst case to carry
+                y, ep = F.linear(th.from_numpy(x), layer.w64, layer.b64).numpy(), None
+            else:
+                y, ep = _dense64(x, e, layer.w64t, layer.wabst, layer.b64p)
+                if y.shape[1] != layer.m:
+                    y, ep = y[:, : layer.m], ep[:, : layer.m]
             x, e, xmax, pos, cost = _dense_side(y, ep, xmax, layer.rho_w, layer.rho_b, layer.inflate)
             tape.append((layer, pos, cost))
             return x, xmax, e
@@ -544,6 +548,11 @@ class _Dense:
         self.rho_w = (2 * gamma64(n + 1) * self.w64.abs().sum(1)).numpy()
         self.rho_b = (2 * gamma64(n + 1) * self.b64.abs()).numpy()
         self.inflate = 1 + 2 * gamma(n)
+        # for _dense64: the weights input by input, outputs padded with zeros to a multiple of 64
+        self.m = self.w.shape[0]
+        self.w64t = _pad_channels(self.w64.T.numpy(), 64)
+        self.wabst = _pad_channels(self.wabs.T.numpy(), 64)
+        self.b64p = _pad_channels(self.b64.numpy(), 64)
 
 
 def _pad_channels(a: np.ndarray, lanes: int) -> np.ndarray:
@@ -814,6 +823,60 @@ def _conv3_64(x2, w3t, b3):  # pragma: no cover - compiled
                     store(outf, o + 16, a2)
                     store(outf, o + 24, a3)
     return out
+
+
+@njit(cache=True)
+def _dense64(x, e, wt, wabst, b):  # pragma: no cover - compiled
+    """A dense layer of the certificate: ``y = b + W x`` in float64 and ``|W| e`` in float32, row by row.
+
+    ``x`` (rows, n) float64, ``e`` (rows, n) float32 (its worst case), ``wt`` (n, m) float64 and
+    ``wabst`` (n, m) float32: the weights and their magnitudes input by input, ``m`` a multiple of
+    64; ``b`` (m,). Each output adds its products to the bias in input order, 64 outputs at a time
+    in vectors (:mod:`experiments._simd`), skipping the inputs where ``x`` and ``e`` are both 0
+    (after a ReLU, about half): a row's values do not depend on the rows beside it, and both sums
+    are sums of products in some order, as the bounds of :class:`_Dense` allow.
+    """
+    rows, n = x.shape
+    m = b.shape[0]
+    if m % 64 or wt.shape != (n, m) or wabst.shape != (n, m) or e.shape != x.shape:
+        raise ValueError("the dense layer's outputs must be padded to a multiple of 64")
+    y = np.empty((rows, m))
+    ep = np.empty((rows, m), dtype=np.float32)
+    wf, af, yf, epf = wt.reshape(-1), wabst.reshape(-1), y.reshape(-1), ep.reshape(-1)
+    inputs = np.empty(n, dtype=np.int64)
+    zero = splat(np.float32(0))
+    for r in range(rows):
+        count = 0
+        for j in range(n):
+            inputs[count] = j
+            count += (x[r, j] != 0.0) | (e[r, j] != 0)
+        for g in range(0, m, 64):
+            y0, y1, y2, y3 = load(b, g), load(b, g + 8), load(b, g + 16), load(b, g + 24)
+            y4, y5, y6, y7 = load(b, g + 32), load(b, g + 40), load(b, g + 48), load(b, g + 56)
+            s0 = s1 = s2 = s3 = zero
+            for t in range(count):
+                j = inputs[t]
+                xv, ev, o = splat(x[r, j]), splat(e[r, j]), j * m + g
+                y0, y1 = add(y0, mul(xv, load(wf, o))), add(y1, mul(xv, load(wf, o + 8)))
+                y2, y3 = add(y2, mul(xv, load(wf, o + 16))), add(y3, mul(xv, load(wf, o + 24)))
+                y4, y5 = add(y4, mul(xv, load(wf, o + 32))), add(y5, mul(xv, load(wf, o + 40)))
+                y6, y7 = add(y6, mul(xv, load(wf, o + 48))), add(y7, mul(xv, load(wf, o + 56)))
+                s0, s1 = add(s0, mul(ev, load(af, o))), add(s1, mul(ev, load(af, o + 16)))
+                s2, s3 = add(s2, mul(ev, load(af, o + 32))), add(s3, mul(ev, load(af, o + 48)))
+            o = r * m + g
+            store(yf, o, y0)
+            store(yf, o + 8, y1)
+            store(yf, o + 16, y2)
+            store(yf, o + 24, y3)
+            store(yf, o + 32, y4)
+            store(yf, o + 40, y5)
+            store(yf, o + 48, y6)
+            store(yf, o + 56, y7)
+            store(epf, o, s0)
+            store(epf, o + 16, s1)
+            store(epf, o + 32, s2)
+            store(epf, o + 48, s3)
+    return y, ep
 
 
 @njit(cache=True)

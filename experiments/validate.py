@@ -72,6 +72,23 @@ from experiments.provenance import run_record, write_config
 from experiments.runs import TrainedRun
 
 COLUMNS = ["seed", "metric", "r1", "r2", "r3", "r4", "steps"]
+_CELLS: Any = None
+
+
+def cell_replay() -> Any:
+    """The :class:`~surveillance_env.world.CellReplay` every validation of this process records in and flies from.
+
+    Every model flies the same held-out seeds: their cells' maps are made once per process
+    (per task, parameters and seed), the episodes' numbers unchanged bit for bit.
+    """
+    global _CELLS
+    if _CELLS is None:
+        from surveillance_env.world import CellReplay
+
+        _CELLS = CellReplay()
+    return _CELLS
+
+
 #: The columns with ``coverage=True``: the episode's mean coverage after r4.
 COVERAGE_COLUMNS = [*COLUMNS[:6], "coverage", *COLUMNS[6:]]
 
@@ -134,6 +151,8 @@ def validate_policy(
         for lo in range(0, len(seeds), batch):
             group = seeds[lo : lo + batch]
             envs = [SurveillanceEnv(task, n_drones=n_drones, reward_scheme="independent", **params) for _ in group]
+            for env in envs:
+                env.world.cell_replay = cell_replay()
             if bar is None and progress:
                 bar = ProgressBar(
                     envs[0].world.episode_steps * len(seeds), f"validating {policy.name} on {task}", unit_scale=True

@@ -10,9 +10,11 @@ cells (points of interest) updated every ``update_every`` steps. Tasks
 
 from __future__ import annotations
 
+import copy
 import math
 import statistics
 import time
+from collections import OrderedDict
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -147,6 +149,80 @@ class World:
             raise ValueError(f"action of drone {bad} is {actions[bad].item()!r}; actions must be 0 or 1")
 
 
+class CellReplay:
+    """The maps of active cells of whole episodes, so that a world flies an episode again without its cell model.
+
+    An :class:`ActiveCellWorld`'s cells draw only from the generator :meth:`~ActiveCellWorld.reset`
+    spawns for them from the episode's seed, and the drones never act on them: the sequence of
+    maps of an episode is a function of the world's kind, its parameters (``world.params``) and
+    that seed. A world given a replay (``world.cell_replay = replay``) records the maps of an
+    episode it flies to its last cell update, 8 cells a byte; when it is reset with the same key again
+    it takes them from here and runs no cell model. :attr:`~ActiveCellWorld.active`,
+    ``n_updates``, the reward maps and everything the drones observe are as without the replay,
+    bit for bit (tested); the cell model's own state (``FloodWorld.depth``, the terrain,
+    ``WildfireWorld.fuel``) is not made: code that reads it must not use a replay. A world that
+    steps past the recorded maps runs its cell model from the episode's start to where it is,
+    then on.
+
+    Validation flies the same held-out seeds with every model (:func:`experiments.validate.validate_policy`
+    keeps one replay per process): the flood's terrain, spin-up and overland flow are about a sixth
+    of a flood model's validation.
+
+    Parameters
+    ----------
+    max_bytes : int
+        The packed maps kept, least recently used first out (a wildfire episode of the defaults:
+        about 250 kB, a flood one about 130 kB).
+    """
+
+    def __init__(self, max_bytes: int = 256 << 20) -> None:
+        self.max_bytes = require_int(max_bytes, "max_bytes", 0)
+        self._episodes: OrderedDict[tuple, tuple[np.ndarray, ...]] = OrderedDict()
+        self.bytes = 0
+        self.hits = 0
+        self.recorded = 0
+
+    def __len__(self) -> int:
+        return len(self._episodes)
+
+    @staticmethod
+    def key(world: ActiveCellWorld, cells_rng: np.random.Generator) -> tuple | None:
+        """What identifies an episode's maps, or None where the cells' generator has no seed to name."""
+        seq = getattr(cells_rng.bit_generator, "seed_seq", None)
+        params = getattr(world, "params", None)
+        if not isinstance(seq, np.random.SeedSequence) or params is None:
+            return None
+        return (
+            type(world).__qualname__,
+            repr(params),
+            world.n_cells,
+            world.update_every,
+            world.episode_steps,
+            type(cells_rng.bit_generator).__name__,
+            repr(seq.entropy),
+            tuple(seq.spawn_key),
+            seq.pool_size,
+        )
+
+    def get(self, key: tuple) -> tuple[np.ndarray, ...] | None:
+        maps = self._episodes.get(key)
+        if maps is not None:
+            self._episodes.move_to_end(key)
+            self.hits += 1
+        return maps
+
+    def put(self, key: tuple, maps: tuple[np.ndarray, ...]) -> None:
+        size = sum(m.nbytes for m in maps)
+        if key in self._episodes or size > self.max_bytes:
+            return
+        self._episodes[key] = maps
+        self.bytes += size
+        self.recorded += 1
+        while self.bytes > self.max_bytes:
+            _, old = self._episodes.popitem(last=False)
+            self.bytes -= sum(m.nbytes for m in old)
+
+
 class ActiveCellWorld(World):
     """A :class:`World` over a square grid of cells with a boolean map of active cells.
 
@@ -207,6 +283,12 @@ class ActiveCellWorld(World):
         c[_kernels.C_PROX_SCALE] = rp.proximity_scale_m
         c[_kernels.C_DIAGONAL] = self.maps.diagonal_m
         self._cells_rng = np.random.default_rng()
+        #: A :class:`CellReplay` to record episodes' maps in and fly them again from (None: the cell model, always).
+        self.cell_replay: CellReplay | None = None
+        self._replaying: tuple[np.ndarray, ...] | None = None  # the packed maps of this episode, from the replay
+        self._recording: list[np.ndarray] | None = None
+        self._cell_key: tuple | None = None
+        self._cells_start: np.random.Generator | None = None  # the cells' generator as reset got it (replays)
         self.feature_size = 1 + 4 * (self.n_drones - 1)
         # Large swarms may split their drones over numba's threads (NUMBA_NUM_THREADS), with the
         # same values: None lets a ThreadChooser time both kernels, True / False force one.
@@ -245,7 +327,17 @@ class ActiveCellWorld(World):
         self._cells_rng = cells_rng
         self.steps = 0
         self.n_updates = 0
-        self.reset_cells(cells_rng)
+        replay = self.cell_replay
+        key = None if replay is None else replay.key(self, cells_rng)
+        self._cell_key, self._recording = key, None
+        self._replaying = None if key is None or replay is None else replay.get(key)
+        if self._replaying is not None:
+            self._cells_start = copy.deepcopy(cells_rng)
+            self.active = self._unpack(self._replaying[0])
+        else:
+            self.reset_cells(cells_rng)
+            if key is not None:
+                self._recording = [np.packbits(self.active)]
         self.maps.reset(self.active)
         self.reset_drones(drones_rng)
         return self.observe()
@@ -256,7 +348,7 @@ class ActiveCellWorld(World):
         if (self.steps + 1) % self.update_every == 0:
             self.advance(actions)
             self.steps += 1
-            self.update_cells()
+            self._next_cells()
             self.n_updates += 1
             self.maps.update(self.active)
             return self.observe(out)
@@ -274,6 +366,29 @@ class ActiveCellWorld(World):
             raise ValueError(f"action of drone {bad} is {actions[bad].item()!r}; actions must be 0 or 1")
         self.steps += 1
         return obs
+
+    def _next_cells(self) -> None:
+        """The cells' next map: the replay's, else the cell model's (recorded if this episode is)."""
+        if self._replaying is not None:
+            if self.n_updates + 1 < len(self._replaying):
+                self.active = self._unpack(self._replaying[self.n_updates + 1])
+                return
+            # past the recorded maps: the cell model from the episode's start to here
+            assert self._cells_start is not None
+            self._cells_rng, self._replaying = self._cells_start, None
+            self.reset_cells(self._cells_rng)
+            for _ in range(self.n_updates):
+                self.update_cells()
+        self.update_cells()
+        if self._recording is not None:
+            self._recording.append(np.packbits(self.active))
+            if len(self._recording) > self.episode_steps // self.update_every:  # the episode's every map
+                if self.cell_replay is not None and self._cell_key is not None:
+                    self.cell_replay.put(self._cell_key, tuple(self._recording))
+                self._recording = None
+
+    def _unpack(self, packed: np.ndarray) -> np.ndarray:
+        return np.unpackbits(packed, count=self.n_cells * self.n_cells).view(bool).reshape(self.n_cells, self.n_cells)
 
     @property
     def truncated(self) -> bool:

@@ -240,6 +240,29 @@ def test_baselines_validate_the_same_whichever_seeds_run_together(make_policy):
     pd.testing.assert_frame_equal(together, alone.reset_index(drop=True), check_exact=True)
 
 
+@pytest.mark.parametrize("task", ["wildfire", "flood"])
+def test_validations_fly_the_cells_of_seeds_seen_before_from_the_replay_with_the_same_rows(task, monkeypatch):
+    from experiments import validate
+    from surveillance_env.world import CellReplay
+
+    fresh = CellReplay()
+    monkeypatch.setattr(validate, "_CELLS", fresh)
+    assert validate.cell_replay() is fresh
+    seeds = [10_000, 10_001]
+    first = validate_policy(HeuristicLockstep(), task, seeds, env_params=SHORT, progress=False)
+    assert fresh.recorded == 2 and fresh.hits == 0
+    again = validate_policy(RandomPolicy(3), task, seeds[::-1], env_params=SHORT, progress=False)
+    assert fresh.hits == 2
+    second = validate_policy(HeuristicLockstep(), task, seeds, env_params=SHORT, progress=False)
+    assert fresh.hits == 4 and fresh.recorded == 2
+    pd.testing.assert_frame_equal(first, second, check_exact=True)
+    monkeypatch.setattr(validate, "_CELLS", CellReplay(max_bytes=0))  # keeps nothing: every cell model runs
+    pd.testing.assert_frame_equal(
+        again, validate_policy(RandomPolicy(3), task, seeds[::-1], env_params=SHORT, progress=False), check_exact=True
+    )
+    assert validate.cell_replay().hits == 0
+
+
 def _tiny_model(algorithm: str = "dqn"):
     from experiments.train import make_env, make_model
 

@@ -224,3 +224,78 @@ def test_an_invalid_action_in_lockstep_stops_at_its_swarm():
     assert [env.world.steps for env in envs] == [1, 0, 0]  # the swarms before it moved, as one by one
     with pytest.raises(ValueError, match="the batch arrays need 6 rows"):
         LockstepSwarms(envs, SwarmObservation(*(a[:4] for a in batch)))
+
+
+@pytest.mark.parametrize("task", ["wildfire", "flood"])
+def test_episodes_flown_again_from_a_cell_replay_are_the_episodes_bit_for_bit(task, monkeypatch):
+    import hashlib
+
+    from surveillance_env.world import CellReplay
+
+    steps, update_every = 60, 20
+
+    def fly(replay, seeds, extra=0):
+        """Each episode's maps at its reset and updates, and a digest of all its drones saw and got."""
+        envs = [SurveillanceEnv(task, n_drones=2, episode_steps=steps, update_every=update_every) for _ in seeds]
+        maps, digests = [], [hashlib.sha256() for _ in seeds]
+        for env, seed, digest in zip(envs, seeds, digests):
+            env.world.cell_replay = replay
+            digest.update(b"".join(a.tobytes() for a in env.reset_swarm(seed)))
+            maps.append([env.world.active.copy()])
+        rng = np.random.default_rng(4)
+        for t in range(steps + extra):  # past the time limit with extra: the world goes on
+            actions = rng.integers(0, 2, 2)
+            for env, seen, digest in zip(envs, maps, digests):
+                obs, rewards = env.step_swarm(actions)[:2] if t < steps else (env.world.step(actions), b"")
+                digest.update(b"".join(a.tobytes() for a in obs) + bytes(rewards))
+                if (t + 1) % update_every == 0:
+                    seen.append(env.world.active.copy())
+        return maps, [d.hexdigest() for d in digests], envs
+
+    updates = []
+    cls = type(SurveillanceEnv(task).world)
+    update_cells = cls.update_cells
+    monkeypatch.setattr(cls, "update_cells", lambda self: updates.append(1) or update_cells(self))
+    live, seen_live, _ = fly(None, [5, 6])
+    per_episode = len(updates) // 2  # the spin-up's and the episode's
+    replay = CellReplay()
+    recorded, seen_recorded, _ = fly(replay, [5, 6])
+    assert replay.recorded == 2 and replay.hits == 0 and len(replay) == 2
+    made = len(updates)
+    again, seen_again, envs = fly(replay, [6, 5, 7])  # seed 7: not recorded, made by the cell model
+    assert replay.hits == 2 and replay.recorded == 3
+    assert len(updates) - made == per_episode  # only seed 7's cells were made
+    assert seen_live == seen_recorded == [seen_again[1], seen_again[0]]
+    for a, b, c in zip(live, recorded, [again[1], again[0]]):
+        assert len(a) == len(b) == len(c) == 1 + steps // update_every
+        for x, y, z in zip(a, b, c):
+            np.testing.assert_array_equal(x, y)
+            np.testing.assert_array_equal(x, z)
+    assert envs[0].world.n_updates == steps // update_every
+
+    # past the recorded maps: the cell model runs from the episode's start to there, then on
+    longer, seen_longer, _ = fly(None, [5], extra=2 * update_every)
+    past, seen_past, _ = fly(replay, [5], extra=2 * update_every)
+    assert len(past[0]) == len(longer[0]) == 3 + steps // update_every and seen_past == seen_longer
+    for x, y in zip(longer[0], past[0]):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_cell_replay_keeps_the_bytes_it_is_given_and_names_seeded_generators_only():
+    from surveillance_env.world import CellReplay
+
+    world = SurveillanceEnv("wildfire").world
+    seeded = np.random.default_rng(3).spawn(1)[0]
+    key = CellReplay.key(world, seeded)
+    assert key is not None and key == CellReplay.key(world, np.random.default_rng(3).spawn(1)[0])
+    assert key != CellReplay.key(world, np.random.default_rng(4).spawn(1)[0])
+    assert key != CellReplay.key(SurveillanceEnv("wildfire", update_every=5).world, seeded)
+    replay = CellReplay(max_bytes=3000)
+    one = (np.zeros(1250, dtype=np.uint8),)
+    replay.put(("a",), one)
+    replay.put(("b",), one)
+    assert replay.get(("a",)) is one  # a is now the most recently used
+    replay.put(("c",), one)
+    assert len(replay) == 2 and replay.get(("b",)) is None and replay.bytes == 2500
+    with pytest.raises(ValueError, match="max_bytes"):
+        CellReplay(max_bytes=-1)
