@@ -20,7 +20,22 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic, models, register_model
 
-__all__ = ["F32x16", "F64x8", "add", "load", "mul", "relu", "splat", "store", "vabs", "vmax", "zero_below"]
+__all__ = [
+    "F32x16",
+    "F64x8",
+    "add",
+    "fma",
+    "load",
+    "mul",
+    "relu",
+    "splat",
+    "store",
+    "vabs",
+    "vmax",
+    "widen_hi",
+    "widen_lo",
+    "zero_below",
+]
 
 _LLVM = {types.float32: ir.FloatType(), types.float64: ir.DoubleType()}
 _LANES = {types.float32: 16, types.float64: 8}
@@ -165,3 +180,41 @@ def vabs(typingctx, v):  # type: ignore[no-untyped-def]
         return builder.call(fabs, [args[0]])
 
     return v(v), codegen
+
+
+@intrinsic
+def fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+    """``a * b + c`` lane by lane, rounded once (a fused multiply-add; for sums whose bound allows it)."""
+    if not isinstance(a, _VectorType) or not a == b == c:
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        vty = _llvm(a)
+        name = f"llvm.fma.v{a.lanes}f{32 if a.dtype == types.float32 else 64}"
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vty, [vty, vty, vty]), name)
+        return builder.call(fn, args)
+
+    return a(a, b, c), codegen
+
+
+def _widen(half: int):  # type: ignore[no-untyped-def]
+    def typer(typingctx, v):  # type: ignore[no-untyped-def]
+        if v != F32x16:
+            return None
+
+        def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+            i32 = ir.IntType(32)
+            lanes = ir.Constant(ir.VectorType(i32, 8), list(range(8 * half, 8 * half + 8)))
+            part = builder.shuffle_vector(args[0], ir.Constant(_llvm(F32x16), ir.Undefined), lanes)
+            return builder.fpext(part, _llvm(F64x8))
+
+        return F64x8(v), codegen
+
+    typer.__name__ = f"widen_{'lo' if half == 0 else 'hi'}"
+    return intrinsic(typer)
+
+
+widen_lo = _widen(0)
+widen_lo.__doc__ = "Lanes 0-7 of a float32 vector as float64 (exact)."
+widen_hi = _widen(1)
+widen_hi.__doc__ = "Lanes 8-15 of a float32 vector as float64 (exact)."

@@ -85,7 +85,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from experiments._simd import add, load, mul, relu, splat, store, vabs, vmax, zero_below
+from experiments._simd import add, fma, load, mul, relu, splat, store, vabs, vmax, widen_hi, widen_lo, zero_below
 
 #: A row is certified when its gap exceeds MARGIN times the bound (module docstring).
 MARGIN = 2.0
@@ -125,6 +125,10 @@ def unsupported_image_branch(net64: Any) -> str | None:
         return "an image branch other than three 3x3 convolutions of stride 2"
     if convs[0].in_channels != 1:
         return "an image of more than one channel"
+    for seq in (fe.image_net, fe.feature_net):
+        after = list(seq)[1:] + [None]
+        if any(isinstance(m, nn.Linear) and not isinstance(nxt, nn.ReLU) for m, nxt in zip(seq, after)):
+            return "a dense layer of the features extractor without a ReLU after it"
     return None
 
 
@@ -370,7 +374,7 @@ class GapCertificate:
             if e is None:  # exact inputs (the features): no worst case to carry
                 y, ep = F.linear(th.from_numpy(x), layer.w64, layer.b64).numpy(), None
             else:
-                y, ep = _dense64(x, e, layer.w64t, layer.wabst, layer.b64p)
+                y, ep = _dense64(x, e, layer.w32t, layer.b64p)
                 if y.shape[1] != layer.m:
                     y, ep = y[:, : layer.m], ep[:, : layer.m]
             x, e, xmax, pos, cost = _dense_side(y, ep, xmax, layer.rho_w, layer.rho_b, layer.inflate)
@@ -457,8 +461,7 @@ class GapCertificate:
                     f"the first dense layer takes {layer.w.shape[1]} inputs; conv3 gives {c3} x {h3} x {w3}"
                     + ("" if self.image_fc else f" and the feature branch {expected - n3}")
                 )
-            image = layer.w[:, :n3].reshape(-1, c3, h3, w3).permute(0, 2, 3, 1).reshape(layer.w.shape[0], n3)
-            self._fc_for[key] = _Dense(th.cat((image, layer.w[:, n3:]), 1), layer.b64)
+            self._fc_for[key] = _Dense(th.from_numpy(_channels_last_columns(layer.w.numpy(), c3, h3, w3)), layer.b64)
         return self._fc_for[key]
 
 
@@ -469,10 +472,9 @@ class Float64Lookup:
     image, so they are sums of rows of a float64 table (:func:`conv12_table`'s ``P``, unrounded):
     the same float64 arithmetic as torch's float64 convolutions in another order (differences of
     ~1e-16 relative, which the float64 path's premise already admits), at a small fraction of their
-    cost. conv3 is a compiled float64 loop of the same kind (:func:`_conv3_64`: its zero inputs,
-    about half of them, skipped; 1.5x faster than torch's float64 convolution on a committed DRQN's
-    inputs, measured); the layers
-    after it are the network's own float64 modules. The recurrent
+    cost. conv3 and the dense layers after it and on the features are compiled float64 loops of the
+    same kind (:func:`_conv3_64`, :func:`_dense64`: sums of products in input order, the zero inputs,
+    about half of them, skipped, each row's bits its own). The recurrent
     network's validation uses it (its LSTM state is float64, nothing in it is certified), and so do
     the rows :class:`GapCertificate` leaves to float64.
 
@@ -505,8 +507,11 @@ class Float64Lookup:
         extra_in = self.table.shape[1] - w3t.shape[2]  # zero inputs (the table's padding), skipped in _conv3_64
         self.w3t = np.ascontiguousarray(np.pad(w3t, [(0, 0), (0, 0), (0, extra_in), (0, -self.c3 % 32)]))
         self.b3 = _pad_channels(conv3.bias.detach().to(th.float64).numpy(), 32)
-        self.tail = fe.image_net[convs[2] + 1 :]  # conv3's ReLU and the image FC (float64 modules)
-        self.feature_net = fe.feature_net
+        # the dense layers after conv3 and on the features, each with its ReLU, compiled (_dense64)
+        self.image_fc = [_dense_weights(m.weight, m.bias) for m in fe.image_net if isinstance(m, nn.Linear)]
+        self.feature_fc = [_dense_weights(m.weight, m.bias) for m in fe.feature_net if isinstance(m, nn.Linear)]
+        self._first = next(m for m in fe.image_net if isinstance(m, nn.Linear))
+        self._first_for: dict[tuple[int, int], np.ndarray] = {}  # per conv3 output size: its columns channels last
         self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
 
     def __call__(self, images: np.ndarray, features: np.ndarray) -> Any:
@@ -524,9 +529,17 @@ class Float64Lookup:
         if shape not in self._dark_sums:
             self._dark_sums[shape] = _dark_sums(self.table, *shape)
         y3 = _conv3_64(_conv12_64(image, self.table, self._dark_sums[shape]), self.w3t, self.b3)
-        y3 = th.from_numpy(y3[..., : self.c3]).permute(0, 3, 1, 2)  # torch's layout for the tail
-        f = th.from_numpy(np.asarray(features, dtype=np.float64))
-        return th.cat((self.tail(y3), self.feature_net(f)), dim=1)
+        h3, w3 = y3.shape[1:3]
+        if (h3, w3) not in self._first_for:  # torch flattens channel, row, column: conv3's output is channels last
+            w = _channels_last_columns(self._first.weight.detach().to(th.float64).numpy(), self.c3, h3, w3)
+            self._first_for[(h3, w3)] = _dense_weights(th.from_numpy(w), self._first.bias)[0]
+        x = np.maximum(y3[..., : self.c3].reshape(rows, -1), 0.0)
+        f = np.ascontiguousarray(features, dtype=np.float64)
+        for k, (wt, b, m) in enumerate(self.image_fc):
+            x = np.maximum(_dense64(x, None, self._first_for[(h3, w3)] if k == 0 else wt, b)[0][:, :m], 0.0)
+        for wt, b, m in self.feature_fc:
+            f = np.maximum(_dense64(f, None, wt, b)[0][:, :m], 0.0)
+        return th.from_numpy(np.concatenate((x, f), axis=1))
 
 
 class _Dense:
@@ -548,11 +561,28 @@ class _Dense:
         self.rho_w = (2 * gamma64(n + 1) * self.w64.abs().sum(1)).numpy()
         self.rho_b = (2 * gamma64(n + 1) * self.b64.abs()).numpy()
         self.inflate = 1 + 2 * gamma(n)
-        # for _dense64: the weights input by input, outputs padded with zeros to a multiple of 64
-        self.m = self.w.shape[0]
-        self.w64t = _pad_channels(self.w64.T.numpy(), 64)
-        self.wabst = _pad_channels(self.wabs.T.numpy(), 64)
-        self.b64p = _pad_channels(self.b64.numpy(), 64)
+        self.w32t, self.b64p, self.m = _dense_weights(self.w, self.b64)  # for _dense64
+
+
+def _dense_weights(weight: Any, bias: Any) -> tuple[np.ndarray, np.ndarray, int]:
+    """A dense layer for :func:`_dense64`: its weights input by input in float32 (they must be float32 numbers,
+    as the model's are), its bias in float64, the outputs padded to a multiple of 64, and its number of outputs."""
+    import torch as th
+
+    w = weight.detach().to(device="cpu", dtype=th.float64).numpy()
+    w32 = w.astype(np.float32)
+    if not np.array_equal(w32.astype(np.float64), w):
+        raise ValueError("the dense layer's weights are not float32 numbers")
+    b = bias.detach().to(device="cpu", dtype=th.float64).numpy()
+    return _pad_channels(w32.T, 64), _pad_channels(b, 64), int(w.shape[0])
+
+
+def _channels_last_columns(w: np.ndarray, c3: int, h3: int, w3: int) -> np.ndarray:
+    """The weights ``(outputs, c3 * h3 * w3 + rest)`` of a layer on torch's flattened conv3 output (channel,
+    row, column), their first columns in the order of conv3's output channels last (row, column, channel)."""
+    n3 = c3 * h3 * w3
+    image = w[:, :n3].reshape(-1, c3, h3, w3).transpose(0, 2, 3, 1).reshape(w.shape[0], n3)
+    return np.ascontiguousarray(np.concatenate((image, w[:, n3:]), axis=1))
 
 
 def _pad_channels(a: np.ndarray, lanes: int) -> np.ndarray:
@@ -660,11 +690,10 @@ def _conv12(image, table, scale, d0, base, dark, dark_pooled, slack, use_dark): 
         for i in range(h2):
             for j in range(w2):
                 n = 0
-                for t in range(9):
+                for t in range(9):  # the lit taps listed first, without a branch per tap
                     code = codes[2 * i + t // 3, 2 * j + t % 3]
-                    if code != 0 and code != 512:
-                        lit_rows[n] = (513 * t + code) * c2
-                        n += 1
+                    lit_rows[n] = (513 * t + code) * c2
+                    n += (code != 0) & (code != 512)
                 dk = use_dark and n == 0
                 isdark[i, j] = dk
                 u = (i * w2 + j) * c2
@@ -826,43 +855,53 @@ def _conv3_64(x2, w3t, b3):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _dense64(x, e, wt, wabst, b):  # pragma: no cover - compiled
-    """A dense layer of the certificate: ``y = b + W x`` in float64 and ``|W| e`` in float32, row by row.
+def _dense64(x, e, w32t, b):  # pragma: no cover - compiled
+    """A dense layer in float64, ``y = b + W x``, and with ``e`` its worst case ``|W| e`` in float32, row by row.
 
-    ``x`` (rows, n) float64, ``e`` (rows, n) float32 (its worst case), ``wt`` (n, m) float64 and
-    ``wabst`` (n, m) float32: the weights and their magnitudes input by input, ``m`` a multiple of
-    64; ``b`` (m,). Each output adds its products to the bias in input order, 64 outputs at a time
-    in vectors (:mod:`experiments._simd`), skipping the inputs where ``x`` and ``e`` are both 0
-    (after a ReLU, about half): a row's values do not depend on the rows beside it, and both sums
-    are sums of products in some order, as the bounds of :class:`_Dense` allow.
+    ``x`` (rows, n) float64, ``e`` (rows, n) float32 (the inputs' worst case) or None, ``w32t``
+    (n, m) float32: the weights input by input (float32 numbers: the model's), ``m`` a multiple of
+    64; ``b`` (m,) float64. Each output adds its products to the bias in input order in fused
+    multiply-adds, 64 outputs at a time in vectors (:mod:`experiments._simd`; the float32 weights
+    widen exactly, half the bytes to read of float64 ones: 1.4x faster), skipping the inputs where
+    ``x`` (and ``e``) are 0 (after a ReLU, about half): a row's values do not depend on the rows
+    beside it, and both are sums of products in some order, as the bounds of :class:`_Dense` allow.
+    Returns ``y`` and ``|W| e`` (empty without ``e``).
     """
     rows, n = x.shape
     m = b.shape[0]
-    if m % 64 or wt.shape != (n, m) or wabst.shape != (n, m) or e.shape != x.shape:
+    if m % 64 or w32t.shape != (n, m) or (e is not None and e.shape != x.shape):
         raise ValueError("the dense layer's outputs must be padded to a multiple of 64")
     y = np.empty((rows, m))
-    ep = np.empty((rows, m), dtype=np.float32)
-    wf, af, yf, epf = wt.reshape(-1), wabst.reshape(-1), y.reshape(-1), ep.reshape(-1)
+    ep = np.empty((rows if e is not None else 0, m), dtype=np.float32)
+    wf, yf, epf = w32t.reshape(-1), y.reshape(-1), ep.reshape(-1)
     inputs = np.empty(n, dtype=np.int64)
     zero = splat(np.float32(0))
     for r in range(rows):
         count = 0
-        for j in range(n):
-            inputs[count] = j
-            count += (x[r, j] != 0.0) | (e[r, j] != 0)
+        if e is not None:
+            for j in range(n):
+                inputs[count] = j
+                count += (x[r, j] != 0.0) | (e[r, j] != 0)
+        else:
+            for j in range(n):
+                inputs[count] = j
+                count += x[r, j] != 0.0
         for g in range(0, m, 64):
             y0, y1, y2, y3 = load(b, g), load(b, g + 8), load(b, g + 16), load(b, g + 24)
             y4, y5, y6, y7 = load(b, g + 32), load(b, g + 40), load(b, g + 48), load(b, g + 56)
             s0 = s1 = s2 = s3 = zero
             for t in range(count):
                 j = inputs[t]
-                xv, ev, o = splat(x[r, j]), splat(e[r, j]), j * m + g
-                y0, y1 = add(y0, mul(xv, load(wf, o))), add(y1, mul(xv, load(wf, o + 8)))
-                y2, y3 = add(y2, mul(xv, load(wf, o + 16))), add(y3, mul(xv, load(wf, o + 24)))
-                y4, y5 = add(y4, mul(xv, load(wf, o + 32))), add(y5, mul(xv, load(wf, o + 40)))
-                y6, y7 = add(y6, mul(xv, load(wf, o + 48))), add(y7, mul(xv, load(wf, o + 56)))
-                s0, s1 = add(s0, mul(ev, load(af, o))), add(s1, mul(ev, load(af, o + 16)))
-                s2, s3 = add(s2, mul(ev, load(af, o + 32))), add(s3, mul(ev, load(af, o + 48)))
+                xv, o = splat(x[r, j]), j * m + g
+                w0, w1, w2, w3 = load(wf, o), load(wf, o + 16), load(wf, o + 32), load(wf, o + 48)
+                y0, y1 = fma(xv, widen_lo(w0), y0), fma(xv, widen_hi(w0), y1)
+                y2, y3 = fma(xv, widen_lo(w1), y2), fma(xv, widen_hi(w1), y3)
+                y4, y5 = fma(xv, widen_lo(w2), y4), fma(xv, widen_hi(w2), y5)
+                y6, y7 = fma(xv, widen_lo(w3), y6), fma(xv, widen_hi(w3), y7)
+                if e is not None:
+                    ev = splat(e[r, j])
+                    s0, s1 = fma(ev, vabs(w0), s0), fma(ev, vabs(w1), s1)
+                    s2, s3 = fma(ev, vabs(w2), s2), fma(ev, vabs(w3), s3)
             o = r * m + g
             store(yf, o, y0)
             store(yf, o + 8, y1)
@@ -872,10 +911,11 @@ def _dense64(x, e, wt, wabst, b):  # pragma: no cover - compiled
             store(yf, o + 40, y5)
             store(yf, o + 48, y6)
             store(yf, o + 56, y7)
-            store(epf, o, s0)
-            store(epf, o + 16, s1)
-            store(epf, o + 32, s2)
-            store(epf, o + 48, s3)
+            if e is not None:
+                store(epf, o, s0)
+                store(epf, o + 16, s1)
+                store(epf, o + 32, s2)
+                store(epf, o + 48, s3)
     return y, ep
 
 
