@@ -9,7 +9,10 @@ certified gap, :mod:`experiments.certify`, and float64 for the rest), with
 every row through the float64 network (``certified=False``), and with the
 default again; the certified time is the mean of its two runs, so that the
 order favours neither path. Every kernel is compiled and loaded before the
-first run. It writes the three ``episodes.csv`` files, compares their bytes,
+first run, and the episodes' cells are recorded before it by flying the
+hand-written controller once (:func:`experiments.validate.cell_replay`): every
+timed run flies them from the replay, as every validation after a process's
+first does. It writes the three ``episodes.csv`` files, compares their bytes,
 and rewrites the ``validation`` section of ``results/benchmarks.md``.
 """
 
@@ -39,7 +42,7 @@ def validate_both(path: pathlib.Path, episodes: int) -> dict:
     import torch as th
 
     from experiments import paths
-    from experiments.lockstep import ModelPolicy, load_model
+    from experiments.lockstep import HeuristicLockstep, ModelPolicy, load_model
     from experiments.validate import VALIDATION_SEEDS, validate_policy, write_validation
 
     th.set_num_threads(1)
@@ -52,6 +55,8 @@ def validate_both(path: pathlib.Path, episodes: int) -> dict:
     for certified in (True, False):  # compile and load every kernel first: no run pays for it
         warm_up = ModelPolicy(model, "warm-up", certified=certified)
         validate_policy(warm_up, task, seeds[:1], n, dict(params, episode_steps=20), progress=False)
+    # the episodes' cells recorded once (the replay every validation keeps): every timed run flies them from it
+    validate_policy(HeuristicLockstep(), task, seeds, n, params, progress=False)
     with tempfile.TemporaryDirectory() as scratch:
         files, seconds, other = {}, {"certified": [], "float64": []}, {}
         for k, label in enumerate(("certified", "float64", "certified")):
@@ -96,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Commit {git_commit()}, {machine()}, one thread; {args.episodes} validation episode(s) per model, "
         "in one process: certified, float64, certified again (the certified time is the mean of the two; "
-        "every kernel compiled and loaded before).",
+        "every kernel compiled and loaded before, the episodes' cells recorded before in the cell replay).",
         "",
         "| model | task | float64 s | certified s (two runs) | speed-up | rows to float64 | same episodes.csv bytes |",
         "|---|---|---:|---:|---:|---:|---|",

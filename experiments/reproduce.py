@@ -86,18 +86,18 @@ from experiments.provenance import digests, figures_record, write_config
 from experiments.runs import BenchmarlRun, TrainedRun, parse_run, trained_runs
 from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
-#: Wall time of the default (sampled) ``reproduce``: measured 1.1 min (2.0 min of CPU time) on 2 idle cores of an
-#: AMD EPYC (family 26, model 2; AVX-512) at 0c430ea; 2.2 and 2.1 min at a1ac029 and 96651a6, before the swarms of a
-#: rollout stepped in one compiled call; 74 episodes of 37 folders.
-SAMPLED_TIME = "about 1 min on 2 idle CPU cores (1.1 min measured at 0c430ea on an AMD EPYC with AVX-512)"
-#: Wall time of ``reproduce --all`` with 2 jobs: measured 40.9 min on 2 cores of an AMD EPYC (family 26, model 2;
-#: AVX-512, BF16) at 7c05660 (80.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table,
-#: figure and the report), and 41.9 min (82.7 min of CPU time, all equal again) at 800a2f7, whose validation path is
-#: 7c05660's. At 96651a6 it took 72.4 min (141.6 min of CPU time) on a machine of the same name that
-#: ran the validation benchmark's certified wildfire model 1.5-2x slower than this one: the two do not measure the
-#: code alone.
+#: Wall time of the default (sampled) ``reproduce``: measured 57 s (1.8 min of CPU time) on 2 idle cores of an AMD
+#: EPYC (family 26, model 2; AVX-512) at 85a88b6; 1.1 min at 0c430ea, 2.2 and 2.1 min at a1ac029 and 96651a6, before
+#: the swarms of a rollout stepped in one compiled call; 74 episodes of 37 folders.
+SAMPLED_TIME = "about 1 min on 2 idle CPU cores (57 s measured at 85a88b6 on an AMD EPYC with AVX-512)"
+#: Wall time of ``reproduce --all`` with 2 jobs: measured 31.0 min on 2 cores of an AMD EPYC (family 26, model 2;
+#: AVX-512, BF16) at 85a88b6 (61.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table,
+#: figure and the report): the vector kernels of the certificate and lookups and the cell replay. Before them, on
+#: the same kind of machine: 40.9 min (80.6 min of CPU time) at 7c05660 and 41.9 min (82.7) at 800a2f7; at 96651a6
+#: 72.4 min (141.6) on a machine of the same name that ran the validation benchmark's certified wildfire model
+#: 1.5-2x slower than this one: the two do not measure the code alone.
 FULL_TIME = (
-    "about 40 min with 2 jobs (40.9 min measured for the 124 folders of 7c05660 on 2 cores of an AMD EPYC with AVX-512)"
+    "about 31 min with 2 jobs (31.0 min measured for the 124 folders of 85a88b6 on 2 cores of an AMD EPYC with AVX-512)"
 )
 #: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
 HEADLINE_PRESET = "cpu"
