@@ -4,9 +4,10 @@ numba's loop vectorizer leaves the lookup and convolution kernels of :mod:`exper
 their accumulators are arrays it cannot prove apart from the weights (and numba leaves LLVM's SLP
 vectorizer off). These intrinsics hand LLVM the vectors explicitly: a value of type :data:`F32x16` or
 :data:`F64x8` is an LLVM vector, kept in registers across loop iterations. Every operation is
-lane by lane and rounds as the scalar operation does (``add`` and ``mul`` are separate, never fused
-into an FMA; ``vmax`` and ``relu`` are comparisons and selects), so a kernel written with them gives
-the bits of its scalar version on any x86-64 CPU: LLVM splits a vector wider than the CPU's
+lane by lane and rounds as the scalar operation does (``add`` and ``mul`` round separately, never
+fused; ``fma`` rounds once, for the sums whose bounds allow it; ``vmax`` and ``relu`` are
+comparisons and selects; ``widen_lo`` and ``widen_hi`` are exact), so a kernel written with them
+gives the bits of its scalar version on any x86-64 CPU: LLVM splits a vector wider than the CPU's
 registers into several (two AVX2 registers, four SSE ones).
 
 ``load`` and ``store`` take a 1-D C-contiguous array and the index of a vector's first lane; they do

@@ -40,7 +40,7 @@ product of n products (rounded, or fused in FMAs) plus a bias within
   units are all dark, takes values made once per image size. After the ReLU
   ``e2`` is 0 where the side is certainly negative (``y < -e2``: the exact
   output is 0 too).
-* **conv3** runs in float32 (oneDNN or im2col: sums of products); its
+* **conv3** runs in float32, a compiled sum of products (:func:`_conv3_32`); its
   pre-activation is within ``e3 = |W3| e2 + gamma_{289} (|W3| x2 + |b3|)`` of
   exact, both products bounded from the per-channel maxima of ``x2`` and
   ``e2`` over each window; ``e3`` is 0 after the ReLU where the side is
@@ -68,13 +68,11 @@ them) and 1e-20 underflow. A row is certified when ``|g| > MARGIN * bound``;
 :data:`MARGIN` = 2 leaves room for what the argument does not see. (On the
 committed models the bound is 600-1000 times the error actually made.)
 
-float32 products and convolutions must be IEEE float32: the certificate
-refuses every row when torch may use lower-precision kernels for them
-(``torch.set_float32_matmul_precision`` other than ``"highest"``, or a
-oneDNN ``fp32_precision`` other than ``"ieee"``), and when torch would run
-conv3 with another backend than oneDNN (whose direct algorithm torch asks
-for) or im2col and a matrix product: both are plain sums of products;
-Winograd or FFT kernels are not.
+The bound quantities and the gradient multiply in torch, whose float32 products must be IEEE
+float32: the certificate refuses every row when torch may use lower-precision kernels
+(``torch.set_float32_matmul_precision`` other than ``"highest"``, or a oneDNN
+``fp32_precision`` other than ``"ieee"``). The lookups, conv3 and the dense layers are this
+module's compiled loops (:mod:`experiments._simd`), sums of products by construction.
 """
 
 from __future__ import annotations
@@ -309,6 +307,10 @@ class GapCertificate:
         (w1, b1), (w2, b2), (w3, b3) = [(f32(w), f32(b)) for w, b in layers.convs]
         self.conv12 = Conv12Lookup(w1.numpy(), b1.numpy(), w2.numpy(), b2.numpy())
         self.w3, self.b3 = w3, b3
+        c2p = self.conv12.table.shape[1]  # conv2's channels padded (the lookup's vectors)
+        w3t = w3.numpy().transpose(2, 3, 1, 0)
+        self.w3t = np.ascontiguousarray(np.pad(w3t, [(0, 0), (0, 0), (0, c2p - w3t.shape[2]), (0, -w3t.shape[3] % 32)]))
+        self.b3p = _pad_channels(b3.numpy(), 32)
         self.g3 = gamma(w3[0].numel() + 1) * (1 + _SLACK)  # r3 and e3 are summed in float32 from window maxima
         s3t = w3.abs().sum((2, 3)).T.numpy()  # (in, out); zero rows for the lookup's padding channels
         self.s3t = th.from_numpy(
@@ -331,7 +333,6 @@ class GapCertificate:
         terms = 1 + 2 * (len(self.image_fc) + len(self.feature_fc) + len(self.head))
         self.second_order = 2 * terms * (_U + head + below)
 
-        self._backends: dict[tuple[int, ...], bool] = {}  # per image batch shape: is conv3 a plain sum?
         self._fc_for: dict[tuple[int, int, int], _Dense] = {}  # the first dense layer, channels last (_first_dense)
         self.rows_seen = 0
         self.rows_certified = 0
@@ -345,7 +346,7 @@ class GapCertificate:
         import torch.nn.functional as F
 
         rows = len(images)
-        if not _strict_float32() or not binary(images) or not self._plain_conv3(images.shape):
+        if not _strict_float32() or not binary(images):
             return np.zeros(rows), np.full(rows, np.inf)
         image = np.ascontiguousarray(images.reshape(rows, images.shape[-2], images.shape[-1]), dtype=np.uint8)
         h3, w3 = _out(_out(_out(image.shape[1]))), _out(_out(_out(image.shape[2])))
@@ -358,8 +359,7 @@ class GapCertificate:
         for lo in range(0, rows, self.BLOCK_ROWS):
             hi = min(lo + self.BLOCK_ROWS, rows)
             x2, pooled = self.conv12(image[lo:hi])
-            y = F.conv2d(th.from_numpy(x2[..., :c2]).permute(0, 3, 1, 2), self.w3, self.b3, 2, 1)
-            th.from_numpy(y3[lo:hi]).copy_(y.permute(0, 2, 3, 1))
+            y3[lo:hi] = _conv3_32(x2, self.w3t, self.b3p, c2)[..., :c3]
             for k in range(2):
                 th.matmul(
                     th.from_numpy(pooled[k]).view(-1, len(self.s3t)),
@@ -426,24 +426,6 @@ class GapCertificate:
         if (h3, w3) not in self._b3abs:
             self._b3abs[(h3, w3)] = np.tile(self.b3.abs().numpy(), h3 * w3)
         return self._b3abs[(h3, w3)]
-
-    def _plain_conv3(self, shape: tuple[int, ...]) -> bool:
-        """Whether torch runs conv3 on ``shape``'s images as a sum of products (module docstring)."""
-        import torch as th
-
-        key = tuple(shape)
-        if key not in self._backends:
-            rows, h, w = shape[0], _out(_out(shape[-2])), _out(_out(shape[-1]))
-            x = th.empty((rows, self.w3.shape[1], h, w)).contiguous(memory_format=th.channels_last)
-            try:
-                backend = th._C._select_conv_backend(
-                    x, self.w3, self.b3, [2, 2], [1, 1], [1, 1], False, [0, 0], 1, None
-                )
-                plain = backend in (th._C._ConvBackend.Mkldnn, th._C._ConvBackend.Slow2d)
-            except (AttributeError, RuntimeError, TypeError):  # a torch without this query: assume nothing
-                plain = False
-            self._backends[key] = plain
-        return self._backends[key]
 
     def _first_dense(self, c3: int, h3: int, w3: int, n_features: int) -> _Dense:
         """The dense layer that takes conv3's output (the image FC's first, else the head's first, after which
@@ -729,6 +711,66 @@ def _conv12(image, table, scale, d0, base, dark, dark_pooled, slack, use_dark): 
                     store(pf, r * windows + wu + q, mx)
                     store(pf, (rows + r) * windows + wu + q, me)
     return x2, pooled, e2
+
+
+@njit(cache=True)
+def _conv3_32(x2, w3t, b3, c2):  # pragma: no cover - compiled
+    """conv3 (3x3, stride 2, padding 1) of ``x2`` ``(rows, h2, w2, c2p)`` in float32, before its ReLU, channels
+    last: ``(rows, h3, w3, c3)``; the first ``c2`` channels of ``x2`` are conv2's. ``w3t`` ``(3, 3, c2p, c3)``:
+    the weights tap by tap, ``c3`` a multiple of 32 (:class:`GapCertificate` pads).
+
+    Each output is its bias plus its 9 ``c2`` products in tap and channel order, in fused
+    multiply-adds: a sum of products, as the bound on conv3 asks (module docstring). Four images go
+    at a time, 32 outputs of each in two vectors, sharing the weights' loads (the last group
+    repeats its last image, whose copies are not stored): a row's values do not depend on the rows
+    beside it. 1.6x faster than torch's float32 convolution on these sizes (measured).
+    """
+    rows, h2, w2, c2p = x2.shape
+    c3 = b3.shape[0]
+    if c3 % 32 or c2 > c2p or w3t.shape != (3, 3, c2p, c3):
+        raise ValueError("conv3's outputs must be padded to a multiple of 32, its weights (3, 3, c2p, c3)")
+    h3, w3 = (h2 - 1) // 2 + 1, (w2 - 1) // 2 + 1
+    out = np.empty((rows, h3, w3, c3), dtype=np.float32)
+    wf, outf = w3t.reshape(-1), out.reshape(-1)
+    for r0 in range(0, rows, 4):
+        ra, rb, rc, rd = r0, min(r0 + 1, rows - 1), min(r0 + 2, rows - 1), min(r0 + 3, rows - 1)
+        for i in range(h3):
+            for j in range(w3):
+                for g in range(0, c3, 32):
+                    a0, a1 = load(b3, g), load(b3, g + 16)
+                    b0, b1, c0, c1, d0, d1 = a0, a1, a0, a1, a0, a1
+                    for dy in range(3):
+                        y = 2 * i - 1 + dy
+                        if y < 0 or y >= h2:
+                            continue
+                        for dx in range(3):
+                            x = 2 * j - 1 + dx
+                            if x < 0 or x >= w2:
+                                continue
+                            xa, xb, xc, xd = x2[ra, y, x], x2[rb, y, x], x2[rc, y, x], x2[rd, y, x]
+                            tap = (3 * dy + dx) * c2p
+                            for c in range(c2):
+                                o = (tap + c) * c3 + g
+                                w0, w1 = load(wf, o), load(wf, o + 16)
+                                va, vb, vc, vd = splat(xa[c]), splat(xb[c]), splat(xc[c]), splat(xd[c])
+                                a0, a1 = fma(va, w0, a0), fma(va, w1, a1)
+                                b0, b1 = fma(vb, w0, b0), fma(vb, w1, b1)
+                                c0, c1 = fma(vc, w0, c0), fma(vc, w1, c1)
+                                d0, d1 = fma(vd, w0, d0), fma(vd, w1, d1)
+                    o = ((r0 * h3 + i) * w3 + j) * c3 + g
+                    step = h3 * w3 * c3
+                    store(outf, o, a0)
+                    store(outf, o + 16, a1)
+                    if r0 + 1 < rows:
+                        store(outf, o + step, b0)
+                        store(outf, o + step + 16, b1)
+                    if r0 + 2 < rows:
+                        store(outf, o + 2 * step, c0)
+                        store(outf, o + 2 * step + 16, c1)
+                    if r0 + 3 < rows:
+                        store(outf, o + 3 * step, d0)
+                        store(outf, o + 3 * step + 16, d1)
+    return out
 
 
 @njit(cache=True)

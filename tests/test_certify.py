@@ -132,10 +132,6 @@ def test_the_certificate_declines_what_it_cannot_prove():
         finally:
             conv.fp32_precision = previous
     assert np.isfinite(cert(obs["image"], obs["features"])[1]).all()
-    winograd = GapCertificate(policy.net)  # a backend that is no plain sum of products: nothing is certified
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(th._C, "_select_conv_backend", lambda *args: th._C._ConvBackend.NnpackSpatial)
-        assert np.isinf(winograd(obs["image"], obs["features"])[1]).all()
     # the recurrent network and any other architecture keep the float64 path
     drqn = load_model(REPO / "results/training/wildfire_drqn/cpu_seed0/best.zip")
     assert ModelPolicy(drqn, "drqn").certificate is None
@@ -272,6 +268,33 @@ def test_the_float64_lookup_is_the_networks_float64_features_and_each_row_its_ow
     # float64 in another order: within float64's rounding of 640-term sums (gamma64(640) < 1e-13)
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
     assert np.count_nonzero(got != expected) > 0  # another order: not torch's bits (the check is not vacuous)
+
+
+@pytest.mark.parametrize("rows", [1, 6, 9])
+def test_conv3_in_float32_is_a_sum_of_products_within_its_bound_and_each_row_its_own(rows):
+    import torch as th
+    import torch.nn.functional as F
+
+    from experiments.certify import _conv3_32, gamma
+
+    rng = np.random.default_rng(rows)
+    x2 = np.maximum(rng.standard_normal((rows, 8, 10, 32)), 0).astype(np.float32)  # 16 channels, padded to 32
+    x2[..., 16:] = 0
+    w3, b3 = rng.standard_normal((24, 16, 3, 3)).astype(np.float32), rng.standard_normal(24).astype(np.float32)
+    w3t = np.zeros((3, 3, 32, 32), dtype=np.float32)
+    w3t[:, :, :16, :24] = w3.transpose(2, 3, 1, 0)
+    b3p = np.zeros(32, dtype=np.float32)
+    b3p[:24] = b3
+    got = _conv3_32(x2, w3t, b3p, 16)[..., :24]
+    x = th.from_numpy(x2[..., :16].astype(np.float64)).permute(0, 3, 1, 2)
+    exact = F.conv2d(x, th.from_numpy(w3).double(), th.from_numpy(b3).double(), 2, 1).permute(0, 2, 3, 1).numpy()
+    size = F.conv2d(x, th.from_numpy(np.abs(w3)).double(), th.from_numpy(np.abs(b3)).double(), 2, 1)
+    bound = gamma(16 * 9 + 1) * size.permute(0, 2, 3, 1).numpy()
+    assert (np.abs(got - exact) <= bound).all() and np.abs(got - exact).max() > 0
+    alone = np.concatenate([_conv3_32(x2[k : k + 1], w3t, b3p, 16) for k in range(rows)])[..., :24]
+    np.testing.assert_array_equal(alone, got)  # whichever images go with it
+    with pytest.raises(ValueError, match="multiple of 32"):
+        _conv3_32(x2, np.ascontiguousarray(w3t[..., :24]), b3p[:24], 16)
 
 
 @pytest.mark.parametrize("shape", [(8, 10), (4, 5), (1, 1), (3, 2)])
