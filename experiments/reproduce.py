@@ -90,14 +90,16 @@ from experiments.validate import ValidationJob, run_job, task_available, validat
 #: EPYC (family 26, model 2; AVX-512) at 85a88b6; 1.1 min at 0c430ea, 2.2 and 2.1 min at a1ac029 and 96651a6, before
 #: the swarms of a rollout stepped in one compiled call; 74 episodes of 37 folders.
 SAMPLED_TIME = "about 1 min on 2 idle CPU cores (57 s measured at 85a88b6 on an AMD EPYC with AVX-512)"
-#: Wall time of ``reproduce --all`` with 2 jobs: measured 31.0 min on 2 cores of an AMD EPYC (family 26, model 2;
-#: AVX-512, BF16) at 85a88b6 (61.6 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table,
-#: figure and the report): the vector kernels of the certificate and lookups and the cell replay. Before them, on
+#: Wall time of ``reproduce --all`` with 2 jobs: measured 30.5 min on 2 cores of an AMD EPYC (family 26, model 2;
+#: AVX-512, BF16) at 28cdafd (60.2 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table,
+#: figure and the report), and 31.0 min (61.6) at 85a88b6, before conv3 was the certificate's own kernel (alone 1.6x
+#: faster than torch's; the two runs differ by less than this machine's noise): the vector kernels of the
+#: certificate and lookups and the cell replay. Before them, on
 #: the same kind of machine: 40.9 min (80.6 min of CPU time) at 7c05660 and 41.9 min (82.7) at 800a2f7; at 96651a6
 #: 72.4 min (141.6) on a machine of the same name that ran the validation benchmark's certified wildfire model
 #: 1.5-2x slower than this one: the two do not measure the code alone.
 FULL_TIME = (
-    "about 31 min with 2 jobs (31.0 min measured for the 124 folders of 85a88b6 on 2 cores of an AMD EPYC with AVX-512)"
+    "about 30 min with 2 jobs (30.5 min measured for the 124 folders of 28cdafd on 2 cores of an AMD EPYC with AVX-512)"
 )
 #: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
 HEADLINE_PRESET = "cpu"
