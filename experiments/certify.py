@@ -343,7 +343,6 @@ class GapCertificate:
         ``images`` ``(rows, 1, H, W)`` must hold only 0 and 1 (else every bound is infinite).
         """
         import torch as th
-        import torch.nn.functional as F
 
         rows = len(images)
         if not _strict_float32() or not binary(images):
@@ -371,12 +370,8 @@ class GapCertificate:
         tape: list[tuple[_Dense, np.ndarray, np.ndarray]] = []
 
         def dense(layer: _Dense, x: np.ndarray, xmax: np.ndarray, e: np.ndarray | None) -> tuple[np.ndarray, ...]:
-            if e is None:  # exact inputs (the features): no worst case to carry
-                y, ep = F.linear(th.from_numpy(x), layer.w64, layer.b64).numpy(), None
-            else:
-                y, ep = _dense64(x, e, layer.w32t, layer.b64p)
-                if y.shape[1] != layer.m:
-                    y, ep = y[:, : layer.m], ep[:, : layer.m]
+            y, ep = _dense64(x, e, layer.w32t, layer.b64p)  # e None: exact inputs (the features), no worst case
+            y, ep = y[:, : layer.m], None if e is None else ep[:, : layer.m]
             x, e, xmax, pos, cost = _dense_side(y, ep, xmax, layer.rho_w, layer.rho_b, layer.inflate)
             tape.append((layer, pos, cost))
             return x, xmax, e
@@ -490,10 +485,10 @@ class Float64Lookup:
         self.w3t = np.ascontiguousarray(np.pad(w3t, [(0, 0), (0, 0), (0, extra_in), (0, -self.c3 % 32)]))
         self.b3 = _pad_channels(conv3.bias.detach().to(th.float64).numpy(), 32)
         # the dense layers after conv3 and on the features, each with its ReLU, compiled (_dense64)
-        self.image_fc = [_dense_weights(m.weight, m.bias) for m in fe.image_net if isinstance(m, nn.Linear)]
+        self._first, *rest = [m for m in fe.image_net if isinstance(m, nn.Linear)]  # the first takes conv3's output
+        self.image_fc = [_dense_weights(m.weight, m.bias) for m in rest]
         self.feature_fc = [_dense_weights(m.weight, m.bias) for m in fe.feature_net if isinstance(m, nn.Linear)]
-        self._first = next(m for m in fe.image_net if isinstance(m, nn.Linear))
-        self._first_for: dict[tuple[int, int], np.ndarray] = {}  # per conv3 output size: its columns channels last
+        self._first_for: dict[tuple[int, int], tuple] = {}  # per conv3 output size: its columns channels last
         self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
 
     def __call__(self, images: np.ndarray, features: np.ndarray) -> Any:
@@ -514,11 +509,11 @@ class Float64Lookup:
         h3, w3 = y3.shape[1:3]
         if (h3, w3) not in self._first_for:  # torch flattens channel, row, column: conv3's output is channels last
             w = _channels_last_columns(self._first.weight.detach().to(th.float64).numpy(), self.c3, h3, w3)
-            self._first_for[(h3, w3)] = _dense_weights(th.from_numpy(w), self._first.bias)[0]
+            self._first_for[(h3, w3)] = _dense_weights(th.from_numpy(w), self._first.bias)
         x = np.maximum(y3[..., : self.c3].reshape(rows, -1), 0.0)
         f = np.ascontiguousarray(features, dtype=np.float64)
-        for k, (wt, b, m) in enumerate(self.image_fc):
-            x = np.maximum(_dense64(x, None, self._first_for[(h3, w3)] if k == 0 else wt, b)[0][:, :m], 0.0)
+        for wt, b, m in [self._first_for[(h3, w3)], *self.image_fc]:
+            x = np.maximum(_dense64(x, None, wt, b)[0][:, :m], 0.0)
         for wt, b, m in self.feature_fc:
             f = np.maximum(_dense64(f, None, wt, b)[0][:, :m], 0.0)
         return th.from_numpy(np.concatenate((x, f), axis=1))
@@ -537,10 +532,9 @@ class _Dense:
         import torch as th
 
         self.w = weight.detach().to(th.float32).contiguous()  # the model's float32 weights, exactly
-        self.w64, self.b64 = self.w.double(), bias.detach().to(th.float64).contiguous()
-        self.wabs = self.w.abs()
+        self.b64 = bias.detach().to(th.float64).contiguous()
         n = self.w.shape[1]
-        self.rho_w = (2 * gamma64(n + 1) * self.w64.abs().sum(1)).numpy()
+        self.rho_w = (2 * gamma64(n + 1) * self.w.double().abs().sum(1)).numpy()
         self.rho_b = (2 * gamma64(n + 1) * self.b64.abs()).numpy()
         self.inflate = 1 + 2 * gamma(n)
         self.w32t, self.b64p, self.m = _dense_weights(self.w, self.b64)  # for _dense64

@@ -72,6 +72,8 @@ from experiments.provenance import run_record, write_config
 from experiments.runs import TrainedRun
 
 COLUMNS = ["seed", "metric", "r1", "r2", "r3", "r4", "steps"]
+#: The columns with ``coverage=True``: the episode's mean coverage after r4.
+COVERAGE_COLUMNS = [*COLUMNS[:6], "coverage", *COLUMNS[6:]]
 _CELLS: Any = None
 
 
@@ -87,10 +89,6 @@ def cell_replay() -> Any:
 
         _CELLS = CellReplay()
     return _CELLS
-
-
-#: The columns with ``coverage=True``: the episode's mean coverage after r4.
-COVERAGE_COLUMNS = [*COLUMNS[:6], "coverage", *COLUMNS[6:]]
 
 
 def validate_policy(
