@@ -6,7 +6,8 @@ vectorizer off). These intrinsics hand LLVM the vectors explicitly: a value of t
 :data:`F64x8` is an LLVM vector, kept in registers across loop iterations. Every operation is
 lane by lane and rounds as the scalar operation does (``add`` and ``mul`` round separately, never
 fused; ``fma`` rounds once, for the sums whose bounds allow it; ``vmax`` and ``relu`` are
-comparisons and selects; ``widen_lo`` and ``widen_hi`` are exact), so a kernel written with them
+comparisons and selects; ``widen_lo`` and ``widen_hi`` are exact, ``narrow`` rounds to nearest as a
+scalar cast to float32 does), so a kernel written with them
 gives the bits of its scalar version on any x86-64 CPU: LLVM splits a vector wider than the CPU's
 registers into several (two AVX2 registers, four SSE ones).
 
@@ -28,6 +29,7 @@ __all__ = [
     "fma",
     "load",
     "mul",
+    "narrow",
     "relu",
     "splat",
     "store",
@@ -219,3 +221,18 @@ widen_lo = _widen(0)
 widen_lo.__doc__ = "Lanes 0-7 of a float32 vector as float64 (exact)."
 widen_hi = _widen(1)
 widen_hi.__doc__ = "Lanes 8-15 of a float32 vector as float64 (exact)."
+
+
+@intrinsic
+def narrow(typingctx, lo, hi):  # type: ignore[no-untyped-def]
+    """Two float64 vectors as one float32 vector (``lo`` in lanes 0-7), each lane rounded to nearest, as
+    ``np.float32(x)`` rounds."""
+    if lo != F64x8 or hi != F64x8:
+        return None
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        half = ir.VectorType(ir.FloatType(), 8)
+        a, b = builder.fptrunc(args[0], half), builder.fptrunc(args[1], half)
+        return builder.shuffle_vector(a, b, ir.Constant(ir.VectorType(ir.IntType(32), 16), list(range(16))))
+
+    return F32x16(lo, hi), codegen

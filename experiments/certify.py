@@ -68,11 +68,11 @@ them) and 1e-20 underflow. A row is certified when ``|g| > MARGIN * bound``;
 :data:`MARGIN` = 2 leaves room for what the argument does not see. (On the
 committed models the bound is 600-1000 times the error actually made.)
 
-The bound quantities and the gradient multiply in torch, whose float32 products must be IEEE
-float32: the certificate refuses every row when torch may use lower-precision kernels
-(``torch.set_float32_matmul_precision`` other than ``"highest"``, or a oneDNN
-``fp32_precision`` other than ``"ieee"``). The lookups, conv3 and the dense layers are this
-module's compiled loops (:mod:`experiments._simd`), sums of products by construction.
+Every step is this module's compiled loops (:mod:`experiments._simd`), sums of products by
+construction: the lookups, conv3, then the rest of each row at once (:func:`_tail`: conv3's bound,
+the dense layers, the gap, the gradient and the bound, in a scratch of a few kB that stays in the
+cache). torch's float32 settings (``torch.set_float32_matmul_precision``, oneDNN's
+``fp32_precision``), which may let its kernels multiply in bfloat16 or TF32, do not reach them.
 """
 
 from __future__ import annotations
@@ -83,7 +83,21 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from experiments._simd import add, fma, load, mul, relu, splat, store, vabs, vmax, widen_hi, widen_lo, zero_below
+from experiments._simd import (
+    add,
+    fma,
+    load,
+    mul,
+    narrow,
+    relu,
+    splat,
+    store,
+    vabs,
+    vmax,
+    widen_hi,
+    widen_lo,
+    zero_below,
+)
 
 #: A row is certified when its gap exceeds MARGIN times the bound (module docstring).
 MARGIN = 2.0
@@ -312,11 +326,9 @@ class GapCertificate:
         self.w3t = np.ascontiguousarray(np.pad(w3t, [(0, 0), (0, 0), (0, c2p - w3t.shape[2]), (0, -w3t.shape[3] % 32)]))
         self.b3p = _pad_channels(b3.numpy(), 32)
         self.g3 = gamma(w3[0].numel() + 1) * (1 + _SLACK)  # r3 and e3 are summed in float32 from window maxima
-        s3t = w3.abs().sum((2, 3)).T.numpy()  # (in, out); zero rows for the lookup's padding channels
-        self.s3t = th.from_numpy(
-            np.ascontiguousarray(np.pad(s3t, [(0, self.conv12.table.shape[1] - len(s3t)), (0, 0)]))
-        )
-        self._b3abs: dict[tuple[int, int], np.ndarray] = {}
+        # |W3| summed over the taps, (in, out): zero rows for the lookup's padding channels, outputs padded as conv3's
+        s3t = w3.abs().sum((2, 3)).T.numpy()
+        self.s3t = np.ascontiguousarray(np.pad(s3t, [(0, c2p - len(s3t)), (0, self.w3t.shape[3] - s3t.shape[1])]))
 
         self.image_fc = [_Dense(w, b) for w, b in layers.image_fc]
         self.feature_fc = [_Dense(w, b) for w, b in layers.feature_fc]
@@ -333,7 +345,7 @@ class GapCertificate:
         terms = 1 + 2 * (len(self.image_fc) + len(self.feature_fc) + len(self.head))
         self.second_order = 2 * terms * (_U + head + below)
 
-        self._fc_for: dict[tuple[int, int, int], _Dense] = {}  # the first dense layer, channels last (_first_dense)
+        self._tails: dict[tuple[int, int, int], tuple] = {}  # the dense layers packed per input size (_tail_for)
         self.rows_seen = 0
         self.rows_certified = 0
 
@@ -342,85 +354,41 @@ class GapCertificate:
 
         ``images`` ``(rows, 1, H, W)`` must hold only 0 and 1 (else every bound is infinite).
         """
-        import torch as th
-
         rows = len(images)
-        if not _strict_float32() or not binary(images):
+        if not binary(images):
             return np.zeros(rows), np.full(rows, np.inf)
         image = np.ascontiguousarray(images.reshape(rows, images.shape[-2], images.shape[-1]), dtype=np.uint8)
+        f = np.ascontiguousarray(features, dtype=np.float64)  # float32 features: exact in float64
         h3, w3 = _out(_out(_out(image.shape[1]))), _out(_out(_out(image.shape[2])))
-        c2, c3 = self.w3.shape[1], self.w3.shape[0]
-
+        tail = self._tail_for(h3, w3, f.shape[1])
+        gap, bound = np.empty(rows), np.empty(rows)
         # channels last throughout: (rows, row, column, channel); conv1 to conv3 in blocks of rows whose
-        # conv2 output stays in the cache between the lookup and conv3
-        y3 = np.empty((rows, h3, w3, c3), dtype=np.float32)
-        sums = np.empty((2, rows, h3 * w3 * c3), dtype=np.float32)  # |W3| x2 and |W3| e2 from the window maxima
+        # conv2 output stays in the cache between the lookup and conv3, then the rest of each row at once
         for lo in range(0, rows, self.BLOCK_ROWS):
             hi = min(lo + self.BLOCK_ROWS, rows)
             x2, pooled = self.conv12(image[lo:hi])
-            y3[lo:hi] = _conv3_32(x2, self.w3t, self.b3p, c2)[..., :c3]
-            for k in range(2):
-                th.matmul(
-                    th.from_numpy(pooled[k]).view(-1, len(self.s3t)),
-                    self.s3t,
-                    out=th.from_numpy(sums[k, lo:hi]).view(-1, c3),
-                )
-        x, e, xmax = _conv3_side(y3.reshape(rows, -1), sums, self.g3, self._b3abs_channels_last(h3, w3), 1 + _SLACK)
-
-        tape: list[tuple[_Dense, np.ndarray, np.ndarray]] = []
-
-        def dense(layer: _Dense, x: np.ndarray, xmax: np.ndarray, e: np.ndarray | None) -> tuple[np.ndarray, ...]:
-            y, ep = _dense64(x, e, layer.w32t, layer.b64p)  # e None: exact inputs (the features), no worst case
-            y, ep = y[:, : layer.m], None if e is None else ep[:, : layer.m]
-            x, e, xmax, pos, cost = _dense_side(y, ep, xmax, layer.rho_w, layer.rho_b, layer.inflate)
-            tape.append((layer, pos, cost))
-            return x, xmax, e
-
-        x3_error = e
-        first = self._first_dense(c3, h3, w3, features.shape[1])  # takes conv3's output (channels last)
-        for k, layer in enumerate(self.image_fc):
-            x, xmax, e = dense(first if k == 0 else layer, x, xmax, e)
-        n_image = x.shape[1]
-        f = np.ascontiguousarray(features, dtype=np.float64)
-        fmax, ef = np.abs(f).max(1, initial=0.0), None  # the features are exact
-        for layer in self.feature_fc:
-            f, fmax, ef = dense(layer, f, fmax, ef)
-        if ef is None:
-            ef = np.zeros(f.shape, dtype=np.float32)
-        x, e, xmax = np.concatenate((x, f), 1), np.concatenate((e, ef), 1), np.maximum(xmax, fmax)
-        for k, layer in enumerate(self.head):
-            x, xmax, e = dense(first if k == 0 and not self.image_fc else layer, x, xmax, e)
-        gap = x @ self.wd + self.bd
-        worst = e.astype(np.float64) @ np.abs(self.wd)
-        size = x @ self.wsize + self.bsize  # |Q0| + |Q1| at most
-
-        total = np.zeros(rows)
-
-        def back(grad: np.ndarray, entry: tuple[_Dense, np.ndarray, np.ndarray], further: bool = True) -> Any:
-            layer, pos, cost = entry
-            kept = _back(grad, pos, cost, total)
-            return (th.from_numpy(kept) @ layer.w).numpy() if further else None
-
-        n_dense_image, n_feature = len(self.image_fc), len(self.feature_fc)
-        grad = np.ascontiguousarray(np.broadcast_to(self.wd32, (rows, len(self.wd32))))
-        for entry in reversed(tape[n_dense_image + n_feature :]):
-            grad = back(grad, entry)
-        gi, gf = np.ascontiguousarray(grad[:, :n_image]), np.ascontiguousarray(grad[:, n_image:])
-        for k, entry in reversed(list(enumerate(tape[n_dense_image : n_dense_image + n_feature]))):
-            gf = back(gf, entry, further=k > 0)  # the features are exact: no gradient needed below them
-        for entry in reversed(tape[:n_dense_image]):
-            gi = back(gi, entry)
-        _add_abs_dot(gi, x3_error, total)  # conv3's output, off by at most its worst case
-        bound = total * (1 + 1e-3) + self.second_order * worst + 1e-12 * size + 1e-20
+            y3 = _conv3_32(x2, self.w3t, self.b3p, self.w3.shape[1])
+            gap[lo:hi], bound[lo:hi] = _tail(y3, pooled, f[lo:hi], self.s3t, *tail)
         self.rows_seen += rows
         self.rows_certified += int(np.count_nonzero(np.abs(gap) > MARGIN * bound))
         return gap, bound
 
-    def _b3abs_channels_last(self, h3: int, w3: int) -> np.ndarray:
-        """``|b3|`` for each of conv3's units, flattened channels last."""
-        if (h3, w3) not in self._b3abs:
-            self._b3abs[(h3, w3)] = np.tile(self.b3.abs().numpy(), h3 * w3)
-        return self._b3abs[(h3, w3)]
+    def _tail_for(self, h3: int, w3: int, n_features: int) -> tuple:
+        """The dense layers packed for :func:`_tail` on conv3's ``h3`` x ``w3`` output and ``n_features`` features."""
+        key = (h3, w3, n_features)
+        if key not in self._tails:
+            c3 = self.w3.shape[0]
+            image_fc, feature_fc, head = list(self.image_fc), list(self.feature_fc), list(self.head)
+            first = self._first_dense(c3, h3, w3, n_features)  # takes conv3's output (channels last)
+            if image_fc:
+                image_fc[0] = first
+            else:
+                head[0] = first
+            self._tails[key] = _pack_tail(
+                image_fc, feature_fc, head, h3 * w3 * len(self.b3p), n_features, np.abs(self.b3p),
+                (self.g3, 1 + _SLACK, self.bd, self.bsize, self.second_order), self.wd, self.wd32, self.wsize,
+            )  # fmt: skip
+        return self._tails[key]
 
     def _first_dense(self, c3: int, h3: int, w3: int, n_features: int) -> _Dense:
         """The dense layer that takes conv3's output (the image FC's first, else the head's first, after which
@@ -428,18 +396,16 @@ class GapCertificate:
         flattens channel, row, column)."""
         import torch as th
 
-        key = (h3, w3, n_features)
-        if key not in self._fc_for:
-            layer = self.image_fc[0] if self.image_fc else self.head[0]
-            n3 = c3 * h3 * w3
-            expected = n3 if self.image_fc else n3 + (self.feature_fc[-1].w.shape[0] if self.feature_fc else n_features)
-            if layer.w.shape[1] != expected:
-                raise ValueError(
-                    f"the first dense layer takes {layer.w.shape[1]} inputs; conv3 gives {c3} x {h3} x {w3}"
-                    + ("" if self.image_fc else f" and the feature branch {expected - n3}")
-                )
-            self._fc_for[key] = _Dense(th.from_numpy(_channels_last_columns(layer.w.numpy(), c3, h3, w3)), layer.b64)
-        return self._fc_for[key]
+        layer = self.image_fc[0] if self.image_fc else self.head[0]
+        n3 = c3 * h3 * w3
+        expected = n3 if self.image_fc else n3 + (self.feature_fc[-1].w.shape[0] if self.feature_fc else n_features)
+        if layer.w.shape[1] != expected:
+            raise ValueError(
+                f"the first dense layer takes {layer.w.shape[1]} inputs; conv3 gives {c3} x {h3} x {w3}"
+                + ("" if self.image_fc else f" and the feature branch {expected - n3}")
+            )
+        columns = _channels_last_columns(layer.w.numpy(), c3, h3, w3, self.b3p.shape[0])  # conv3's padded channels
+        return _Dense(th.from_numpy(columns), layer.b64)
 
 
 class Float64Lookup:
@@ -553,11 +519,13 @@ def _dense_weights(weight: Any, bias: Any) -> tuple[np.ndarray, np.ndarray, int]
     return _pad_channels(w32.T, 64), _pad_channels(b, 64), int(w.shape[0])
 
 
-def _channels_last_columns(w: np.ndarray, c3: int, h3: int, w3: int) -> np.ndarray:
+def _channels_last_columns(w: np.ndarray, c3: int, h3: int, w3: int, c3p: int | None = None) -> np.ndarray:
     """The weights ``(outputs, c3 * h3 * w3 + rest)`` of a layer on torch's flattened conv3 output (channel,
-    row, column), their first columns in the order of conv3's output channels last (row, column, channel)."""
+    row, column), their first columns in the order of conv3's output channels last (row, column, channel),
+    with zero columns for ``c3p - c3`` padding channels after each unit's ``c3`` (none by default)."""
     n3 = c3 * h3 * w3
-    image = w[:, :n3].reshape(-1, c3, h3, w3).transpose(0, 2, 3, 1).reshape(w.shape[0], n3)
+    image = w[:, :n3].reshape(-1, c3, h3, w3).transpose(0, 2, 3, 1)
+    image = np.pad(image, [(0, 0), (0, 0), (0, 0), (0, (c3p or c3) - c3)]).reshape(w.shape[0], -1)
     return np.ascontiguousarray(np.concatenate((image, w[:, n3:]), axis=1))
 
 
@@ -569,19 +537,6 @@ def _pad_channels(a: np.ndarray, lanes: int) -> np.ndarray:
 
 def _out(n: int) -> int:
     return (n - 1) // 2 + 1  # a 3x3 convolution of stride 2, padding 1
-
-
-def _strict_float32() -> bool:
-    """Whether torch multiplies and convolves float32 as IEEE float32 (no bfloat16 or TF32 shortcuts allowed)."""
-    import torch as th
-
-    if th.get_float32_matmul_precision() != "highest":
-        return False
-    settings = [getattr(th.backends, "fp32_precision", None)]
-    mkldnn = getattr(th.backends, "mkldnn", None)
-    settings += [getattr(mkldnn, "fp32_precision", None)]
-    settings += [getattr(getattr(mkldnn, k, None), "fp32_precision", None) for k in ("conv", "matmul")]
-    return all(value in (None, "none", "ieee") for value in settings)
 
 
 def binary(images: np.ndarray) -> bool:
@@ -955,83 +910,274 @@ def _dense64(x, e, w32t, b):  # pragma: no cover - compiled
     return y, ep
 
 
-@njit(cache=True)
-def _conv3_side(y, sums, g3, b3abs, slack):  # pragma: no cover - compiled
-    """conv3's ReLU (float64), its output's worst case (0 where the side is certainly negative) and each
-    row's largest output. ``sums`` (2, rows, n): ``|W3| x2`` and ``|W3| e2`` from the window maxima."""
-    rows, n = y.shape
-    x = np.empty((rows, n))
-    em = np.empty((rows, n), dtype=np.float32)
-    xmax = np.zeros(rows)
-    for r in range(rows):
-        top = 0.0
-        yr, xr, er, s0, s1 = y[r], x[r], em[r], sums[0, r], sums[1, r]
-        for k in range(n):
-            v = np.float64(yr[k])
-            e = np.float64(s1[k]) * slack + g3 * (np.float64(s0[k]) + b3abs[k])
-            xr[k] = v if v > 0.0 else 0.0
-            top = xr[k] if xr[k] > top else top
-            er[k] = 0.0 if v < -e else np.float32(e * (1 + 2.0**-22))  # rounded up, so still a bound
-        xmax[r] = top
-    return x, em, xmax
+def _pack_tail(
+    image_fc: list[_Dense],
+    feature_fc: list[_Dense],
+    head: list[_Dense],
+    n3: int,
+    n_features: int,
+    b3abs: np.ndarray,
+    scalars: tuple[float, ...],
+    wd: np.ndarray,
+    wd32: np.ndarray,
+    wsize: np.ndarray,
+) -> tuple:
+    """The arguments of :func:`_tail` after its first four: the dense layers' arrays one after another and where
+    each layer reads and writes in a row's scratch.
 
-
-@njit(cache=True)
-def _dense_side(y, ep, xmax, rho_w, rho_b, inflate):  # pragma: no cover - compiled
-    """A dense layer's ReLU, its outputs' worst case, their row maxima, and for the gradient its certain
-    positive sides and each unit's cost (``rho`` where positive, ``pre`` where uncertain, 0 where negative).
-
-    ``ep``: ``|W| e`` of the inputs' worst case (float32), or None for exact inputs.
+    A row's scratch holds conv3's output (``n3``), the features, each layer's output, and the two branches'
+    outputs side by side (where the head's first layer reads them); its gradient sits at the same places.
     """
-    rows, n = y.shape
-    x = np.empty((rows, n))
-    e = np.empty((rows, n), dtype=np.float32)
-    pos = np.empty((rows, n), dtype=np.float32)
-    cost = np.empty((rows, n))
-    outmax = np.zeros(rows)
-    for r in range(rows):
-        top = 0.0
-        for j in range(n):
-            rho = xmax[r] * rho_w[j] + rho_b[j]
-            pre = rho
-            if ep is not None:
-                pre += np.float64(ep[r, j]) * inflate
-            v = y[r, j]
-            if v > pre:
-                x[r, j], pos[r, j], cost[r, j] = v, 1.0, rho
-            elif v >= -pre:
-                x[r, j], pos[r, j], cost[r, j] = max(v, 0.0), 0.0, pre
-            else:
-                x[r, j], pos[r, j], cost[r, j] = 0.0, 0.0, 0.0
-            e[r, j] = np.float32(pre * (1 + 2.0**-22)) if v >= -pre else np.float32(0)
-            top = x[r, j] if x[r, j] > top else top
-        outmax[r] = top
-    return x, e, outmax, pos, cost
+    layers = [*image_fc, *feature_fc, *head]
+    n_img = image_fc[-1].m if image_fc else n3
+    n_cat = n_img + (feature_fc[-1].m if feature_fc else n_features)
+    size = 0
+
+    def region(n: int) -> int:
+        nonlocal size
+        at, size = size, size + n + (-n % 64)
+        return at
+
+    cat = region(n_cat)
+    x3_at = region(n3) if image_fc else cat
+    f_at = region(n_features) if feature_fc else cat + n_img
+    meta = np.zeros((len(layers), 10), dtype=np.int64)  # n, m, mp, n64, weights, back weights, bias, rho, in, out
+    wt, wb, bias, rho, at = [], [], [], [], [0, 0, 0, 0]
+    for k, layer in enumerate(layers):
+        m, (mp, n) = layer.m, layer.w32t.shape[1::-1]
+        n64 = n + (-n % 64)
+        if k < len(image_fc):
+            src = x3_at if k == 0 else meta[k - 1, 9]
+            dst = cat if k == len(image_fc) - 1 else region(mp)
+        elif k < len(image_fc) + len(feature_fc):
+            src = f_at if k == len(image_fc) else meta[k - 1, 9]
+            dst = cat + n_img if k == len(layers) - len(head) - 1 else region(mp)
+        else:
+            src = cat if k == len(layers) - len(head) else meta[k - 1, 9]
+            dst = region(mp)
+        meta[k] = n, m, mp, n64, *at, src, dst
+        wt.append(layer.w32t.reshape(-1))
+        wb.append(_pad_channels(layer.w.numpy(), 64).reshape(-1))
+        bias.append(layer.b64p)
+        rho.append(np.concatenate((layer.rho_w, layer.rho_b)))
+        at = [at[0] + n * mp, at[1] + m * n64, at[2] + mp, at[3] + 2 * m]
+    counts = np.array([len(image_fc), len(feature_fc), len(head), x3_at, f_at, n3, n_features, size])
+    return (
+        np.ascontiguousarray(b3abs, dtype=np.float64), np.concatenate(wt), np.concatenate(wb), np.concatenate(bias),
+        np.concatenate(rho), np.array([layer.inflate for layer in layers]), meta, counts, np.array(scalars),
+        np.ascontiguousarray(wd, dtype=np.float64), np.ascontiguousarray(wd32), np.abs(wd), np.ascontiguousarray(wsize),
+    )  # fmt: skip
 
 
 @njit(cache=True)
-def _back(grad, pos, cost, total):  # pragma: no cover - compiled
-    """The gradient through a layer's certain sides; adds ``|grad| . cost`` of every row to ``total``."""
-    rows, n = grad.shape
-    kept = np.empty((rows, n), dtype=np.float32)
+def _tail(  # pragma: no cover - compiled
+    y3, pooled, features, s3t, b3abs, wt, wb, bias, rho, inflate, meta, counts, scalars, wd, wd32, wdabs, wsize
+):
+    """conv3's ReLU and worst case, the dense layers, the gap and its bound (module docstring), row by row.
+
+    ``y3`` ``(rows, h3, w3, c3p)``: conv3 before its ReLU (:func:`_conv3_32`); ``pooled`` ``(2, rows, h3, w3,
+    c2p)``: the per-channel maxima of ``x2`` and ``e2`` over its windows (:func:`_conv12`); ``features``
+    ``(rows, nf)`` float64; ``s3t`` ``(c2p, c3p)``: ``|W3|`` summed over its taps; the rest from
+    :func:`_pack_tail`. Each row runs through every layer and back in a scratch of a few kB, its values its own:
+    conv3's ``|W3| x2`` and ``|W3| e2`` from the window maxima (float32 sums of nonnegative products, inflated
+    for their rounding), each dense layer as :func:`_dense_row`, the gradient back through the certain
+    sides in float32 (:func:`_back_row`). Returns ``(gap, bound)``.
+    """
+    rows, h3, w3, c3p = y3.shape
+    c2p = pooled.shape[4]
+    n_image, n_feature, n_head, x3_at, f_at = counts[0], counts[1], counts[2], counts[3], counts[4]
+    n3, nf, size = counts[5], counts[6], counts[7]
+    g3, slack, bd, bsize, second_order = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4]
+    n_layers = n_image + n_feature + n_head
+    if s3t.shape != (c2p, c3p) or features.shape != (rows, nf) or n3 != h3 * w3 * c3p or c3p % 32 or c2p % 2:
+        raise ValueError("the tail's inputs do not fit its layers")
+    widest = 16
+    for k in range(n_layers):
+        widest = max(widest, meta[k, 0], meta[k, 2])
+    x = np.zeros(size + 64)
+    e = np.zeros(size + 64, dtype=np.float32)
+    grad = np.zeros(size + 64, dtype=np.float32)
+    y, ep = np.empty(widest), np.empty(widest, dtype=np.float32)
+    pos, cost = np.empty((n_layers, widest), dtype=np.float32), np.empty((n_layers, widest))
+    inputs, at = np.empty(widest, dtype=np.int64), np.empty(widest, dtype=np.int64)
+    kept = np.empty(widest, dtype=np.float32)
+    lanes = np.empty(8)
+    gap, bound = np.empty(rows), np.empty(rows)
+    s3f, y3f, pf = s3t.reshape(-1), y3.reshape(-1), pooled.reshape(-1)
+    zero, zero64 = splat(np.float32(0)), splat(0.0)
+    vslack, vg3, up = splat(slack), splat(g3), splat(1 + 2.0**-22)
+    windows = h3 * w3
     for r in range(rows):
-        s = 0.0
-        for j in range(n):
-            g = grad[r, j]
-            s += abs(np.float64(g)) * cost[r, j]
-            kept[r, j] = g * pos[r, j]
-        total[r] += s
-    return kept
+        top = zero64
+        for wu in range(windows):
+            at_x, at_e = (r * windows + wu) * c2p, ((rows + r) * windows + wu) * c2p
+            for g in range(0, c3p, 32):
+                # |W3| x2 and |W3| e2: the even and the odd channels apart, added at the end
+                a0 = a1 = b0 = b1 = c0 = c1 = d0 = d1 = zero
+                for c in range(0, c2p, 2):
+                    o = c * c3p + g
+                    w0, w1, v0, v1 = load(s3f, o), load(s3f, o + 16), load(s3f, o + c3p), load(s3f, o + c3p + 16)
+                    xa, xb, ea, eb = (
+                        splat(pf[at_x + c]),
+                        splat(pf[at_x + c + 1]),
+                        splat(pf[at_e + c]),
+                        splat(pf[at_e + c + 1]),
+                    )
+                    a0, a1, b0, b1 = fma(xa, w0, a0), fma(xa, w1, a1), fma(xb, v0, b0), fma(xb, v1, b1)
+                    c0, c1, d0, d1 = fma(ea, w0, c0), fma(ea, w1, c1), fma(eb, v0, d0), fma(eb, v1, d1)
+                for h in range(2):
+                    s0, s1 = (add(a0, b0), add(c0, d0)) if h == 0 else (add(a1, b1), add(c1, d1))
+                    q = wu * c3p + g + 16 * h
+                    v = load(y3f, r * windows * c3p + q)
+                    lo, hi = widen_lo(v), widen_hi(v)
+                    # bound = |W3| e2 slack + g3 (|W3| x2 + |b3|); the output 0 and its bound 0 where certainly negative
+                    bl = add(mul(widen_lo(s1), vslack), mul(vg3, add(widen_lo(s0), load(b3abs, g + 16 * h))))
+                    bh = add(mul(widen_hi(s1), vslack), mul(vg3, add(widen_hi(s0), load(b3abs, g + 16 * h + 8))))
+                    xl, xh = relu(lo), relu(hi)
+                    store(x, x3_at + q, xl)
+                    store(x, x3_at + q + 8, xh)
+                    top = vmax(top, vmax(xl, xh))
+                    store(e, x3_at + q, narrow(mul(zero_below(lo, bl), up), mul(zero_below(hi, bh), up)))  # rounded up
+        store(lanes, 0, top)
+        xmax = 0.0
+        for k in range(8):
+            xmax = max(xmax, lanes[k])
+        fmax = 0.0
+        for j in range(nf):
+            x[f_at + j], e[f_at + j] = features[r, j], 0.0  # exact
+            fmax = max(fmax, abs(features[r, j]))
+        img_max = 0.0
+        for k in range(n_layers):
+            if k == n_image:  # the image branch's end: the feature branch starts on the exact features
+                img_max, xmax = xmax, fmax
+            if k == n_image + n_feature:  # the head reads both branches
+                xmax = max(img_max, xmax)
+            xmax = _dense_row(x, e, xmax, meta[k], wt, bias, rho, inflate[k], y, ep, pos[k], cost[k], inputs)  # fmt: skip
+        out, m = meta[n_layers - 1, 9], meta[n_layers - 1, 1]
+        g_sum, worst, sz = 0.0, 0.0, 0.0
+        for j in range(m):
+            g_sum += x[out + j] * wd[j]
+            worst += np.float64(e[out + j]) * wdabs[j]
+            sz += x[out + j] * wsize[j]
+            grad[out + j] = wd32[j]
+        total = 0.0
+        for k in range(n_layers - 1, -1, -1):  # the head, the feature branch (exact below its first layer), the image
+            total += _back_row(grad, meta[k], wb, pos[k], cost[k], not (n_feature and k == n_image), kept, at)
+        acc0 = acc1 = zero64  # conv3's output, off by at most its worst case
+        for k in range(0, n3, 16):
+            gk, ek = vabs(load(grad, x3_at + k)), load(e, x3_at + k)
+            acc0, acc1 = fma(widen_lo(gk), widen_lo(ek), acc0), fma(widen_hi(gk), widen_hi(ek), acc1)
+        store(lanes, 0, add(acc0, acc1))
+        for k in range(8):
+            total += lanes[k]
+        gap[r] = g_sum + bd
+        bound[r] = total * (1 + 1e-3) + second_order * worst + 1e-12 * (sz + bsize) + 1e-20
+    return gap, bound
 
 
 @njit(cache=True)
-def _add_abs_dot(grad, e, total):  # pragma: no cover - compiled
-    rows, n = grad.shape
-    for r in range(rows):
-        s = 0.0
-        for k in range(n):
-            s += abs(np.float64(grad[r, k])) * np.float64(e[r, k])
-        total[r] += s
+def _dense_row(x, e, xmax, meta, wt, bias, rho, inflate, y, ep, pos, cost, inputs):  # pragma: no cover
+    """One row through one dense layer of :func:`_tail`, in place in its scratch; returns the largest output.
+
+    ``y = b + W x`` in float64 and, unless the inputs are ``exact``, ``|W| e`` in float32, each output
+    adding its products to the bias in input order in fused multiply-adds, 64 outputs at a time, the
+    inputs where ``x`` and ``e`` are 0 skipped; the float32 weights widen exactly. Then the ReLU: the
+    rounding ``rho = max |x| rho_w + rho_b``, the worst case ``pre = rho + |W| e`` (inflated for its
+    float32 sum), and for the gradient each output's certain positive side ``pos`` and cost (``rho``
+    where certainly positive, ``pre`` where uncertain, 0 where certainly negative). Writes the outputs
+    and their worst case (rounded up; 0 where certainly negative) where the layer writes.
+    """
+    n, m, mp, wt_at, b_at, r_at, src, dst = meta[0], meta[1], meta[2], meta[4], meta[6], meta[7], meta[8], meta[9]
+    count = 0
+    for j in range(n):
+        inputs[count] = j
+        count += (x[src + j] != 0.0) | (e[src + j] != 0)
+    zero = splat(np.float32(0))
+    for g in range(0, mp, 64):
+        y0, y1, y2, y3 = (
+            load(bias, b_at + g),
+            load(bias, b_at + g + 8),
+            load(bias, b_at + g + 16),
+            load(bias, b_at + g + 24),
+        )
+        y4, y5 = load(bias, b_at + g + 32), load(bias, b_at + g + 40)
+        y6, y7 = load(bias, b_at + g + 48), load(bias, b_at + g + 56)
+        s0 = s1 = s2 = s3 = zero
+        for t in range(count):
+            j = inputs[t]
+            xv, o = splat(x[src + j]), wt_at + j * mp + g
+            w0, w1, w2, w3 = load(wt, o), load(wt, o + 16), load(wt, o + 32), load(wt, o + 48)
+            y0, y1 = fma(xv, widen_lo(w0), y0), fma(xv, widen_hi(w0), y1)
+            y2, y3 = fma(xv, widen_lo(w1), y2), fma(xv, widen_hi(w1), y3)
+            y4, y5 = fma(xv, widen_lo(w2), y4), fma(xv, widen_hi(w2), y5)
+            y6, y7 = fma(xv, widen_lo(w3), y6), fma(xv, widen_hi(w3), y7)
+            ev = splat(e[src + j])  # 0 for exact inputs
+            s0, s1 = fma(ev, vabs(w0), s0), fma(ev, vabs(w1), s1)
+            s2, s3 = fma(ev, vabs(w2), s2), fma(ev, vabs(w3), s3)
+        store(y, g, y0)
+        store(y, g + 8, y1)
+        store(y, g + 16, y2)
+        store(y, g + 24, y3)
+        store(y, g + 32, y4)
+        store(y, g + 40, y5)
+        store(y, g + 48, y6)
+        store(y, g + 56, y7)
+        store(ep, g, s0)
+        store(ep, g + 16, s1)
+        store(ep, g + 32, s2)
+        store(ep, g + 48, s3)
+    top = 0.0
+    for j in range(m):
+        rh = xmax * rho[r_at + j] + rho[r_at + m + j]
+        pre = rh + np.float64(ep[j]) * inflate  # rho itself where the inputs are exact (their e is 0)
+        v = y[j]
+        if v > pre:
+            out, pos[j], cost[j] = v, 1.0, rh
+        elif v >= -pre:
+            out, pos[j], cost[j] = max(v, 0.0), 0.0, pre
+        else:
+            out, pos[j], cost[j] = 0.0, 0.0, 0.0
+        x[dst + j] = out
+        e[dst + j] = np.float32(pre * (1 + 2.0**-22)) if v >= -pre else np.float32(0)
+        top = out if out > top else top
+    return top
+
+
+@njit(cache=True)
+def _back_row(grad, meta, wb, pos, cost, further, kept, at):  # pragma: no cover - compiled
+    """The gradient of one row back through one dense layer's certain sides (:func:`_tail`), in float32, from
+    where the layer writes to where it reads (``further``); returns ``|grad| . cost`` (float64).
+
+    Each input's gradient adds the products of the certain sides' gradients and its weights, in the
+    sides' order, in fused multiply-adds, 64 inputs at a time (``kept`` and ``at`` are scratch).
+    """
+    m, n64, wb_at, src, dst = meta[1], meta[3], meta[5], meta[8], meta[9]
+    count, sa, sb, sc, sd = 0, 0.0, 0.0, 0.0, 0.0
+    for j in range(m):
+        g = grad[dst + j]
+        kept[count], at[count] = g * pos[j], wb_at + j * n64
+        count += pos[j] != 0 and g != 0
+    for j in range(0, m - 3, 4):  # four sums apart (no chain of m dependent additions)
+        sa += abs(np.float64(grad[dst + j])) * cost[j]
+        sb += abs(np.float64(grad[dst + j + 1])) * cost[j + 1]
+        sc += abs(np.float64(grad[dst + j + 2])) * cost[j + 2]
+        sd += abs(np.float64(grad[dst + j + 3])) * cost[j + 3]
+    for j in range(m - m % 4, m):
+        sa += abs(np.float64(grad[dst + j])) * cost[j]
+    s = (sa + sb) + (sc + sd)
+    if further:
+        zero = splat(np.float32(0))
+        for i in range(0, n64, 64):
+            a0 = a1 = a2 = a3 = zero
+            for t in range(count):
+                v, o = splat(kept[t]), at[t] + i
+                a0, a1 = fma(v, load(wb, o), a0), fma(v, load(wb, o + 16), a1)
+                a2, a3 = fma(v, load(wb, o + 32), a2), fma(v, load(wb, o + 48), a3)
+            store(grad, src + i, a0)
+            store(grad, src + i + 16, a1)
+            store(grad, src + i + 32, a2)
+            store(grad, src + i + 48, a3)
+    return s
 
 
 __all__ = [

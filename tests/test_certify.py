@@ -97,6 +97,86 @@ def test_constructed_near_ties_are_left_to_float64_and_every_action_stays_float6
     assert ties >= 6  # the near-ties were made
 
 
+def _bound_from_its_formulas(cert, images, features):
+    """The gap and its bound as the module docstring writes them, in float64 numpy, from the lookups' and
+    conv3's outputs: another implementation of what the certificate's compiled tail computes."""
+    from experiments.certify import _SLACK, _channels_last_columns, _conv3_32
+
+    rows, (c3, c2) = len(images), cert.w3.shape[:2]
+    x2, pooled = cert.conv12(np.ascontiguousarray(images[:, 0]))
+    y3 = _conv3_32(x2, cert.w3t, cert.b3p, c2)[..., :c3].astype(np.float64)
+    h3, w3 = y3.shape[1:3]
+    s3 = np.abs(cert.w3.numpy().astype(np.float64)).sum((2, 3)).T  # (c2, c3)
+    sums = [p[..., :c2].astype(np.float64) @ s3 for p in pooled]
+    worst3 = sums[1] * (1 + _SLACK) + cert.g3 * (sums[0] + np.abs(cert.b3.numpy()))
+    x, e = np.maximum(y3, 0).reshape(rows, -1), np.where(y3 < -worst3, 0, worst3).reshape(rows, -1)
+    e3, tape = e, []
+
+    def dense(layer, x, e, w=None):
+        w = (layer.w.numpy() if w is None else w).astype(np.float64)
+        y = x @ w.T + layer.b64.numpy()
+        rho = x.max(1, initial=0)[:, None] * layer.rho_w + layer.rho_b
+        pre = rho + (e @ np.abs(w).T) * layer.inflate
+        certain = y > pre
+        tape.append((w, certain, np.where(certain, rho, np.where(y >= -pre, pre, 0))))
+        return np.where(certain, y, np.where(y >= -pre, np.maximum(y, 0), 0)), np.where(y >= -pre, pre, 0)
+
+    first = _channels_last_columns((cert.image_fc or cert.head)[0].w.numpy(), c3, h3, w3)  # conv3's channels last
+    for k, layer in enumerate(cert.image_fc):
+        x, e = dense(layer, x, e, first if k == 0 else None)
+    f, ef = features.astype(np.float64), np.zeros(features.shape)
+    for layer in cert.feature_fc:
+        f, ef = dense(layer, f, ef)
+    x, e = np.concatenate((x, f), 1), np.concatenate((e, ef), 1)
+    for k, layer in enumerate(cert.head):
+        x, e = dense(layer, x, e, first if k == 0 and not cert.image_fc else None)
+    gap = x @ cert.wd + cert.bd
+
+    def back(entries, grad):  # the gradient through the certain sides; |grad| . cost of each layer
+        total = np.zeros(rows)
+        for w, certain, cost in reversed(entries):
+            total, grad = total + (np.abs(grad) * cost).sum(1), (grad * certain) @ w
+        return total, grad
+
+    n_img, n_feat = len(cert.image_fc), len(cert.feature_fc)
+    total, grad = back(tape[n_img + n_feat :], np.broadcast_to(cert.wd, (rows, len(cert.wd))))
+    split = cert.image_fc[-1].m if n_img else e3.shape[1]  # the head's inputs: the image branch's, the features'
+    total += back(tape[n_img : n_img + n_feat], grad[:, split:])[0]
+    in_image, grad3 = back(tape[:n_img], grad[:, :split])
+    total += in_image + (np.abs(grad3) * e3).sum(1)  # conv3's output, off by at most its worst case
+    worst = e @ np.abs(cert.wd)
+    size = x @ cert.wsize + cert.bsize
+    return gap, total * (1 + 1e-3) + cert.second_order * worst + 1e-12 * size + 1e-20
+
+
+def test_the_bound_holds_on_every_row_and_each_rows_bound_is_its_own():
+    """The compact network (an image branch, a feature branch, the head) on images from dark to half lit."""
+    model = load_model(MODELS["flood"])
+    cert = ModelPolicy(model, "certified").certificate
+    reference = ModelPolicy(model, "float64", certified=False)
+    rng = np.random.default_rng(7)
+    rows = 2 * cert.BLOCK_ROWS + 37  # rows in three blocks
+    density = rng.choice([0.0, 0.02, 0.1, 0.3, 0.5], size=(rows, 1, 1, 1))
+    images = (rng.random((rows, 1, 30, 40)) < density).astype(np.uint8)
+    features = (rng.normal(size=(rows, 5)) * rng.choice([0.1, 1.0, 30.0], size=(rows, 1))).astype(np.float32)
+    gap, bound = cert(images, features)
+    q = reference._feedforward_q(images, features)
+    exact = q[:, 0] - q[:, 1]
+    assert (np.abs(gap - exact) <= bound).all()
+    # each term of the bound is there: the formulas evaluated apart in float64 give it (float32 sums aside)
+    gap64, bound64 = _bound_from_its_formulas(cert, images, features)
+    np.testing.assert_allclose(gap, gap64, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(bound, bound64, rtol=1e-4, atol=0)
+    assert (bound > 0).all() and (bound < 1e-3 * (np.abs(q).sum(1) + 1)).all()  # a bound, and a tight one
+    assert (np.abs(gap) > MARGIN * bound).mean() > 0.9
+    for k in (0, cert.BLOCK_ROWS - 1, cert.BLOCK_ROWS, rows - 1):  # alone, or in other company: the same bits
+        g1, b1 = cert(images[k : k + 1], features[k : k + 1])
+        assert (g1[0], b1[0]) == (gap[k], bound[k])
+    g2, b2 = cert(images[::-1], features[::-1])
+    np.testing.assert_array_equal(g2[::-1], gap)
+    np.testing.assert_array_equal(b2[::-1], bound)
+
+
 def test_the_certificate_declines_what_it_cannot_prove():
     import torch as th
 
@@ -117,10 +197,11 @@ def test_the_certificate_declines_what_it_cannot_prove():
     assert np.isinf(cert(greyscale["image"], greyscale["features"])[1]).all()
     reference = ModelPolicy(model, "float64", certified=False)
     np.testing.assert_array_equal(policy.act(greyscale), reference.act(greyscale))
+    # the certificate's arithmetic is its own compiled loops: torch's lower-precision switches change no bound
     previous = th.get_float32_matmul_precision()
-    th.set_float32_matmul_precision("medium")  # torch may then multiply in bfloat16: no proof holds
+    th.set_float32_matmul_precision("medium")  # torch may then multiply in bfloat16
     try:
-        assert np.isinf(cert(obs["image"], obs["features"])[1]).all()
+        np.testing.assert_array_equal(cert(obs["image"], obs["features"])[1], bound)
     finally:
         th.set_float32_matmul_precision(previous)
     conv = getattr(th.backends.mkldnn, "conv", None)
@@ -128,7 +209,7 @@ def test_the_certificate_declines_what_it_cannot_prove():
         previous = conv.fp32_precision
         conv.fp32_precision = "bf16"
         try:
-            assert np.isinf(cert(obs["image"], obs["features"])[1]).all()
+            np.testing.assert_array_equal(cert(obs["image"], obs["features"])[1], bound)
         finally:
             conv.fp32_precision = previous
     assert np.isfinite(cert(obs["image"], obs["features"])[1]).all()
@@ -229,8 +310,12 @@ def test_a_network_without_dense_branches_is_certified_as_its_float64_forward_sa
         return q[:, 0] - q[:, 1]
 
     exact = float64_gap(out[1])
-    gap, bound = GapCertificate(layers)(images, features)
+    cert = GapCertificate(layers)
+    gap, bound = cert(images, features)
     assert (np.abs(gap - exact) <= bound).all()  # the bound holds on every row
+    gap64, bound64 = _bound_from_its_formulas(cert, images, features)  # and it is the docstring's
+    np.testing.assert_allclose(gap, gap64, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(bound, bound64, rtol=1e-4, atol=0)
     certified = np.abs(gap) > MARGIN * bound
     assert certified.mean() > 0.9
     np.testing.assert_array_equal(gap[certified] > 0, exact[certified] > 0)
