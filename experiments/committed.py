@@ -11,6 +11,7 @@ the folder (:func:`sample_seeds`, :func:`sample_folders`).
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import time
 from collections.abc import Iterable, Sequence
@@ -230,6 +231,7 @@ class Check:
     differing: tuple[int, ...]
     details: tuple[str, ...] = ()
     wall_s: float = 0.0
+    flown_with: str = ""  # the folder whose flight checked this one (revalidate_together), if not its own
 
     @property
     def ok(self) -> bool:
@@ -286,29 +288,114 @@ def revalidate(folder: str | Path, results: str | Path | None = None, report: bo
 
     Its ``config.json`` is kept where the rows come out the same; returns which rows changed.
     """
+    return revalidate_together([folder], results, report)[0]
+
+
+def revalidate_together(
+    folders: Sequence[str | Path], results: str | Path | None = None, report: bool = True
+) -> list[Check]:
+    """:func:`revalidate` for folders that fly the same episodes (one group of :func:`same_flights`), flown once.
+
+    The first folder's policy flies its seeds; every folder's rows are compared with that flight
+    and written with its own policy's description. Returns one :class:`Check` per folder.
+    """
     from experiments.validate import write_validation
 
-    folder = Path(folder)
+    folders = [Path(f) for f in folders]
     t0 = time.perf_counter()
-    record, stored = read_committed(folder)
+    record, stored = read_committed(folders[0])
     seeds = [int(s) for s in stored["seed"]]
     policy = policy_from_record(record, results)
-    again = fly_again(record, seeds, results, report, label_of(folder), policy, _steps_of(stored))
-    differing, details = compare_rows(again, stored)
-    extra = {k: v for k, v in record.items() if k not in _RECORD_KEYS}
-    if record.get("coverage"):
-        extra.update(coverage=True, coverage_range_m=record.get("coverage_range_m"))
-    write_validation(
-        again,
-        folder,
-        policy,
-        record["task"],
+    again = fly_again(record, seeds, results, report, label_of(folders[0]), policy, _steps_of(stored))
+    flown, checks = time.perf_counter() - t0, []
+    for k, folder in enumerate(folders):
+        t1 = time.perf_counter()
+        if k:
+            record, stored = read_committed(folder)
+            if [int(s) for s in stored["seed"]] != seeds:
+                raise ValueError(f"{folder} holds other seeds than {folders[0]}: it flies other episodes")
+            policy = policy_from_record(record, results)
+        differing, details = compare_rows(again, stored)
+        extra = {k: v for k, v in record.items() if k not in _RECORD_KEYS}
+        if record.get("coverage"):
+            extra.update(coverage=True, coverage_range_m=record.get("coverage_range_m"))
+        env_params = record.get("env_params") or {}
+        write_validation(again, folder, policy, record["task"], record.get("n_drones", 2), env_params, flown, extra)
+        wall = flown + time.perf_counter() - t1 if k == 0 else time.perf_counter() - t1
+        with_ = label_of(folders[0]) if k else ""
+        checks.append(Check(folder.as_posix(), tuple(seeds), tuple(differing), tuple(details), wall, with_))
+    return checks
+
+
+def same_flights(folders: Sequence[str | Path], results: str | Path | None = None) -> list[list[Path]]:
+    """``folders`` in groups that fly the same episodes, in their order: one flight checks a whole group.
+
+    Two snapshots of one training run (``_best`` and ``_last``) fly the same episodes where their
+    records ask for the same task, swarm, environment, seeds and coverage and their networks hold the
+    same weights (the best snapshot was the last), since a policy's actions are a function of its
+    weights. Only folders whose committed episodes are byte for byte the same are loaded to compare
+    their weights; every other folder is a group of its own.
+    """
+    groups: dict[Any, list[Path]] = {}
+    for folder in map(Path, folders):
+        groups.setdefault(_flight_key(folder) or folder, []).append(folder)
+    out: list[list[Path]] = []
+    for members in groups.values():
+        if len(members) == 1:
+            out.append(members)
+            continue
+        by_weights: dict[str, list[Path]] = {}
+        for folder in members:
+            by_weights.setdefault(
+                policy_fingerprint(policy_from_record(storage.read_record(folder), results)), []
+            ).append(folder)
+        out.extend(by_weights.values())
+    return sorted(out, key=lambda group: list(map(Path, folders)).index(group[0]))
+
+
+def _flight_key(folder: Path) -> tuple | None:
+    """What a snapshot's episodes are asked for (None: not a snapshot, or an unreadable record)."""
+    run = parse_run(folder.name)
+    snapshot = getattr(run, "snapshot", None)
+    if snapshot is None or not folder.name.endswith(f"_{snapshot}"):
+        return None
+    try:
+        record = storage.read_record(folder)
+    except storage.ResultError:
+        return None
+    digest = (record.get("digests") or {}).get(paths.EPISODES_CSV) if record else None
+    if digest is None:
+        return None
+    return (
+        folder.parent.as_posix(),
+        folder.name[: -len(snapshot) - 1],
+        record.get("task"),
         record.get("n_drones", 2),
-        record.get("env_params") or {},
-        time.perf_counter() - t0,
-        extra,
+        json.dumps(record.get("env_params") or {}, sort_keys=True),
+        bool(record.get("coverage")),
+        record.get("coverage_range_m"),
+        record.get("seeds"),
+        record.get("episodes"),
+        digest,
     )
-    return Check(folder.as_posix(), tuple(seeds), tuple(differing), tuple(details), time.perf_counter() - t0)
+
+
+def policy_fingerprint(policy: Any) -> str:
+    """A SHA-256 of what a model's lockstep policy acts on: its kind, its batching and its float64 network's
+    weights (names, types, shapes and bytes). Two policies of one fingerprint give the same actions."""
+    import torch as th
+
+    h = hashlib.sha256()
+    for attr in ("chunk_rows", "chunk_swarms", "n_drones", "recurrent"):
+        h.update(f"{attr}={getattr(policy, attr, None)!r};".encode())
+    h.update(f"{type(policy).__qualname__};{type(policy.net).__qualname__};{policy.certificate is None};".encode())
+    for name, value in policy.net.state_dict().items():
+        if isinstance(value, th.Tensor):
+            h.update(f"{name}:{value.dtype}:{tuple(value.shape)};".encode())
+            h.update(value.detach().cpu().contiguous().numpy().tobytes())
+        else:  # a module's other state (a TensorDict module keeps shapes)
+            h.update(f"{name}={value!r};".encode())
+    return h.hexdigest()
 
 
 def _steps_of(stored: Any) -> int | None:
@@ -389,9 +476,12 @@ __all__ = [
     "compare_rows",
     "fly_again",
     "label_of",
+    "policy_fingerprint",
     "policy_from_record",
     "read_committed",
     "revalidate",
+    "revalidate_together",
+    "same_flights",
     "sample_folders",
     "sample_seeds",
     "validation_folders",

@@ -75,6 +75,8 @@ from experiments.committed import (
     check_committed,
     label_of,
     revalidate,
+    revalidate_together,
+    same_flights,
     sample_folders,
     sample_seeds,
     validation_folders,
@@ -116,17 +118,21 @@ def _check_job(folder: str, sample: int, results: str, report: bool) -> Outcome:
     return Outcome("check", check.label, check.line(), check)
 
 
-def _revalidate_job(folder: str, results: str, report: bool) -> Outcome:
-    check = revalidate(folder, results, report)
-    n = len(check.seeds)
-    if check.ok:
-        line = f"{check.label}: {n} episodes validated again, equal to the committed rows ({duration(check.wall_s)})"
-    else:
-        line = (
-            f"{check.label}: {n} episodes validated again, {len(check.differing)} DIFFER from the committed rows "
-            f"({'; '.join(check.details[:3])}); episodes.csv rewritten ({duration(check.wall_s)})"
-        )
-    return Outcome("check", check.label, line, check)
+def _revalidate_job(folders: list[str], results: str, report: bool) -> Outcome:
+    """The folders of one flight (:func:`~experiments.committed.same_flights`) validated again; their checks."""
+    checks = tuple(revalidate_together(folders, results, report))
+    lines = []
+    for check in checks:
+        n, flown = len(check.seeds), f", the same flight as {check.flown_with}" if check.flown_with else ""
+        if check.ok:
+            lines.append(f"{check.label}: {n} episodes validated again{flown}, equal to the committed rows")
+        else:
+            lines.append(
+                f"{check.label}: {n} episodes validated again{flown}, {len(check.differing)} DIFFER from the committed "
+                f"rows ({'; '.join(check.details[:3])}); episodes.csv rewritten"
+            )
+    line = "; ".join(lines) + f" ({duration(sum(c.wall_s for c in checks))})"
+    return Outcome("check", checks[0].label, line, checks)
 
 
 def _validate_job(
@@ -373,14 +379,14 @@ def reproduce(
                 (folder.as_posix(), sample, res, progress),
             )
         )
-    for folder in p.revalidations:
+    for group in same_flights(p.revalidations, results):  # the snapshots that fly the same episodes, flown once
         todo.append(
             Job(
                 "check",
-                label_of(folder),
-                _check_cost(folder, None),
+                label_of(group[0]),
+                _check_cost(group[0], None),
                 _revalidate_job,
-                (folder.as_posix(), res, progress),
+                ([folder.as_posix() for folder in group], res, progress),
             )
         )
     for job in p.validations:
@@ -449,7 +455,9 @@ def reproduce(
     figures_before = digests(fig_files)
     outcomes = run_jobs(todo, jobs, log)
     failed = [o.line for o in outcomes if o.error]
-    checks = [o.check for o in outcomes if o.check is not None]
+    checks = [
+        c for o in outcomes if o.check is not None for c in (o.check if isinstance(o.check, tuple) else [o.check])
+    ]
     differing = [c for c in checks if not c.ok]
     order = [f.name for f in fig_files]
     written = sorted(

@@ -377,3 +377,42 @@ def test_reproduce_of_a_multi_seed_preset_writes_its_tables_over_seeds_not_the_s
     assert "| DQN, independent reward | last | 1 |" in quick  # the one quick run, as it is
     over_seeds = (paths.tables_dir(results) / "cpu" / "table_7_1.md").read_text()
     assert "DQN, independent reward" in over_seeds
+
+
+@pytest.mark.slow
+def test_two_snapshots_of_the_same_weights_are_flown_once_and_both_checked(tmp_path):
+    import torch
+
+    from experiments.committed import label_of, policy_fingerprint, revalidate_together, same_flights
+    from experiments.lockstep import ModelPolicy, load_model
+
+    results = tmp_path / "results"
+    _tiny_results(results)
+    last = paths.validation_dir("wildfire", "wildfire_dqn_independent__quick__seed0_last", results)
+    best = last.with_name(TrainedRun("wildfire_dqn_independent", "quick", 0, "best").name)
+    shutil.copytree(last, best)  # the best snapshot was the last one: the same model file, the same episodes
+    folders = rep.validation_folders(results)
+    groups = same_flights(folders, results)
+    assert sorted(map(sorted, groups)) == sorted(
+        [sorted([best, last])] + [[f] for f in folders if f not in (best, last)]
+    )
+    # (the cpu "seeds" hold the same model too, but are two runs: each is flown on its own)
+    [group] = [g for g in groups if len(g) == 2]
+    before = _bytes(results / "validation")
+    checks = revalidate_together(group, results, report=False)
+    assert [c.ok for c in checks] == [True, True] and [len(c.seeds) for c in checks] == [2, 2]
+    assert checks[0].flown_with == "" and checks[1].flown_with == label_of(group[0])
+    assert _bytes(results / "validation") == before  # both written as they were
+    # a row of the second changed in its last bit: no longer the same committed rows, so flown apart; flown
+    # together anyway, the shared flight finds it in that folder only
+    _tamper(group[1] / paths.EPISODES_CSV, 10_001)
+    assert sorted(same_flights([best, last], results)) == [[best], [last]]
+    assert [c.differing for c in revalidate_together(group, results, report=False)] == [(), (10_001,)]
+
+    # the weights decide: the same model gives one fingerprint, one changed weight another
+    model = load_model(TrainedRun("wildfire_dqn_independent", "quick", 0).training_dir(results) / "model.zip")
+    fingerprint = policy_fingerprint(ModelPolicy(model))
+    assert policy_fingerprint(ModelPolicy(model, "another name")) == fingerprint
+    with torch.no_grad():
+        next(model.q_net.parameters()).view(-1)[0] += 1e-6
+    assert policy_fingerprint(ModelPolicy(model)) != fingerprint
