@@ -229,9 +229,10 @@ class BenchmarlPolicy:
     the CNN :func:`experiments.benchmarl_runs` trains, :func:`benchmarl_layers`): as for this package's
     compact network, :class:`experiments.certify.GapCertificate` evaluates every drone in float32 with a
     rigorous bound on the error of the gap between its two outputs (logits or Q-values), and only the
-    rows whose gap is not larger go through the float64 network, packed into swarms. Their float64
-    outputs may then differ from the padded batches' in float64's last bits, far below any gap an
-    argmax could flip on; the actions, and so every episode, are those of ``certified=False`` (tested).
+    rows whose gap is not larger go through the float64 network, conv1 and conv2 looked up and every
+    layer a compiled float64 loop (:class:`experiments.certify.Float64Lookup`). Their float64 outputs
+    may then differ from the padded batches' in float64's last bits, far below any gap an argmax
+    could flip on; the actions, and so every episode, are those of ``certified=False`` (tested).
 
     Parameters
     ----------
@@ -263,7 +264,7 @@ class BenchmarlPolicy:
         source: str | None = None,
         certified: bool = True,
     ) -> None:
-        from experiments.certify import GapCertificate
+        from experiments.certify import Float64Lookup, GapCertificate
 
         if chunk_swarms < 1:
             raise ValueError(f"chunk_swarms must be >= 1, got {chunk_swarms}")
@@ -280,6 +281,7 @@ class BenchmarlPolicy:
         self.source = source
         layers = benchmarl_layers(self.net) if certified else None
         self.certificate = GapCertificate(layers) if layers is not None else None
+        self.lookup = Float64Lookup(layers) if layers is not None else None  # the float64 outputs of the rows in doubt
 
     def start(self, episode_seeds: Sequence[int | None], n_drones: int) -> None:
         if n_drones != self.n_drones:
@@ -292,12 +294,15 @@ class BenchmarlPolicy:
             raise ValueError(f"{len(images)} drone rows are not whole swarms of {self.n_drones}")
         if self.certificate is None:
             return self._float64_actions(images, features)
-        from experiments.certify import MARGIN
+        from experiments.certify import MARGIN, binary
 
         gap, bound = self.certificate(images, features)
         actions = np.where(gap > 0, 0, 1).astype(np.int64)
         doubt = np.flatnonzero(~(np.abs(gap) > MARGIN * bound))
-        if len(doubt):
+        if len(doubt) and binary(images):
+            # the float64 network with conv1 and conv2 looked up, in compiled loops: each row its own
+            actions[doubt] = np.argmax(self.lookup.outputs(images[doubt], features[doubt]), axis=1)
+        elif len(doubt):
             # the doubtful rows, packed into swarms (padded with dark rows): the network acts on each row alone
             n = self.n_drones
             padded = -len(doubt) % n

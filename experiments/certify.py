@@ -409,51 +409,58 @@ class GapCertificate:
 
 
 class Float64Lookup:
-    """The compact network's features in float64, conv1 and conv2 by lookup (float64 where nothing is certified).
+    """A network in float64, conv1 and conv2 by lookup (float64 where nothing is certified).
 
     The float64 path runs a float64 copy of the network. Its first two convolutions act on a 0/1
     image, so they are sums of rows of a float64 table (:func:`conv12_table`'s ``P``, unrounded):
     the same float64 arithmetic as torch's float64 convolutions in another order (differences of
     ~1e-16 relative, which the float64 path's premise already admits), at a small fraction of their
-    cost. conv3 and the dense layers after it and on the features are compiled float64 loops of the
-    same kind (:func:`_conv3_64`, :func:`_dense64`: sums of products in input order, the zero inputs,
-    about half of them, skipped, each row's bits its own). The recurrent
-    network's validation uses it (its LSTM state is float64, nothing in it is certified), and so do
-    the rows :class:`GapCertificate` leaves to float64.
+    cost. conv3 and the dense layers after it are compiled float64 loops of the same kind
+    (:func:`_conv3_64`, :func:`_dense64`: sums of products in input order, the zero inputs, about
+    half of them, skipped, each row's bits its own). The recurrent network's validation uses its
+    features (its LSTM state is float64, nothing in it is certified), and so do the rows
+    :class:`GapCertificate` leaves to float64; :meth:`outputs` gives a whole network's outputs
+    (BenchMARL's, from its :class:`Layers`).
 
     Parameters
     ----------
-    net64 : SwarmQNetwork or RecurrentQNetwork
-        A float64 copy (:func:`experiments.lockstep.float64_q_network`); :func:`unsupported_image_branch`
-        must return None for it.
+    network : SwarmQNetwork, RecurrentQNetwork or Layers
+        A float64 copy (:func:`experiments.lockstep.float64_q_network`; :func:`unsupported_image_branch`
+        must return None for it): its features extractor; or a network's :class:`Layers`
+        (:func:`unsupported_layers` None): the whole network.
     """
 
-    def __init__(self, net64: Any) -> None:
+    def __init__(self, network: Any) -> None:
         import torch as th
-        import torch.nn as nn
 
-        reason = unsupported_image_branch(net64)
+        if isinstance(network, Layers):
+            layers, reason = network, unsupported_layers(network)
+        else:
+            reason = unsupported_image_branch(network)
+            layers = None if reason else _extractor_layers(network)
         if reason is not None:
             raise ValueError(f"Float64Lookup cannot run {reason}")
-        fe = net64.features_extractor
-        convs = [k for k, m in enumerate(fe.image_net) if isinstance(m, nn.Conv2d)]
-        w1, b1, w2, b2 = (
-            t.detach().to(th.float64).numpy()
-            for m in fe.image_net[: convs[1] + 1]
-            if isinstance(m, nn.Conv2d)
-            for t in (m.weight, m.bias)
-        )
+
+        def f64(pair: tuple[Any, Any]) -> tuple[np.ndarray, np.ndarray]:
+            return tuple(t.detach().to(device="cpu", dtype=th.float64).numpy() for t in pair)  # type: ignore[return-value]
+
+        (w1, b1), (w2, b2), (w3, b3) = map(f64, layers.convs)
         self.table = _pad_channels(conv12_table(w1, b1, w2, b2), 8)  # the kernels' vectors: see _conv12_64, _conv3_64
-        conv3 = fe.image_net[convs[2]]
-        w3t = conv3.weight.detach().to(th.float64).numpy().transpose(2, 3, 1, 0)
+        w3t = w3.transpose(2, 3, 1, 0)
         self.c3 = w3t.shape[3]
         extra_in = self.table.shape[1] - w3t.shape[2]  # zero inputs (the table's padding), skipped in _conv3_64
         self.w3t = np.ascontiguousarray(np.pad(w3t, [(0, 0), (0, 0), (0, extra_in), (0, -self.c3 % 32)]))
-        self.b3 = _pad_channels(conv3.bias.detach().to(th.float64).numpy(), 32)
-        # the dense layers after conv3 and on the features, each with its ReLU, compiled (_dense64)
-        self._first, *rest = [m for m in fe.image_net if isinstance(m, nn.Linear)]  # the first takes conv3's output
-        self.image_fc = [_dense_weights(m.weight, m.bias) for m in rest]
-        self.feature_fc = [_dense_weights(m.weight, m.bias) for m in fe.feature_net if isinstance(m, nn.Linear)]
+        self.b3 = _pad_channels(b3, 32)
+        # the dense layers, each with its ReLU but the last, compiled (_dense64); the first on conv3's output
+        # (the image branch's, else the head's) takes its columns channels last (_first_for)
+        self.has_head = bool(layers.head)
+        image_fc, head = list(layers.image_fc), list(layers.head)
+        self._first = (image_fc or head)[0]
+        self.image_first = bool(image_fc)
+        self.image_fc = [_dense_weights(w, b) for w, b in image_fc[1:]]
+        self.feature_fc = [_dense_weights(w, b) for w, b in layers.feature_fc]
+        self.head = [_dense_weights(w, b) for w, b in (head if image_fc else head[1:])]
+        self.out = _dense_weights(*layers.out) if self.has_head else None
         self._first_for: dict[tuple[int, int], tuple] = {}  # per conv3 output size: its columns channels last
         self._dark_sums: dict[tuple[int, int], np.ndarray] = {}
 
@@ -462,6 +469,12 @@ class Float64Lookup:
 
         ``images`` ``(rows, 1, H, W)`` must hold only 0 and 1.
         """
+        import torch as th
+
+        return th.from_numpy(self.features(images, features)[0])
+
+    def features(self, images: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, tuple]:
+        """The two branches' float64 outputs side by side ``(rows, n)``, and the first dense layer channels last."""
         import torch as th
 
         rows = len(images)
@@ -474,15 +487,41 @@ class Float64Lookup:
         y3 = _conv3_64(_conv12_64(image, self.table, self._dark_sums[shape]), self.w3t, self.b3)
         h3, w3 = y3.shape[1:3]
         if (h3, w3) not in self._first_for:  # torch flattens channel, row, column: conv3's output is channels last
-            w = _channels_last_columns(self._first.weight.detach().to(th.float64).numpy(), self.c3, h3, w3)
-            self._first_for[(h3, w3)] = _dense_weights(th.from_numpy(w), self._first.bias)
+            w, b = self._first
+            columns = _channels_last_columns(w.detach().to(th.float64).numpy(), self.c3, h3, w3)
+            self._first_for[(h3, w3)] = _dense_weights(th.from_numpy(columns), b)
+        first = self._first_for[(h3, w3)]
         x = np.maximum(y3[..., : self.c3].reshape(rows, -1), 0.0)
         f = np.ascontiguousarray(features, dtype=np.float64)
-        for wt, b, m in [self._first_for[(h3, w3)], *self.image_fc]:
+        for wt, b, m in [first, *self.image_fc] if self.image_first else []:
             x = np.maximum(_dense64(x, None, wt, b)[0][:, :m], 0.0)
         for wt, b, m in self.feature_fc:
             f = np.maximum(_dense64(f, None, wt, b)[0][:, :m], 0.0)
-        return th.from_numpy(np.concatenate((x, f), axis=1))
+        return np.concatenate((x, f), axis=1), first
+
+    def outputs(self, images: np.ndarray, features: np.ndarray) -> np.ndarray:
+        """The whole network's float64 outputs ``(rows, outputs)`` (built from :class:`Layers`)."""
+        if not self.has_head:
+            raise ValueError("this Float64Lookup holds a features extractor only")
+        x, first = self.features(images, features)
+        for wt, b, m in self.head if self.image_first else [first, *self.head]:
+            x = np.maximum(_dense64(x, None, wt, b)[0][:, :m], 0.0)
+        wt, b, m = self.out
+        return _dense64(x, None, wt, b)[0][:, :m]
+
+
+def _extractor_layers(net64: Any) -> Layers:
+    """The features extractor of this package's compact network as :class:`Layers` (no head, no outputs)."""
+    import torch.nn as nn
+
+    fe = net64.features_extractor
+
+    def pairs(seq: Any, kind: type) -> tuple[tuple[Any, Any], ...]:
+        return tuple((m.weight, m.bias) for m in seq if isinstance(m, kind))
+
+    return Layers(
+        pairs(fe.image_net, nn.Conv2d), pairs(fe.image_net, nn.Linear), pairs(fe.feature_net, nn.Linear), (), ()
+    )
 
 
 class _Dense:

@@ -279,7 +279,8 @@ def test_a_network_without_dense_branches_is_certified_as_its_float64_forward_sa
     import torch as th
     import torch.nn.functional as F
 
-    from experiments.certify import GapCertificate, Layers, unsupported_layers
+    from experiments.certify import Float64Lookup, GapCertificate, Layers, unsupported_layers
+    from experiments.lockstep import float64_q_network
 
     rng = np.random.default_rng(5)
 
@@ -316,6 +317,13 @@ def test_a_network_without_dense_branches_is_certified_as_its_float64_forward_sa
     gap64, bound64 = _bound_from_its_formulas(cert, images, features)  # and it is the docstring's
     np.testing.assert_allclose(gap, gap64, rtol=1e-9, atol=0)
     np.testing.assert_allclose(bound, bound64, rtol=1e-4, atol=0)
+    # the rows left to float64: the whole network by lookup, torch's float64 in another order, each row its own
+    lookup = Float64Lookup(layers)
+    q = lookup.outputs(images, features)
+    np.testing.assert_allclose(q[:, 0] - q[:, 1], exact, rtol=0, atol=1e-12 * np.abs(q).max())
+    np.testing.assert_array_equal(lookup.outputs(images[7:9], features[7:9]), q[7:9])
+    with pytest.raises(ValueError, match="features extractor only"):
+        Float64Lookup(float64_q_network(load_model(MODELS["wildfire"]))).outputs(images, features)
     certified = np.abs(gap) > MARGIN * bound
     assert certified.mean() > 0.9
     np.testing.assert_array_equal(gap[certified] > 0, exact[certified] > 0)
