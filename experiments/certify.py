@@ -430,6 +430,9 @@ class Float64Lookup:
         (:func:`unsupported_layers` None): the whole network.
     """
 
+    #: Rows taken through conv1 to conv3 at a time (200 at once: 1.3x slower, measured).
+    BLOCK_ROWS = 50
+
     def __init__(self, network: Any) -> None:
         import torch as th
 
@@ -484,7 +487,14 @@ class Float64Lookup:
         shape = image.shape[1:]
         if shape not in self._dark_sums:
             self._dark_sums[shape] = _dark_sums(self.table, *shape)
-        y3 = _conv3_64(_conv12_64(image, self.table, self._dark_sums[shape]), self.w3t, self.b3)
+        y3 = np.concatenate(
+            [
+                _conv3_64(
+                    _conv12_64(image[lo : lo + self.BLOCK_ROWS], self.table, self._dark_sums[shape]), self.w3t, self.b3
+                )
+                for lo in range(0, rows, self.BLOCK_ROWS)
+            ]
+        )  # in blocks whose conv2 output (1 MB of float64) stays in the cache
         h3, w3 = y3.shape[1:3]
         if (h3, w3) not in self._first_for:  # torch flattens channel, row, column: conv3's output is channels last
             w, b = self._first
@@ -508,6 +518,56 @@ class Float64Lookup:
             x = np.maximum(_dense64(x, None, wt, b)[0][:, :m], 0.0)
         wt, b, m = self.out
         return _dense64(x, None, wt, b)[0][:, :m]
+
+
+class RecurrentFloat64:
+    """One step of the recurrent network in float64 compiled loops (its validation: nothing in an LSTM is certified).
+
+    The features by :class:`Float64Lookup`, the dense layers before the LSTM and the Q-values after
+    it by :func:`_dense64`, each LSTM layer's gates by one :func:`_dense64` on ``[x, h]`` (its two
+    weight matrices side by side, its two biases added in float64) and :func:`_lstm_cell`: torch's
+    float64 arithmetic in another order, which the float64 path's premise admits, each row's bits its
+    own (no padded batches needed).
+
+    Parameters
+    ----------
+    net64 : RecurrentQNetwork
+        A float64 copy (:func:`experiments.lockstep.float64_q_network`) with ReLU after its dense layers
+        before the LSTM, and a plain LSTM (biases, one direction, no projection).
+    """
+
+    def __init__(self, net64: Any) -> None:
+        import torch as th
+        import torch.nn as nn
+
+        self.lookup = Float64Lookup(net64)
+        pre = list(net64.pre_lstm)
+        if any(isinstance(m, nn.Linear) and not isinstance(nxt, nn.ReLU) for m, nxt in zip(pre, [*pre[1:], None])):
+            raise ValueError("RecurrentFloat64 cannot run a dense layer before the LSTM without a ReLU after it")
+        self.pre = [_dense_weights(m.weight, m.bias) for m in pre if isinstance(m, nn.Linear)]
+        lstm = net64.lstm
+        if not lstm.bias or lstm.bidirectional or getattr(lstm, "proj_size", 0):
+            raise ValueError("RecurrentFloat64 runs an LSTM with biases, of one direction, without projection")
+        self.hidden = lstm.hidden_size
+        self.gates = []
+        for k in range(lstm.num_layers):
+            w = [getattr(lstm, f"{name}_l{k}").detach() for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")]
+            self.gates.append(_dense_weights(th.cat((w[0], w[1]), dim=1), w[2] + w[3]))
+        self.out = _dense_weights(net64.q_out.weight, net64.q_out.bias)
+
+    def step(self, images: np.ndarray, features: np.ndarray, h: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Q-values ``(rows, actions)`` and the new state ``(h, c)``, each ``(layers, rows, hidden)``, of one step
+        from the state ``(h, c)``; ``images`` ``(rows, 1, H, W)`` must hold only 0 and 1."""
+        x = self.lookup.features(images, features)[0]
+        for wt, b, m in self.pre:
+            x = np.maximum(_dense64(x, None, wt, b)[0][:, :m], 0.0)
+        h_new, c_new = np.empty_like(h), np.empty_like(c)
+        for k, (wt, b, _) in enumerate(self.gates):  # the gates padded: the cell reads 4 hidden of them
+            gates = _dense64(np.concatenate((x, h[k]), axis=1), None, wt, b)[0]
+            h_new[k], c_new[k] = _lstm_cell(gates, c[k], self.hidden)
+            x = h_new[k]
+        wt, b, m = self.out
+        return _dense64(x, None, wt, b)[0][:, :m], h_new, c_new
 
 
 def _extractor_layers(net64: Any) -> Layers:
@@ -830,6 +890,15 @@ def _conv12_64(image, table, dark_sums):  # pragma: no cover - compiled
                             v = add(v, load(tab, taps[t] + q))
                     store(x2f, r * units + u + q, relu(v))
     return x2
+
+
+def _lstm_cell(gates: np.ndarray, c: np.ndarray, hidden: int) -> tuple[np.ndarray, np.ndarray]:
+    """An LSTM cell in float64 from its gates' pre-activations ``(rows, >= 4 hidden)`` (input, forget, cell and
+    output gates, torch's order) and the cell state ``c`` ``(rows, hidden)``: the new ``(h, c)``, element by
+    element (numpy's float64 exp and tanh)."""
+    i, f, o = (1.0 / (1.0 + np.exp(-gates[:, k * hidden : (k + 1) * hidden])) for k in (0, 1, 3))
+    c_new = f * c + i * np.tanh(gates[:, 2 * hidden : 3 * hidden])
+    return o * np.tanh(c_new), c_new
 
 
 @njit(cache=True)
@@ -1222,6 +1291,7 @@ def _back_row(grad, meta, wb, pos, cost, further, kept, at):  # pragma: no cover
 __all__ = [
     "MARGIN",
     "Float64Lookup",
+    "RecurrentFloat64",
     "GapCertificate",
     "binary",
     "Conv12Lookup",

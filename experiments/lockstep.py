@@ -225,7 +225,9 @@ class ModelPolicy:
     their Q-values may then differ from the padded batches' in float64's last
     bits, far below any gap an argmax could flip on (see above). A recurrent
     network, which nothing certifies, runs every row in float64 with the same
-    lookups, in the padded batches below. The actions, and so every episode, are those of ``certified=False``; tests
+    lookups and every later layer, its LSTM too, in compiled float64 loops, all
+    rows at once, each row's bits its own
+    (:class:`experiments.certify.RecurrentFloat64`). The actions, and so every episode, are those of ``certified=False``; tests
     compare them at every step of validation episodes and on constructed
     near-ties.
 
@@ -233,7 +235,8 @@ class ModelPolicy:
     is evaluated in float64, without the bf16 rounding of its hidden
     activations that it acted with during training.
 
-    Rows go through the network in batches of exactly ``chunk_rows`` drones
+    On torch's modules (the reference, and any image that is not 0/1), rows go
+    through the network in batches of exactly ``chunk_rows`` drones
     (the last batch padded with zeros), so that a row's Q-values depend on its
     own observation (and LSTM state) only, not on how many or which rows
     share its batch: validating any subset of the seeds, in any order,
@@ -268,7 +271,13 @@ class ModelPolicy:
         source: str | None = None,
         certified: bool = True,
     ) -> None:
-        from experiments.certify import Float64Lookup, GapCertificate, unsupported, unsupported_image_branch
+        from experiments.certify import (
+            Float64Lookup,
+            GapCertificate,
+            RecurrentFloat64,
+            unsupported,
+            unsupported_image_branch,
+        )
 
         if chunk_rows < 1:
             raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
@@ -281,9 +290,12 @@ class ModelPolicy:
         self._state: tuple[np.ndarray, np.ndarray] | None = None
         self.certificate = None
         self.lookup = None  # float64 features with conv1 and conv2 looked up (the rows nothing certifies)
+        self.recurrent64 = None  # a recurrent network's step in compiled float64 loops
         if certified and unsupported_image_branch(self.net) is None:
             self.lookup = Float64Lookup(self.net)
-            if not self.recurrent and unsupported(self.net, int(model.action_space.n)) is None:
+            if self.recurrent:
+                self.recurrent64 = RecurrentFloat64(self.net)
+            elif unsupported(self.net, int(model.action_space.n)) is None:
                 self.certificate = GapCertificate(self.net)
 
     @property
@@ -345,12 +357,17 @@ class ModelPolicy:
             assert self._state is not None, "start() first"
             if self._state[0].shape[1] != rows:
                 raise ValueError(f"start() was for {self._state[0].shape[1]} drone rows, the observation has {rows}")
-        # a recurrent network looks conv1 and conv2 up in float64 (binary images); the padded batches of
-        # fixed size keep every row's bits independent of the rows beside it, as on the modules' path
-        lookup = self.lookup if self.recurrent and self.lookup is not None and binary(images) else None
+        if self.recurrent64 is not None and binary(images):
+            # compiled float64 loops, conv1 and conv2 looked up: every row's bits its own, all rows at once
+            assert self._state is not None
+            q, h_new, c_new = self.recurrent64.step(images, features, *self._state)
+            self._state = (h_new, c_new)
+            return q
+        # torch's modules: the padded batches of fixed size keep every row's bits independent of the rows
+        # beside it
         c = self.chunk_rows
         q = np.empty((rows, int(self.model.action_space.n)))
-        img = np.zeros((c, *images.shape[1:]), dtype=np.uint8 if lookup is not None else np.float64)
+        img = np.zeros((c, *images.shape[1:]))
         feat = np.zeros((c, *features.shape[1:]))
         if self.recurrent:
             layers, hidden = self.net.state_shape
@@ -367,13 +384,7 @@ class ModelPolicy:
                     assert self._state is not None
                     h[:, :n], cell[:, :n] = self._state[0][:, lo:hi], self._state[1][:, lo:hi]
                     h[:, n:], cell[:, n:] = 0.0, 0.0
-                    state = (th.from_numpy(h), th.from_numpy(cell))
-                    if lookup is not None:
-                        x = self.net.pre_lstm(lookup(img, feat)).unsqueeze(1)
-                        out, (h_new, c_new) = self.net.lstm(x, state)
-                        out = self.net.q_out(out[:, 0])
-                    else:
-                        out, (h_new, c_new) = _recurrent_step(self.net, obs, state)
+                    out, (h_new, c_new) = _recurrent_step(self.net, obs, (th.from_numpy(h), th.from_numpy(cell)))
                     self._state[0][:, lo:hi] = h_new.numpy()[:, :n]
                     self._state[1][:, lo:hi] = c_new.numpy()[:, :n]
                 else:

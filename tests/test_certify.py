@@ -236,6 +236,33 @@ def test_the_recurrent_network_runs_float64_with_lookups_and_acts_as_the_referen
     assert "lookup" in both.certified.describe()["actions"]
 
 
+def test_the_recurrent_step_in_compiled_loops_is_torchs_float64_lstm_and_each_rows_its_own():
+    model = load_model(REPO / "results/training/wildfire_drqn/cpu_seed0/best.zip")
+    ours, reference = ModelPolicy(model, "drqn"), ModelPolicy(model, "float64", certified=False)
+    assert ours.recurrent64 is not None and reference.recurrent64 is None
+    rng = np.random.default_rng(3)
+    swarms, n = 4, ours.n_drones
+    n_features = model.observation_space["features"].shape[0]
+    steps = [
+        {
+            "image": (rng.random((swarms * n, 1, 30, 40)) < rng.choice([0.0, 0.05, 0.3])).astype(np.uint8),
+            "features": rng.normal(size=(swarms * n, n_features)).astype(np.float32),
+        }
+        for _ in range(12)
+    ]
+    one = ModelPolicy(model, "one swarm")  # the last swarm flown alone: the same bits
+    for policy, k in ((ours, swarms), (reference, swarms), (one, 1)):
+        policy.start(list(range(k)), n)
+    for obs in steps:
+        q, q_ref = ours.q_values(obs), reference.q_values(obs)
+        np.testing.assert_allclose(q, q_ref, rtol=1e-12, atol=1e-12 * np.abs(q_ref).max())
+        for mine, theirs in zip(ours._state, reference._state):
+            np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-12)
+        alone = one.q_values({k: v[-n:] for k, v in obs.items()})
+        np.testing.assert_array_equal(alone, q[-n:])
+    assert np.abs(ours._state[0]).max() > 0.01  # the state moved
+
+
 @pytest.mark.parametrize("shape", [(30, 40), (31, 41), (7, 10), (1, 1)])
 def test_conv1_and_conv2_by_lookup_are_the_convolutions_with_their_bounds(shape):
     import torch as th
