@@ -88,20 +88,21 @@ from experiments.provenance import digests, figures_record, write_config
 from experiments.runs import BenchmarlRun, TrainedRun, parse_run, trained_runs
 from experiments.validate import ValidationJob, run_job, task_available, validation_jobs
 
-#: Wall time of the default (sampled) ``reproduce``: measured 57 s (1.8 min of CPU time) on 2 idle cores of an AMD
-#: EPYC (family 26, model 2; AVX-512) at 85a88b6; 1.1 min at 0c430ea, 2.2 and 2.1 min at a1ac029 and 96651a6, before
-#: the swarms of a rollout stepped in one compiled call; 74 episodes of 37 folders.
-SAMPLED_TIME = "about 1 min on 2 idle CPU cores (57 s measured at 85a88b6 on an AMD EPYC with AVX-512)"
-#: Wall time of ``reproduce --all`` with 2 jobs: measured 30.5 min on 2 cores of an AMD EPYC (family 26, model 2;
-#: AVX-512, BF16) at 28cdafd (60.2 min of CPU time; 12,400 episodes of 124 folders, all equal, then every table,
-#: figure and the report), and 31.0 min (61.6) at 85a88b6, before conv3 was the certificate's own kernel (alone 1.6x
-#: faster than torch's; the two runs differ by less than this machine's noise): the vector kernels of the
-#: certificate and lookups and the cell replay. Before them, on
-#: the same kind of machine: 40.9 min (80.6 min of CPU time) at 7c05660 and 41.9 min (82.7) at 800a2f7; at 96651a6
-#: 72.4 min (141.6) on a machine of the same name that ran the validation benchmark's certified wildfire model
-#: 1.5-2x slower than this one: the two do not measure the code alone.
+#: Wall time of the default (sampled) ``reproduce``: measured 31 s (0.8 min of CPU time) on 2 idle cores of an AMD
+#: EPYC (family 26, model 2; AVX-512) at 1da2e98; 57 s at 85a88b6, before the certificate's compiled tail; 1.1 min at
+#: 0c430ea, 2.2 and 2.1 min at a1ac029 and 96651a6, before the swarms of a rollout stepped in one compiled call; 74
+#: episodes of 37 folders.
+SAMPLED_TIME = "about 30 s on 2 idle CPU cores (31 s measured at 1da2e98 on an AMD EPYC with AVX-512)"
+#: Wall time of ``reproduce --all`` with 2 jobs: measured 23.4 min on 2 cores of an AMD EPYC (family 26, model 2;
+#: AVX-512, BF16) at 1da2e98 (46.2 min of CPU time; 12,400 episodes of 124 folders in 120 flights, all equal, then
+#: every table, figure and the report): the certificate's compiled tail, BenchMARL's fallback rows and the DRQN's
+#: step in compiled float64 loops, the 4 pairs of snapshots that are one policy flown once. 30.5 min (60.2) at
+#: 28cdafd and 31.0 min (61.6) at 85a88b6, with the vector kernels of the certificate and lookups and the cell
+#: replay. Before them, on the same kind of machine: 40.9 min (80.6 min of CPU time) at 7c05660 and 41.9 min (82.7)
+#: at 800a2f7; at 96651a6 72.4 min (141.6) on a machine of the same name that ran the validation benchmark's
+#: certified wildfire model 1.5-2x slower than this one: the two do not measure the code alone.
 FULL_TIME = (
-    "about 30 min with 2 jobs (30.5 min measured for the 124 folders of 28cdafd on 2 cores of an AMD EPYC with AVX-512)"
+    "about 23 min with 2 jobs (23.4 min measured for the 124 folders of 1da2e98 on 2 cores of an AMD EPYC with AVX-512)"
 )
 #: The preset of the headline results, trained on several seeds: its figures are drawn where it has runs.
 HEADLINE_PRESET = "cpu"
