@@ -953,6 +953,53 @@ def _conv3_64(x2, w3t, b3):  # pragma: no cover - compiled
     return out
 
 
+@njit(inline="always")
+def _products(x, e, at, inputs, count, wt, w_at, m, g, bias, b_at, y, ep, out_at):  # pragma: no cover - compiled
+    """Outputs ``g`` to ``g + 64`` of one row of a dense layer (:func:`_dense64`, :func:`_dense_row`): ``y = b + W x``
+    in float64 and, with ``e``, ``|W| e`` in float32, over the ``count`` inputs listed in ``inputs``.
+
+    The row's inputs start at ``x[at]`` (and ``e[at]``), the weights ``(n, m)`` input by input at
+    ``wt[w_at]``, the bias at ``bias[b_at]``; the outputs go to ``y[out_at + g]`` and ``ep[out_at + g]``.
+    Each output adds its products to the bias in input order in fused multiply-adds, 64 at a time in
+    vectors (:mod:`experiments._simd`); the float32 weights widen exactly.
+    """
+    y0, y1, y2, y3 = (
+        load(bias, b_at + g),
+        load(bias, b_at + g + 8),
+        load(bias, b_at + g + 16),
+        load(bias, b_at + g + 24),
+    )
+    y4, y5 = load(bias, b_at + g + 32), load(bias, b_at + g + 40)
+    y6, y7 = load(bias, b_at + g + 48), load(bias, b_at + g + 56)
+    s0 = s1 = s2 = s3 = splat(np.float32(0))
+    for t in range(count):
+        j = inputs[t]
+        xv, o = splat(x[at + j]), w_at + j * m + g
+        w0, w1, w2, w3 = load(wt, o), load(wt, o + 16), load(wt, o + 32), load(wt, o + 48)
+        y0, y1 = fma(xv, widen_lo(w0), y0), fma(xv, widen_hi(w0), y1)
+        y2, y3 = fma(xv, widen_lo(w1), y2), fma(xv, widen_hi(w1), y3)
+        y4, y5 = fma(xv, widen_lo(w2), y4), fma(xv, widen_hi(w2), y5)
+        y6, y7 = fma(xv, widen_lo(w3), y6), fma(xv, widen_hi(w3), y7)
+        if e is not None:
+            ev = splat(e[at + j])
+            s0, s1 = fma(ev, vabs(w0), s0), fma(ev, vabs(w1), s1)
+            s2, s3 = fma(ev, vabs(w2), s2), fma(ev, vabs(w3), s3)
+    o = out_at + g
+    store(y, o, y0)
+    store(y, o + 8, y1)
+    store(y, o + 16, y2)
+    store(y, o + 24, y3)
+    store(y, o + 32, y4)
+    store(y, o + 40, y5)
+    store(y, o + 48, y6)
+    store(y, o + 56, y7)
+    if e is not None:
+        store(ep, o, s0)
+        store(ep, o + 16, s1)
+        store(ep, o + 32, s2)
+        store(ep, o + 48, s3)
+
+
 @njit(cache=True)
 def _dense64(x, e, w32t, b):  # pragma: no cover - compiled
     """A dense layer in float64, ``y = b + W x``, and with ``e`` its worst case ``|W| e`` in float32, row by row.
@@ -972,49 +1019,25 @@ def _dense64(x, e, w32t, b):  # pragma: no cover - compiled
         raise ValueError("the dense layer's outputs must be padded to a multiple of 64")
     y = np.empty((rows, m))
     ep = np.empty((rows if e is not None else 0, m), dtype=np.float32)
-    wf, yf, epf = w32t.reshape(-1), y.reshape(-1), ep.reshape(-1)
+    xf, wf, yf, epf = np.ascontiguousarray(x).reshape(-1), w32t.reshape(-1), y.reshape(-1), ep.reshape(-1)
     inputs = np.empty(n, dtype=np.int64)
-    zero = splat(np.float32(0))
-    for r in range(rows):
-        count = 0
-        if e is not None:
-            for j in range(n):
-                inputs[count] = j
-                count += (x[r, j] != 0.0) | (e[r, j] != 0)
-        else:
+    if e is None:
+        for r in range(rows):
+            count = 0
             for j in range(n):
                 inputs[count] = j
                 count += x[r, j] != 0.0
-        for g in range(0, m, 64):
-            y0, y1, y2, y3 = load(b, g), load(b, g + 8), load(b, g + 16), load(b, g + 24)
-            y4, y5, y6, y7 = load(b, g + 32), load(b, g + 40), load(b, g + 48), load(b, g + 56)
-            s0 = s1 = s2 = s3 = zero
-            for t in range(count):
-                j = inputs[t]
-                xv, o = splat(x[r, j]), j * m + g
-                w0, w1, w2, w3 = load(wf, o), load(wf, o + 16), load(wf, o + 32), load(wf, o + 48)
-                y0, y1 = fma(xv, widen_lo(w0), y0), fma(xv, widen_hi(w0), y1)
-                y2, y3 = fma(xv, widen_lo(w1), y2), fma(xv, widen_hi(w1), y3)
-                y4, y5 = fma(xv, widen_lo(w2), y4), fma(xv, widen_hi(w2), y5)
-                y6, y7 = fma(xv, widen_lo(w3), y6), fma(xv, widen_hi(w3), y7)
-                if e is not None:
-                    ev = splat(e[r, j])
-                    s0, s1 = fma(ev, vabs(w0), s0), fma(ev, vabs(w1), s1)
-                    s2, s3 = fma(ev, vabs(w2), s2), fma(ev, vabs(w3), s3)
-            o = r * m + g
-            store(yf, o, y0)
-            store(yf, o + 8, y1)
-            store(yf, o + 16, y2)
-            store(yf, o + 24, y3)
-            store(yf, o + 32, y4)
-            store(yf, o + 40, y5)
-            store(yf, o + 48, y6)
-            store(yf, o + 56, y7)
-            if e is not None:
-                store(epf, o, s0)
-                store(epf, o + 16, s1)
-                store(epf, o + 32, s2)
-                store(epf, o + 48, s3)
+            for g in range(0, m, 64):
+                _products(xf, None, r * n, inputs, count, wf, 0, m, g, b, 0, yf, epf, r * m)
+    else:
+        ef = np.ascontiguousarray(e).reshape(-1)
+        for r in range(rows):
+            count = 0
+            for j in range(n):
+                inputs[count] = j
+                count += (x[r, j] != 0.0) | (e[r, j] != 0)
+            for g in range(0, m, 64):
+                _products(xf, ef, r * n, inputs, count, wf, 0, m, g, b, 0, yf, epf, r * m)
     return y, ep
 
 
@@ -1187,9 +1210,8 @@ def _tail(  # pragma: no cover - compiled
 def _dense_row(x, e, xmax, meta, wt, bias, rho, inflate, y, ep, pos, cost, inputs):  # pragma: no cover
     """One row through one dense layer of :func:`_tail`, in place in its scratch; returns the largest output.
 
-    ``y = b + W x`` in float64 and, unless the inputs are ``exact``, ``|W| e`` in float32, each output
-    adding its products to the bias in input order in fused multiply-adds, 64 outputs at a time, the
-    inputs where ``x`` and ``e`` are 0 skipped; the float32 weights widen exactly. Then the ReLU: the
+    ``y = b + W x`` in float64 and ``|W| e`` in float32 (:func:`_products`), the inputs where ``x`` and ``e``
+    are 0 skipped (exact inputs have ``e`` 0). Then the ReLU: the
     rounding ``rho = max |x| rho_w + rho_b``, the worst case ``pre = rho + |W| e`` (inflated for its
     float32 sum), and for the gradient each output's certain positive side ``pos`` and cost (``rho``
     where certainly positive, ``pre`` where uncertain, 0 where certainly negative). Writes the outputs
@@ -1200,40 +1222,8 @@ def _dense_row(x, e, xmax, meta, wt, bias, rho, inflate, y, ep, pos, cost, input
     for j in range(n):
         inputs[count] = j
         count += (x[src + j] != 0.0) | (e[src + j] != 0)
-    zero = splat(np.float32(0))
     for g in range(0, mp, 64):
-        y0, y1, y2, y3 = (
-            load(bias, b_at + g),
-            load(bias, b_at + g + 8),
-            load(bias, b_at + g + 16),
-            load(bias, b_at + g + 24),
-        )
-        y4, y5 = load(bias, b_at + g + 32), load(bias, b_at + g + 40)
-        y6, y7 = load(bias, b_at + g + 48), load(bias, b_at + g + 56)
-        s0 = s1 = s2 = s3 = zero
-        for t in range(count):
-            j = inputs[t]
-            xv, o = splat(x[src + j]), wt_at + j * mp + g
-            w0, w1, w2, w3 = load(wt, o), load(wt, o + 16), load(wt, o + 32), load(wt, o + 48)
-            y0, y1 = fma(xv, widen_lo(w0), y0), fma(xv, widen_hi(w0), y1)
-            y2, y3 = fma(xv, widen_lo(w1), y2), fma(xv, widen_hi(w1), y3)
-            y4, y5 = fma(xv, widen_lo(w2), y4), fma(xv, widen_hi(w2), y5)
-            y6, y7 = fma(xv, widen_lo(w3), y6), fma(xv, widen_hi(w3), y7)
-            ev = splat(e[src + j])  # 0 for exact inputs
-            s0, s1 = fma(ev, vabs(w0), s0), fma(ev, vabs(w1), s1)
-            s2, s3 = fma(ev, vabs(w2), s2), fma(ev, vabs(w3), s3)
-        store(y, g, y0)
-        store(y, g + 8, y1)
-        store(y, g + 16, y2)
-        store(y, g + 24, y3)
-        store(y, g + 32, y4)
-        store(y, g + 40, y5)
-        store(y, g + 48, y6)
-        store(y, g + 56, y7)
-        store(ep, g, s0)
-        store(ep, g + 16, s1)
-        store(ep, g + 32, s2)
-        store(ep, g + 48, s3)
+        _products(x, e, src, inputs, count, wt, wt_at, mp, g, bias, b_at, y, ep, 0)
     top = 0.0
     for j in range(m):
         rh = xmax * rho[r_at + j] + rho[r_at + m + j]
