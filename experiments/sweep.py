@@ -371,16 +371,24 @@ def sweep(
 
     finished = sum(run_status(spec.folder()) == "finished" for spec in specs)
     log(f"sweep: {len(specs)} runs ({finished} trained already), {jobs} at a time on the {backend} backend")
-    previous = signal.getsignal(signal.SIGTERM)
-    if threading.current_thread() is threading.main_thread():
+    main = threading.current_thread() is threading.main_thread()
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    if main:
         signal.signal(signal.SIGTERM, _terminate)  # SIGTERM stops the sweep as Ctrl-C does
+        # Ctrl-C stops the sweep even where it was started with SIGINT ignored or blocked (a process
+        # started in the background by a shell, or by one that blocks it), which its runs would inherit
+        if previous[signal.SIGINT] in (signal.SIG_IGN, signal.SIG_DFL, None):
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT, signal.SIGTERM])
     try:
         if backend == "ray":
             return _run_ray(specs, jobs, report_every, log, address, gpus_per_run)
         return _run_local(specs, jobs, report_every, log)
     finally:
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, previous)
+        if main:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _terminate(signum: int, frame: Any) -> None:

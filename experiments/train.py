@@ -107,14 +107,19 @@ class _StopRequest:
         self.signal_name = signal.Signals(signum).name
 
     def __enter__(self) -> _StopRequest:
+        self._mask = None
         if threading.current_thread() is threading.main_thread():
             for sig in self.SIGNALS:
                 self._previous[sig] = signal.signal(sig, self._handle)
+            # a run started with these signals blocked (inherited from its parent) still hears them
+            self._mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, self.SIGNALS)
         return self
 
     def __exit__(self, *exc: Any) -> None:
         for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        if self._mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._mask)
 
 
 def make_env(cfg: ExperimentConfig, seed: int) -> Any:

@@ -101,8 +101,14 @@ def test_ctrl_c_stops_a_sweep_and_every_run_keeps_a_checkpoint(tmp_path):
         "--learning-starts", "60", "--eval-every", "none", "--batch-size", "16", "--buffer-size", "2000",
         "--report-every", "1",
     ]  # fmt: skip
+    # started as a shell starts a background job (SIGINT ignored) by a parent that blocks it too: the
+    # sweep and its runs must hear the Ctrl-C all the same (a test process may carry either state)
+    ignoring = (
+        "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+        "signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT]); os.execv(sys.executable, sys.argv[1:])"
+    )
     proc = subprocess.Popen(
-        command,
+        [sys.executable, "-c", ignoring, *command],
         cwd=REPO,
         env={**os.environ, "OMP_NUM_THREADS": "1"},
         stdout=subprocess.PIPE,
