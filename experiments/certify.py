@@ -534,13 +534,15 @@ class RecurrentFloat64:
     net64 : RecurrentQNetwork
         A float64 copy (:func:`experiments.lockstep.float64_q_network`) with ReLU after its dense layers
         before the LSTM, and a plain LSTM (biases, one direction, no projection).
+    lookup : Float64Lookup, optional
+        Its features extractor's, where the caller has made it already.
     """
 
-    def __init__(self, net64: Any) -> None:
+    def __init__(self, net64: Any, lookup: Float64Lookup | None = None) -> None:
         import torch as th
         import torch.nn as nn
 
-        self.lookup = Float64Lookup(net64)
+        self.lookup = lookup if lookup is not None else Float64Lookup(net64)
         pre = list(net64.pre_lstm)
         if any(isinstance(m, nn.Linear) and not isinstance(nxt, nn.ReLU) for m, nxt in zip(pre, [*pre[1:], None])):
             raise ValueError("RecurrentFloat64 cannot run a dense layer before the LSTM without a ReLU after it")

@@ -336,8 +336,9 @@ def same_flights(folders: Sequence[str | Path], results: str | Path | None = Non
     weights. Only folders whose committed episodes are byte for byte the same are loaded to compare
     their weights; every other folder is a group of its own.
     """
+    order = {folder: k for k, folder in enumerate(map(Path, folders))}
     groups: dict[Any, list[Path]] = {}
-    for folder in map(Path, folders):
+    for folder in order:
         groups.setdefault(_flight_key(folder) or folder, []).append(folder)
     out: list[list[Path]] = []
     for members in groups.values():
@@ -350,7 +351,7 @@ def same_flights(folders: Sequence[str | Path], results: str | Path | None = Non
                 policy_fingerprint(policy_from_record(storage.read_record(folder), results)), []
             ).append(folder)
         out.extend(by_weights.values())
-    return sorted(out, key=lambda group: list(map(Path, folders)).index(group[0]))
+    return sorted(out, key=lambda group: order[group[0]])
 
 
 def _flight_key(folder: Path) -> tuple | None:

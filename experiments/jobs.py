@@ -116,7 +116,7 @@ class Outcome:
     kind: str  # "check", "validation", "figure", "gif" or "run"
     label: str
     line: str
-    check: Any = None  # a check of a committed folder (experiments.committed.Check)
+    check: Any = None  # the checks of committed folders (a tuple of experiments.committed.Check)
     written: tuple[str, ...] = ()
     error: str | None = None
     value: Any = None  # what the job returns besides (a sweep run: its result)

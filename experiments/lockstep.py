@@ -294,7 +294,7 @@ class ModelPolicy:
         if certified and unsupported_image_branch(self.net) is None:
             self.lookup = Float64Lookup(self.net)
             if self.recurrent:
-                self.recurrent64 = RecurrentFloat64(self.net)
+                self.recurrent64 = RecurrentFloat64(self.net, self.lookup)
             elif unsupported(self.net, int(model.action_space.n)) is None:
                 self.certificate = GapCertificate(self.net)
 

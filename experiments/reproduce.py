@@ -116,7 +116,7 @@ def _print(*args: Any) -> None:
 
 def _check_job(folder: str, sample: int, results: str, report: bool) -> Outcome:
     check = check_committed(folder, sample=sample, results=results, report=report)
-    return Outcome("check", check.label, check.line(), check)
+    return Outcome("check", check.label, check.line(), (check,))
 
 
 def _revalidate_job(folders: list[str], results: str, report: bool) -> Outcome:
@@ -456,9 +456,7 @@ def reproduce(
     figures_before = digests(fig_files)
     outcomes = run_jobs(todo, jobs, log)
     failed = [o.line for o in outcomes if o.error]
-    checks = [
-        c for o in outcomes if o.check is not None for c in (o.check if isinstance(o.check, tuple) else [o.check])
-    ]
+    checks = [c for o in outcomes if o.check is not None for c in o.check]
     differing = [c for c in checks if not c.ok]
     order = [f.name for f in fig_files]
     written = sorted(

@@ -240,6 +240,7 @@ def test_the_recurrent_step_in_compiled_loops_is_torchs_float64_lstm_and_each_ro
     model = load_model(REPO / "results/training/wildfire_drqn/cpu_seed0/best.zip")
     ours, reference = ModelPolicy(model, "drqn"), ModelPolicy(model, "float64", certified=False)
     assert ours.recurrent64 is not None and reference.recurrent64 is None
+    assert ours.recurrent64.lookup is ours.lookup  # its tables made once
     rng = np.random.default_rng(3)
     swarms, n = 4, ours.n_drones
     n_features = model.observation_space["features"].shape[0]
